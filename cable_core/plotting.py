@@ -1,0 +1,76 @@
+"""Plots of simulation results (the paper's Figs. 5-7), from plain arrays, written as PNG files.
+
+Only this module (and the CLI, lazily) imports matplotlib; the solver modules never do.
+Depth is drawn positive down (y axis = depth = -z, increasing downwards).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
+
+
+def pick_indices(n: int, max_count: int) -> list[int]:
+    """At most ``max_count`` indices spread evenly over ``range(n)``, always including the first and last."""
+    if n <= max_count:
+        return list(range(n))
+    return sorted({int(round(i)) for i in np.linspace(0, n - 1, max_count)})
+
+
+def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray], path,
+                max_curves: int = 8, relative_to_top: bool = True, title: str | None = None) -> Path:
+    """Cable shapes in the x-depth plane at several times (paper Fig. 5).
+
+    ``snapshots[i]`` is an (n_i, 3) array of node positions (m, world frame, node 0 = top) at
+    ``snapshot_times[i]`` (s); node counts may differ between snapshots (payout). With
+    ``relative_to_top`` the horizontal axis is x minus the top node's x at that time, so that shapes
+    behind a moving ship overlay. At most ``max_curves`` snapshots are drawn, evenly spread.
+    Returns the written path.
+    """
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    chosen = pick_indices(len(snapshots), max_curves)
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(chosen), 1)))
+    for colour, i in zip(colours, chosen):
+        pos = np.asarray(snapshots[i], dtype=float)
+        x = pos[:, 0] - (pos[0, 0] if relative_to_top else 0.0)
+        ax.plot(x, -pos[:, 2], "-", color=colour, lw=1.5, label=f"t = {snapshot_times[i]:.4g} s")
+        ax.plot(x[-1], -pos[-1, 2], "o", color=colour, ms=5)
+    ax.axhline(0.0, color="tab:blue", lw=0.8, ls="--")
+    ax.invert_yaxis()
+    ax.set_xlabel("x − x_top [m]" if relative_to_top else "x [m]")
+    ax.set_ylabel("depth (−z) [m]")
+    ax.set_title(title or "Cable shape (top end at x = 0; dot = bottom end)")
+    ax.grid(True, alpha=0.3)
+    if chosen:
+        ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_timeseries(time: Sequence[float], values: Sequence[float], ylabel: str, path,
+                    title: str | None = None, invert_y: bool = False) -> Path:
+    """One output against time (paper Figs. 6 and 7); ``ylabel`` should carry the unit, e.g.
+    ``"top tension [N]"``. ``invert_y`` draws larger values lower (for depths). Returns the path."""
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.plot(np.asarray(time, dtype=float), np.asarray(values, dtype=float), "-", lw=1.3)
+    if invert_y:
+        ax.invert_yaxis()
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
