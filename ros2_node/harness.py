@@ -1,0 +1,171 @@
+"""Start the node as a separate process and talk to it from an in-process rclpy client.
+
+Used by tests/test_ros_node.py and ros2_node/measure_period.py. DDS stays on this machine:
+every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the given ROS_DOMAIN_ID and a ROS_LOG_DIR
+in a temporary folder. Waits are on conditions (matched subscriptions, received messages) with a
+steady-clock time-out, never fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist, WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+REPO = Path(__file__).resolve().parents[1]
+TOPICS = {"cable/poses": PoseArray, "cable/tension": WrenchStamped, "body/pose": PoseStamped,
+          "body/depth": Float64, "cable/ship_pose": PoseStamped, "cable/markers": MarkerArray,
+          "/diagnostics": DiagnosticArray}
+
+
+def isolate_environment(domain_id: int, log_dir: str | Path, env: dict | None = None) -> dict:
+    """Set (in ``env``, default os.environ) the variables that keep DDS local; returns env."""
+    env = os.environ if env is None else env
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_LOG_DIR"] = str(log_dir)
+    return env
+
+
+def write_params(path: Path, params: dict) -> Path:
+    """Params file keyed ``/**:`` (so it applies in any namespace); JSON is valid YAML."""
+    path.write_text(json.dumps({"/**": {"ros__parameters": params}}, indent=1))
+    return path
+
+
+class NodeProcess:
+    """``python -m ros2_node.node`` in namespace ``ns`` with a params file; stdout/stderr to files."""
+
+    def __init__(self, workdir: Path, domain_id: int, params: dict, ns: str = "/tow",
+                 extra_args: tuple = ()):
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        env = isolate_environment(domain_id, self.workdir / "log", dict(os.environ))
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        env["PYTHONUNBUFFERED"] = "1"
+        params_file = write_params(self.workdir / "params.yaml", params)
+        self.out_path = self.workdir / "node.out"
+        self._out = open(self.out_path, "w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ros2_node.node", "--ros-args", "--params-file", str(params_file),
+             "-r", f"__ns:={ns}", *extra_args],
+            env=env, stdout=self._out, stderr=subprocess.STDOUT, cwd=self.workdir)
+
+    def output(self) -> str:
+        """Everything the node printed so far (stdout and stderr)."""
+        if not self._out.closed:
+            self._out.flush()
+        return self.out_path.read_text()
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 15.0) -> int:
+        """Send ``sig`` and wait for the exit code (kills it, and fails, after ``timeout`` s)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+                raise
+        self._out.close()
+        return self.proc.returncode
+
+
+class Client:
+    """rclpy test client in namespace ``ns``: records every output message, publishes commands."""
+
+    def __init__(self, domain_id: int, ns: str = "/tow"):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("cable_test_client", namespace=ns, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received = {name: [] for name in TOPICS}
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        for name, kind in TOPICS.items():
+            self.node.create_subscription(kind, name, self._recorder(name), reliable)
+        self.cmd_vel = self.node.create_publisher(Twist, "ship/cmd_vel", 10)
+        self.payout = self.node.create_publisher(Float64, "winch/payout_rate", 10)
+        self.clock = self.node.create_publisher(ClockMsg, "/clock", 10)
+        self.reset_client = self.node.create_client(Trigger, "cable_sim/reset")
+
+    def _recorder(self, name):
+        def record(msg):
+            self.received[name].append((time.monotonic(), msg))
+        return record
+
+    def spin_until(self, predicate, timeout: float, what: str):
+        """Spin until predicate() is true; AssertionError naming ``what`` after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(self, seconds: float):
+        """Process callbacks for ``seconds`` of wall time."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.01, max(end - time.monotonic(), 0.0)))
+
+    def wait_ready(self, timeout: float = 60.0, first_topic: str = "cable/poses"):
+        """Wait until the node subscribes to our command topics and (if given) first_topic has a message."""
+        self.spin_until(lambda: self.cmd_vel.get_subscription_count() > 0
+                        and self.payout.get_subscription_count() > 0, timeout, "the node's subscriptions")
+        if first_topic:
+            self.spin_until(lambda: self.received[first_topic], timeout, f"a first {first_topic} message")
+
+    def send_twist(self, surge: float = 0.0, sway: float = 0.0, yaw_rate: float = 0.0):
+        msg = Twist()
+        msg.linear.x, msg.linear.y, msg.angular.z = float(surge), float(sway), float(yaw_rate)
+        self.cmd_vel.publish(msg)
+
+    def send_payout(self, rate: float):
+        self.payout.publish(Float64(data=float(rate)))
+
+    def send_clock(self, seconds: float):
+        ns = int(round(seconds * 1e9))
+        msg = ClockMsg()
+        msg.clock.sec, msg.clock.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        self.clock.publish(msg)
+
+    def reset(self, timeout: float = 10.0):
+        """Call ``cable_sim/reset`` and return the Trigger response."""
+        self.spin_until(lambda: self.reset_client.service_is_ready(), timeout, "the reset service")
+        future = self.reset_client.call_async(Trigger.Request())
+        self.spin_until(future.done, timeout, "the reset response")
+        return future.result()
+
+    def latest(self, name: str):
+        return self.received[name][-1][1]
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def stamp_seconds(header) -> float:
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+
+
+def diagnostic_values(msg: DiagnosticArray) -> dict:
+    """{key: value text} of the first status of a DiagnosticArray, plus 'level' and 'message'."""
+    status = msg.status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    values["level"], values["message"] = status.level[0], status.message
+    return values
