@@ -1,0 +1,375 @@
+"""pythonfmu slave ``CableTow``: FMI 2.0 co-simulation wrapper of ``cable_core.Simulation``.
+
+This file is copied into the FMU's resources/ by ``fmu.build.build_fmu`` together with ``cable_core``,
+the bundled scenarios and ``cabletow_build.json`` (the default scenario's name). Its module name is
+unique to this project because pythonfmu imports the slave by module name.
+
+Parameters are dotted scenario keys (``cable.EA`` -> override ``cable.EA``); only the parameters the
+master actually sets override the chosen scenario. The model is built in ``exit_initialization_mode``.
+Units: SI (m, s, kg, N); world frame x, y horizontal, z up; depth positive down.
+"""
+import json
+import math
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+
+import cable_core
+from cable_core import CableSimError, ScenarioError
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMI variable: name, unit, range and description (all the modelDescription patcher needs).
+
+    ``key`` is the scenario key a parameter overrides (``index`` picks a vector component) or the
+    core output name an output reads; ``kind`` is "real", "int" or "str".
+    """
+    name: str
+    key: str
+    unit: str = ""
+    description: str = ""
+    kind: str = "real"
+    index: Optional[int] = None
+    min: Optional[float] = None
+    max: Optional[float] = None
+    display_unit: Optional[str] = None
+
+
+SCENARIO_PARAMETER = "scenario"
+
+PARAMETERS = [
+    Var(SCENARIO_PARAMETER, "", kind="str",
+        description="bundled scenario name (e.g. paper_release_1p543) or path of a scenario TOML file"),
+    Var("cable.length", "cable.length", "m", "initial unstretched cable length", min=0, max=1e5),
+    Var("cable.diameter", "cable.diameter", "m", "hydrodynamic cable diameter", min=0, max=2),
+    Var("cable.mass_per_length", "cable.mass_per_length", "kg/m", "cable mass per unstretched length",
+        min=0, max=1e4),
+    Var("cable.EA", "cable.EA", "N", "axial stiffness", min=0, max=1e12, display_unit="kN"),
+    Var("cable.EI", "cable.EI", "N.m2", "bending stiffness", min=0, max=1e9),
+    Var("cable.GJ", "cable.GJ", "N.m2", "torsional stiffness", min=0, max=1e9),
+    Var("cable.cd_normal", "cable.cd_normal", "1", "normal drag coefficient", min=0, max=10),
+    Var("cable.cd_tangential", "cable.cd_tangential", "1", "tangential drag coefficient (diameter basis)",
+        min=0, max=10),
+    Var("cable.ca_normal", "cable.ca_normal", "1", "normal added-mass coefficient", min=0, max=10),
+    Var("cable.ca_tangential", "cable.ca_tangential", "1", "tangential added-mass coefficient",
+        min=0, max=10),
+    Var("cable.elements", "cable.elements", "", "number of cubic-spline elements", kind="int",
+        min=1, max=1000),
+    Var("body.mass", "body.mass", "kg", "towed body mass", min=0, max=1e7),
+    Var("body.wet_weight", "body.wet_weight", "N", "towed body weight in water (positive sinks)",
+        display_unit="kN"),
+    Var("body.added_mass", "body.added_mass", "kg", "towed body added mass", min=0, max=1e7),
+    Var("body.cda", "body.cda", "m2", "towed body drag area Cd*A (quadratic drag model)", min=0, max=1e4),
+    Var("body.drag_force", "body.drag_force", "N", "towed body drag force (constant drag model)",
+        min=0, max=1e8, display_unit="kN"),
+    Var("environment.water_density", "environment.water_density", "kg/m3", "sea water density",
+        min=500, max=2000),
+    *[Var(f"environment.current_{c}", "environment.current", "m/s", f"uniform current, {c} component",
+          index=i, min=-10, max=10, display_unit="kn") for i, c in enumerate("xyz")],
+    *[Var(f"initial.ship_velocity_{c}", "initial.ship_velocity", "m/s",
+          f"steady tow velocity of the initial equilibrium, {c} component", index=i, display_unit="kn")
+      for i, c in enumerate("xyz")],
+    Var("winch.min_length", "winch.min_length", "m", "shortest cable length reel-in may reach",
+        min=0, max=1e5),
+    Var("solver.dt", "solver.dt", "s", "internal time step (do_step sub-steps)", min=0, max=10),
+    Var("solver.integrator", "solver.integrator", kind="str", description='"implicit" or "rk4"'),
+]
+
+INPUTS = [
+    *[Var(f"ship.velocity_{c}", f"ship_v{c}", "m/s",
+          f"velocity of the ship tow point, world frame (z up), {c} component", display_unit="kn")
+      for c in "xyz"],
+    Var("winch.payout_rate", "payout_rate", "m/s", "winch payout rate, positive = cable paid out",
+        min=-20, max=20),
+]
+
+OUTPUTS = [
+    Var("cable.tension_top", "tension_top", "N", "tow tension at the ship (magnitude of the force on the ship)",
+        min=0, display_unit="kN"),
+    *[Var(f"cable.force_{c}", f"force_top_{c}", "N",
+          f"force the cable exerts on the ship tow point, world frame, {c} component", display_unit="kN")
+      for c in "xyz"],
+    Var("cable.tension_bottom", "tension_bottom", "N", "tension at the towed body", min=0, display_unit="kN"),
+    Var("cable.tension_min", "tension_min", "N", "minimum axial tension EA*strain along the cable",
+        display_unit="kN"),
+    Var("cable.tension_max", "tension_max", "N", "maximum axial tension EA*strain along the cable",
+        display_unit="kN"),
+    Var("cable.unstretched_length", "cable_length", "m", "current unstretched cable length (grows with payout)",
+        min=0),
+    Var("cable.layback", "layback", "m", "horizontal distance from the tow point to the towed body", min=0),
+    Var("cable.twist_torque", "twist_torque", "N.m", "torque carried by the cable"),
+    Var("cable.n_nodes", "n_nodes", "", "number of cable nodes", kind="int", min=2),
+    Var("vehicle.depth", "body_depth", "m", "towed body depth below the surface (positive down)"),
+    Var("vehicle.x", "body_x", "m", "towed body position, world x"),
+    Var("vehicle.y", "body_y", "m", "towed body position, world y"),
+    Var("vehicle.z", "body_z", "m", "towed body position, world z (up)"),
+    *[Var(f"ship.tow_point_{c}", f"top_{c}", "m", f"ship tow point position, world {c}") for c in "xyz"],
+]
+
+START_TIME = Var("solver.t_start", "solver.t_start", "s", "start time given by the master (setup_experiment)")
+PARAMETER_BY_NAME = {v.name: v for v in [*PARAMETERS, START_TIME]}
+STATE_MAGIC = b"CableTowFMUstate1\n"
+BUILD_INFO_FILE = "cabletow_build.json"
+
+
+def _resolved_value(sc, var: Var):
+    """Value of parameter ``var`` in the loaded scenario ``sc`` (0 for body keys without a body)."""
+    obj = sc
+    for part in var.key.split("."):
+        if obj is None:
+            return 0.0
+        obj = getattr(obj, part)
+    if var.index is not None:
+        return float(obj[var.index])
+    if var.kind == "int":
+        return int(obj)
+    return obj if var.kind == "str" else float(obj)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+class CableTow(Fmi2Slave):
+    """Towed-cable co-simulation slave: ship velocity and payout in, tow force and body position out."""
+
+    author = "cable_core project"
+    description = "Cubic-spline finite-element underwater cable (Fang et al. 2013) with payout, FMI 2.0 CS"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        resources = Path(self.resources or Path(__file__).parent)
+        self._resources = resources
+        info = json.loads((resources / BUILD_INFO_FILE).read_text())
+        self._params = {SCENARIO_PARAMETER: info["default_scenario"]}
+        self._set = set()             # names of parameters/inputs the master has set
+        self._in_init = False
+        self._initialized = False
+        self._sim = None
+        self._spec = None             # (scenario file, overrides) the current Simulation was built from
+        self._out = {}
+        base = cable_core.load_scenario(self._scenario_file(info["default_scenario"]))
+        self._fill_unset_from(base)
+        self._inputs = self._default_inputs(base)
+        for var in PARAMETERS:
+            self._register(var, Fmi2Causality.parameter, self._param_getter(var), self._param_setter(var))
+        for var in INPUTS:
+            self._register(var, Fmi2Causality.input, self._input_getter(var), self._input_setter(var))
+        for var in OUTPUTS:
+            self._register(var, Fmi2Causality.output, self._output_getter(var), None)
+
+    # ---- variable plumbing ---------------------------------------------------------------------
+
+    def _register(self, var: Var, causality, getter, setter):
+        cls = {"real": Real, "int": Integer, "str": String}[var.kind]
+        fixed = causality == Fmi2Causality.parameter
+        self.register_variable(cls(
+            var.name, causality=causality, description=var.description or None,
+            variability=Fmi2Variability.fixed if fixed else Fmi2Variability.continuous
+            if var.kind == "real" else Fmi2Variability.discrete,
+            initial=Fmi2Initial.exact if fixed else None, getter=getter, setter=setter))
+
+    def _param_getter(self, var):
+        return lambda: self._params[var.name]
+
+    def _param_setter(self, var):
+        def setter(value):
+            if self._initialized:
+                self.log(f"parameter {var.name} is fixed: setting it after initialisation is ignored",
+                         Fmi2Status.warning)
+                return
+            self._params[var.name] = value
+            self._set.add(var.name)
+        return setter
+
+    def _input_getter(self, var):
+        return lambda: self._inputs[var.name]
+
+    def _input_setter(self, var):
+        def setter(value):
+            self._inputs[var.name] = value
+            self._set.add(var.name)
+        return setter
+
+    def _output_getter(self, var):
+        cast = int if var.kind == "int" else float
+
+        def getter():
+            if self._in_init and self._needs_build():
+                self._build()
+            return cast(self._out.get(var.key, 0))
+        return getter
+
+    # ---- scenario and model construction ------------------------------------------------------
+
+    def _scenario_file(self, name: str) -> Path:
+        """Path of the scenario named by the ``scenario`` parameter (bundled name or file path)."""
+        bundled = self._resources / "scenarios"
+        candidate = Path(name)
+        if candidate.suffix == "":
+            candidate = candidate.with_suffix(".toml")
+        if len(candidate.parts) == 1 and (bundled / candidate).is_file():
+            return bundled / candidate
+        if candidate.is_file():
+            return candidate
+        names = sorted(p.stem for p in bundled.glob("*.toml"))
+        raise ScenarioError(SCENARIO_PARAMETER, f"no bundled scenario or file named {name!r}; bundled: {names}")
+
+    def _fill_unset_from(self, sc):
+        """Show the scenario's values in the parameters the master has not set."""
+        for var in PARAMETERS[1:]:
+            if var.name not in self._set:
+                self._params[var.name] = _resolved_value(sc, var)
+
+    def _default_inputs(self, sc):
+        """Inputs the master leaves unset: the scenario's initial tow velocity and no payout."""
+        vel = sc.initial.ship_velocity
+        return {"ship.velocity_x": float(vel[0]), "ship.velocity_y": float(vel[1]),
+                "ship.velocity_z": float(vel[2]), "winch.payout_rate": 0.0}
+
+    def _requested_spec(self):
+        """(scenario file, {name: value} of the parameters the master set), checked for finiteness."""
+        path = self._scenario_file(str(self._params[SCENARIO_PARAMETER]))
+        chosen = {}
+        for name in sorted(self._set):
+            var = PARAMETER_BY_NAME.get(name)
+            if var is None or var.name == SCENARIO_PARAMETER:
+                continue
+            value = self._params[name]
+            if var.kind != "str" and not _finite(value):
+                raise ScenarioError(var.key, f"parameter {name} must be a finite number, got {value!r}")
+            chosen[name] = value
+        return str(path), chosen
+
+    @staticmethod
+    def _overrides(base, chosen: dict) -> dict:
+        """Scenario overrides (dotted keys) from the chosen parameters; vector components the
+        master did not set keep the ``base`` scenario's values."""
+        overrides = {}
+        for name, value in chosen.items():
+            var = PARAMETER_BY_NAME[name]
+            if var.index is None:
+                overrides[var.key] = value
+                continue
+            vec = overrides.setdefault(var.key, [_resolved_value(base, PARAMETER_BY_NAME[f"{name[:-2]}_{c}"])
+                                                 for c in "xyz"])
+            vec[var.index] = value
+        return overrides
+
+    def _needs_build(self) -> bool:
+        return self._sim is None or self._spec != self._requested_spec()
+
+    def _build(self, spec=None):
+        """Build the Simulation from ``spec`` (default: the current parameters); fills the outputs."""
+        path, chosen = spec or self._requested_spec()
+        base = cable_core.load_scenario(path)
+        sc = cable_core.load_scenario(path, overrides=self._overrides(base, chosen)) if chosen else base
+        self._fill_unset_from(sc)
+        for name, value in self._default_inputs(sc).items():
+            if name not in self._set:
+                self._inputs[name] = value
+        self._sim = cable_core.Simulation(sc)
+        self._spec = (path, chosen)
+        self._out = self._sim.outputs()
+
+    # ---- FMI life cycle ------------------------------------------------------------------------
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        """The model starts at the master's start time (s)."""
+        self._params[START_TIME.name] = float(start_time)
+        self._set.add(START_TIME.name)
+
+    def enter_initialization_mode(self):
+        self._in_init = True
+
+    def exit_initialization_mode(self):
+        self._in_init = False
+        if self._needs_build():
+            self._build()
+        self._initialized = True
+
+    def do_step(self, current_time, step_size):
+        """Advance t -> t + h with the inputs held; False (fmi2Discard) leaves the pre-step state."""
+        if self._sim is None:
+            self.log("do_step before initialisation: initialising with the current parameters",
+                     Fmi2Status.warning)
+            self.exit_initialization_mode()
+        if not (_finite(step_size) and step_size > 0):
+            return self._discard(current_time, step_size,
+                                 f"step size must be a finite positive number of seconds, got {step_size!r}")
+        bad = [f"{name} = {value!r}" for name, value in self._inputs.items() if not _finite(value)]
+        if bad:
+            return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
+        t_own = self._sim.time
+        if abs(current_time - t_own) > 1e-6 * max(1.0, abs(t_own)):
+            self.log(f"do_step current time {current_time!r} s differs from the FMU time {t_own!r} s; "
+                     "integrating from the FMU time", Fmi2Status.warning)
+        velocity = tuple(self._inputs[f"ship.velocity_{c}"] for c in "xyz")
+        prescribed_top = self._sim.scenario.top.type == "prescribed"
+        if not prescribed_top and any(velocity):
+            return self._discard(current_time, step_size,
+                                 f"the scenario's top end is {self._sim.scenario.top.type!r}, not 'prescribed': "
+                                 f"the ship velocity inputs must stay 0, got {velocity}")
+        before = self._sim.get_state()
+        try:
+            self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
+                                 payout_rate=self._inputs["winch.payout_rate"])
+            self._sim.step(step_size)
+            out = self._sim.outputs()
+            bad = [k for k, v in out.items() if not _finite(v)]
+            if bad:
+                raise ArithmeticError(f"non-finite outputs {bad}")
+        except (CableSimError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self._sim.set_state(before)
+            return self._discard(current_time, step_size, str(exc))
+        self._out = out
+        return True
+
+    def _discard(self, current_time, step_size, why: str) -> bool:
+        self.log(f"CableTow do_step(t = {current_time!r} s, h = {step_size!r} s) discarded: {why}. "
+                 f"The instance stays at t = {self._sim.time!r} s; retry with valid inputs or a smaller step.",
+                 Fmi2Status.discard)
+        return False
+
+    # ---- FMU state: everything that affects the future -----------------------------------------
+
+    def _get_fmu_state(self):
+        """Immutable bytes: header JSON (parameters, inputs, spec) + the core's complete state."""
+        header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs,
+                  "spec": list(self._spec) if self._spec else None, "initialized": self._initialized}
+        head = json.dumps(header).encode()
+        core = self._sim.get_state() if self._sim is not None else b""
+        return STATE_MAGIC + struct.pack("<Q", len(head)) + head + core
+
+    def _set_fmu_state(self, state):
+        if not isinstance(state, bytes) or not state.startswith(STATE_MAGIC):
+            raise ValueError("not a CableTow FMU state")
+        start = len(STATE_MAGIC)
+        (n,) = struct.unpack_from("<Q", state, start)
+        header = json.loads(state[start + 8:start + 8 + n])
+        spec = (header["spec"][0], header["spec"][1]) if header["spec"] else None
+        if spec is None:
+            self._sim, self._spec, self._out = None, None, {}
+        else:
+            if self._sim is None or self._spec != spec:
+                self._build(spec)
+            self._sim.set_state(state[start + 8 + n:])
+            self._out = self._sim.outputs()
+        self._params = header["params"]
+        self._set = set(header["set"])
+        self._inputs = header["inputs"]
+        self._initialized = header["initialized"]
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return state
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes):
+        return bytes(state)
