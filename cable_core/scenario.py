@@ -107,16 +107,16 @@ class Environment:
 class Cable:
     """Cable properties (uniform along the line). Drag and added mass are referred to the diameter d."""
 
-    length: float = _key("float", "m", "unstretched length at t_start", lo=0.0, lo_open=True, hi=1e5)
+    length: float = _key("float", "m", "unstretched length at t_start", lo=0.01, hi=1e5)
     diameter: float = _key("float", "m", "hydrodynamic diameter d (buoyancy, drag and added-mass reference)",
-                           lo=0.0, lo_open=True, hi=2.0)
+                           lo=1e-5, hi=2.0)
     mass_per_length: float = _key("float", "kg/m", "mass per unstretched length in air", ONE_OF,
-                                  lo=0.0, lo_open=True, hi=1e4,
+                                  lo=1e-6, hi=1e4,
                                   default_doc="give exactly one of mass_per_length / density")
     density: float = _key("float", "kg/m^3", "material density; mass_per_length = density*pi*d^2/4", ONE_OF,
-                          lo=0.0, lo_open=True, hi=2e4,
+                          lo=1.0, hi=2e4,
                           default_doc="give exactly one of mass_per_length / density")
-    EA: float = _key("float", "N", "axial stiffness; tension T = EA*(|r'|-1)", lo=0.0, lo_open=True, hi=1e12)
+    EA: float = _key("float", "N", "axial stiffness; tension T = EA*(|r'|-1)", lo=1.0, hi=1e12)
     EI: float = _key("float", "N m^2", "bending stiffness", 0.0, lo=0.0, hi=1e9)
     GJ: float = _key("float", "N m^2", "torsional stiffness", 0.0, lo=0.0, hi=1e9)
     cd_normal: float = _key("float", "-", "normal drag coefficient: 0.5*rho*d*Cdn*|vn|*vn per length", 1.2,
@@ -154,10 +154,10 @@ class End:
         columns=(_T, Col("vx", "m/s", -100.0, 100.0), Col("vy", "m/s", -100.0, 100.0),
                  Col("vz", "m/s", -100.0, 100.0)), increasing=True, when=("type", ("prescribed",)))
     oscillation_amplitude: tuple[float, float, float] = _key(
-        "vec3", "m", "displacement A*sin(2*pi*t/period) added to the integrated velocity", (0.0, 0.0, 0.0),
+        "vec3", "m", "displacement A*sin(2*pi*(t - t_start)/period) added to the integrated velocity", (0.0, 0.0, 0.0),
         lo=-1e3, hi=1e3, when=("type", ("prescribed",)))
-    oscillation_period: float = _key("float", "s", "period of the oscillation", 10.0, lo=0.0, lo_open=True,
-                                     hi=1e5, when=("type", ("prescribed",)))
+    oscillation_period: float = _key("float", "s", "period of the oscillation", 10.0, lo=1e-3, hi=1e5,
+                                     when=("type", ("prescribed",)))
     bending: str = _key("choice", "-", "'pinned' (zero moment, r'' = 0) or 'clamped' (prescribed tangent; "
                         "fixed/prescribed ends only)", "pinned", choices=("pinned", "clamped"))
     tangent: tuple[float, float, float] = _key(
@@ -165,8 +165,8 @@ class End:
         (0.0, 0.0, -1.0), lo=-1e6, hi=1e6, unit_vector=True, when=("bending", ("clamped",)))
     twist: str = _key("choice", "-", "'free' (swivel, zero torque) or 'fixed' (prescribed rotation)", "free",
                       choices=("free", "fixed"))
-    rotation: float = _key("float", "rad", "end rotation about the tangent at t = 0 (angle = rotation + "
-                           "rotation_rate*t)", 0.0, lo=-1e6, hi=1e6, when=("twist", ("fixed",)))
+    rotation: float = _key("float", "rad", "end rotation about the tangent at t_start (angle = rotation + "
+                           "rotation_rate*(t - t_start))", 0.0, lo=-1e6, hi=1e6, when=("twist", ("fixed",)))
     rotation_rate: float = _key("float", "rad/s", "end rotation rate", 0.0, lo=-1e3, hi=1e3,
                                 when=("twist", ("fixed",)))
 
@@ -175,7 +175,7 @@ class End:
 class Body:
     """Point body (towed body / ROV / clump weight) at the bottom end."""
 
-    mass: float = _key("float", "kg", "mass in air", lo=0.0, lo_open=True, hi=1e7)
+    mass: float = _key("float", "kg", "mass in air", lo=1e-6, hi=1e7)
     volume: float = _key("float", "m^3", "displaced volume", ONE_OF, lo=0.0, hi=1e7,
                          default_doc="give exactly one of volume / wet_weight")
     wet_weight: float = _key("float", "N", "weight in water (mass - water_density*volume)*gravity, "
@@ -202,9 +202,9 @@ class Winch:
         "ends; needs a fixed or prescribed top", (),
         columns=(_T, Col("rate", "m/s", -20.0, 20.0)), increasing=True)
     min_length: float = _key("float", "m", "reel-in below this length is an error; <= cable.length", DERIVED,
-                             lo=0.0, lo_open=True, hi=1e5, default_doc="0.05*cable.length")
+                             lo=1e-6, hi=1e5, default_doc="0.05*cable.length")
     element_length: float = _key("float", "m", "nominal element length used when nodes are inserted / merged",
-                                 DERIVED, lo=0.0, lo_open=True, hi=1e5,
+                                 DERIVED, lo=1e-5, hi=1e5,
                                  default_doc="cable.length/cable.elements")
 
 
@@ -229,13 +229,13 @@ class Solver:
 
     integrator: str = _key("choice", "-", "'implicit' (generalized-alpha + Newton) or 'rk4' (explicit)",
                            "implicit", choices=("implicit", "rk4"))
-    dt: float = _key("float", "s", "internal time step", 0.02, lo=0.0, lo_open=True, hi=10.0)
+    dt: float = _key("float", "s", "internal time step", 0.02, lo=1e-6, hi=10.0)
     t_start: float = _key("float", "s", "start time (schedules use absolute time)", 0.0, lo=-1e7, hi=1e7)
     duration: float = _key("float", "s", "default run length", 10.0, lo=0.0, lo_open=True, hi=1e7)
     rho_inf: float = _key("float", "-", "generalized-alpha spectral radius at infinite frequency", 0.7,
                           lo=0.0, hi=1.0)
-    newton_tol: float = _key("float", "-", "Newton convergence tolerance (relative)", 1e-8, lo=0.0,
-                             lo_open=True, hi=1e-2)
+    newton_tol: float = _key("float", "-", "Newton convergence tolerance (relative)", 1e-8, lo=1e-14,
+                             hi=1e-2)
     max_newton_iterations: int = _key("int", "-", "Newton iterations per step before divergence is reported",
                                       20, lo=1, hi=200)
     gauss_points: int = _key("int", "-", "Gauss points per element", 4, lo=2, hi=6)
@@ -387,6 +387,11 @@ def _rows(key: str, spec: Spec, v: Any) -> tuple[tuple[float, ...], ...]:
     return tuple(rows)
 
 
+def _name(k: Any) -> str:
+    """A key as it appears in messages (quoted when it is not a plain non-empty string)."""
+    return k if isinstance(k, str) and k.strip() == k and k else repr(k)
+
+
 def _specs(cls: type) -> dict[str, Spec]:
     return {f.name: f.metadata["spec"] for f in dataclasses.fields(cls)}
 
@@ -399,7 +404,7 @@ def _read_table(raw: dict[str, Any], table: str) -> tuple[dict[str, Any], set[st
         raise ScenarioError(table, f"must be a table [{table}], got {data!r}")
     for k in data:
         if k not in specs:
-            raise ScenarioError(f"{table}.{k}", f"unknown key; allowed: {', '.join(specs)}")
+            raise ScenarioError(f"{table}.{_name(k)}", f"unknown key; allowed: {', '.join(specs)}")
     values = {}
     for k, spec in specs.items():
         if k in data:
@@ -518,7 +523,7 @@ def _build(raw: dict[str, Any], source_path: str | None) -> Scenario:
     allowed = list(_TOP_KEYS) + list(TABLES)
     for k in raw:
         if k not in allowed:
-            raise ScenarioError(str(k), f"unknown key; allowed: {', '.join(allowed)}")
+            raise ScenarioError(_name(k), f"unknown key; allowed: {', '.join(allowed)}")
     for t in _REQUIRED_TABLES:
         if t not in raw:
             raise ScenarioError(t, f"required table [{t}] missing")
@@ -570,8 +575,11 @@ def _apply_overrides(raw: dict[str, Any], overrides: list[str] | dict[str, Any])
         if len(parts) == 1 and key in _TOP_KEYS:
             raw[key] = value
             continue
-        if len(parts) != 2 or parts[0] not in TABLES or parts[1] not in _specs(TABLES[parts[0]]):
-            raise ScenarioError(str(key), "unknown key; use table.key with a key documented in docs/scenarios.md")
+        if len(parts) != 2 or parts[0] not in TABLES:
+            raise ScenarioError(_name(key), "unknown key; use table.key with table one of "
+                                f"{', '.join(TABLES)} (or name, description)")
+        if parts[1] not in _specs(TABLES[parts[0]]):
+            raise ScenarioError(_name(key), f"unknown key; allowed: {', '.join(_specs(TABLES[parts[0]]))}")
         table, name = parts
         section = raw.setdefault(table, {})
         if not isinstance(section, dict):
