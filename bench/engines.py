@@ -1,0 +1,87 @@
+"""The two codes behind one interface: ``run(engine, scenario, n, dt, duration=None) -> dict``.
+
+Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "ours-implicit" and "ours-rk4" (cable_core with
+solver.integrator "implicit" / "rk4"). Every result dict has time (s), tension_top (N), body_depth (m or
+None), wall (s, time stepping only), init_wall (s, set-up incl. the static initial condition) and
+diverged (False or a short reason). Also the step-size ladders each engine is searched over.
+"""
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+from cases import with_settings  # noqa: E402
+
+ENGINES = ("moordyn", "ours-implicit", "ours-rk4")
+
+
+def axial_wave_time(scenario, n):
+    """Time (s) an axial wave needs to cross one of n segments: (L/n) / sqrt(EA / m)."""
+    c = scenario["cable"]
+    m_l = c.get("mass_per_length") or c["density"] * math.pi * c["diameter"] ** 2 / 4
+    return float(c["length"]) / n / math.sqrt(float(c["EA"]) / float(m_l))
+
+
+def dt_ladder(engine, scenario, n):
+    """Candidate step sizes (s), largest first. Explicit codes: fractions of the axial wave crossing time
+    of one segment (their stability limit); the implicit integrator: fixed steps."""
+    if engine == "ours-implicit":
+        return [0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002]
+    tau = axial_wave_time(scenario, n)
+    fractions = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12) if engine == "moordyn" else \
+        (2.0, 1.4, 1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08)
+    return [f * tau for f in fractions]
+
+
+def _run_ours(scenario, n, dt, integrator, duration):
+    import cable_core
+    sc_dict = with_settings(scenario, n, dt, integrator)
+    if duration is not None:
+        sc_dict["solver"]["duration"] = float(duration)
+    t0 = time.perf_counter()
+    try:
+        sim = cable_core.Simulation(cable_core.load_scenario(sc_dict))
+    except cable_core.CableSimError as e:
+        return {"diverged": f"init: {type(e).__name__}: {e}"[:120], "wall": 0.0,
+                "init_wall": time.perf_counter() - t0}
+    init_wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    diverged = False
+    try:
+        res = sim.run()
+        times, out = res.time, res.outputs
+    except (cable_core.CableSimError, FloatingPointError, np.linalg.LinAlgError) as e:
+        diverged = f"{type(e).__name__}: {e}"[:120]
+        times, out = np.array([0.0]), {"tension_top": np.array([np.nan]), "body_depth": np.array([np.nan])}
+    wall = time.perf_counter() - t1
+    tt = np.asarray(out["tension_top"], float)
+    if not diverged and not np.all(np.isfinite(tt)):
+        diverged = "non-finite tension"
+    has_body = scenario["bottom"]["type"] == "body"
+    return {"time": np.asarray(times, float), "tension_top": tt,
+            "body_depth": np.asarray(out["body_depth"], float) if has_body else None,
+            "wall": wall, "init_wall": init_wall, "diverged": diverged,
+            "duration": float(times[-1]) if len(times) else 0.0}
+
+
+def run(engine, scenario, n, dt, duration=None):
+    """Run `scenario` with n elements/segments and step dt (s) in `engine`; see the module docstring."""
+    if engine == "moordyn":
+        import moordyn_model
+        r = moordyn_model.run(scenario, n, dt, duration=duration)
+        # The force MoorDyn hands to the attachment: top segment tension plus the end node's own lumped
+        # loads (the segment-only rebuild is kept as tension_top_segment for the docs).
+        r["tension_top_segment"] = r["tension_top"]
+        r["tension_top"] = r["tension_top_node"]
+        return r
+    if engine == "ours-implicit":
+        return _run_ours(scenario, n, dt, "implicit", duration)
+    if engine == "ours-rk4":
+        return _run_ours(scenario, n, dt, "rk4", duration)
+    raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")

@@ -1,0 +1,225 @@
+"""Side-by-side speed benchmark: cable_core (implicit and RK4) vs MoorDyn, at equal (1 %) accuracy.
+
+For every case (bench/cases.py) and code:
+  1. a converged reference run of that code (fine mesh, small step);
+  2. a scan of element counts upward; at each count the largest step of the code's ladder that stays
+     finite, then smaller steps while the step still changes the answer; the first count whose
+     figures of merit (top tension and body depth; mooring: top-tension extremes) are within 1 % of the
+     reference is that code's cheapest setting;
+  3. wall-clock seconds per simulated second of that setting (time stepping only), the ratio
+     ours / MoorDyn, and the accuracy reached.
+Then the cost vs element count (10, 20, 40, 80) on the towed case, and the difference between the two
+codes' converged answers (an independent check of the physics).
+
+Prints tables and writes results/bench/benchmark.json. Nothing is asserted.
+Usage: python bench/run_benchmark.py [--quick] [--cases towed,flume,mooring] [--engines ...]
+"""
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+import cases as cases_mod  # noqa: E402
+import engines  # noqa: E402
+
+TOL = 0.01
+ELEMENTS = (5, 7, 10, 14, 20, 28, 40, 56, 80)
+SCALING_ELEMENTS = (10, 20, 40, 80)
+
+
+def reference_settings(engine, scenario, quick):
+    """(n, dt) of the converged reference run of `engine`."""
+    n = 40 if quick else 80
+    if engine == "ours-implicit":
+        return n, 0.005 if quick else 0.002
+    frac = 0.35 if engine == "moordyn" else 0.7
+    return n, frac * engines.axial_wave_time(scenario, n)
+
+
+def run_checked(engine, scenario, n, dt, screen, budget):
+    """Run after a short screening run; returns (result or None, note). Skips runs whose estimated
+    full cost exceeds `budget` seconds."""
+    duration = float(scenario["solver"]["duration"])
+    if screen < duration:
+        s = engines.run(engine, scenario, n, dt, duration=screen)
+        if s["diverged"]:
+            return None, f"diverged: {s['diverged']}"
+        est = s["wall"] / screen * duration
+        if est > budget:
+            return None, f"skipped (estimated {est:.0f} s > budget {budget:.0f} s)"
+    r = engines.run(engine, scenario, n, dt)
+    if r["diverged"]:
+        return None, f"diverged: {r['diverged']}"
+    return r, "ok"
+
+
+def figures(case, r):
+    """The case's figures of merit from a run result."""
+    return cases_mod.measure(r["time"], r["tension_top"], r["body_depth"], case["window"])
+
+
+def search(engine, case, ref, screen, budget, log):
+    """Cheapest (n, dt) meeting TOL against `ref`; returns (best row or None, all rows)."""
+    sc, metrics = case["scenario"], case["metrics"]
+    duration = float(sc["solver"]["duration"])
+    rows = []
+    for n in ELEMENTS:
+        passed = None
+        previous = None
+        for dt in engines.dt_ladder(engine, sc, n):
+            r, note = run_checked(engine, sc, n, dt, screen, budget)
+            if r is None:
+                log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: {note}")
+                if note.startswith("skipped"):
+                    break
+                continue
+            fig = figures(case, r)
+            err = cases_mod.rel_errors(fig, ref, metrics)
+            row = {"n": n, "dt": dt, "wall": r["wall"], "s_per_s": r["wall"] / duration,
+                   "init_wall": r["init_wall"], "err": err, "figures": fig}
+            rows.append(row)
+            log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
+                f"{row['s_per_s']:.4f} s/s")
+            if err["max"] <= TOL:
+                passed = row
+                break
+            # smaller steps only while the step still moves the answer
+            if previous is not None and cases_mod.rel_errors(fig, previous, metrics)["max"] < 0.2 * TOL:
+                break
+            previous = fig
+        if passed:
+            # re-time the winner once more and keep the faster timing (other processes share the cores)
+            r2 = engines.run(engine, sc, n, passed["dt"])
+            if not r2["diverged"] and r2["wall"] < passed["wall"]:
+                passed["wall"], passed["s_per_s"] = r2["wall"], r2["wall"] / duration
+            return passed, rows
+    return None, rows
+
+
+def scaling(engine, scenario, sim_time, log):
+    """Seconds per simulated second vs element count on `scenario` (fixed, stable settings)."""
+    out = {}
+    for n in SCALING_ELEMENTS:
+        dt = 0.05 if engine == "ours-implicit" else engines.dt_ladder(engine, scenario, n)[2]
+        r = engines.run(engine, scenario, n, dt, duration=sim_time)
+        out[n] = None if r["diverged"] else r["wall"] / sim_time
+        log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: "
+            f"{'diverged' if out[n] is None else f'{out[n]:.4f} s/s'}")
+    return out
+
+
+def machine():
+    """Machine and library versions for the record."""
+    import moordyn  # noqa: F401
+    from importlib.metadata import version
+    info = {"python": platform.python_version(), "numpy": np.__version__,
+            "platform": platform.platform(), "cpu": platform.processor()}
+    try:
+        import scipy
+        info["scipy"] = scipy.__version__
+    except ImportError:
+        pass
+    info["moordyn"] = version("moordyn")
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    info["cpu"] = line.split(":", 1)[1].strip()
+                    break
+        info["cores"] = os.cpu_count()
+    except OSError:
+        pass
+    return info
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="shorter runs, coarser references (~3 min)")
+    ap.add_argument("--cases", default="towed,flume,mooring",
+                    help="comma list of case-name prefixes (default: all)")
+    ap.add_argument("--engines", default=",".join(engines.ENGINES))
+    ap.add_argument("--out", default=os.path.join(engines.ROOT, "results", "bench", "benchmark.json"))
+    args = ap.parse_args(argv)
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    all_cases = cases_mod.all_cases(args.quick)
+    wanted = [p.strip() for p in args.cases.split(",") if p.strip()]
+    selected = {k: v for k, v in all_cases.items() if any(k.startswith(p) for p in wanted)}
+    eng = [e.strip() for e in args.engines.split(",") if e.strip()]
+    budget = 60.0 if args.quick else 150.0
+    report = {"machine": machine(), "quick": args.quick, "tolerance": TOL, "cases": {}}
+    t_start = time.perf_counter()
+    for name, case in selected.items():
+        sc = case["scenario"]
+        duration = float(sc["solver"]["duration"])
+        screen = min(duration, max(2.0, 0.1 * duration))
+        log(f"\n== {name}: {duration:g} s simulated, metrics {', '.join(case['metrics'])} "
+            f"over t = {case['window'][0]:g}-{case['window'][1]:g} s")
+        entry = {"duration": duration, "metrics": case["metrics"], "engines": {}}
+        for e in eng:
+            n_ref, dt_ref = reference_settings(e, sc, args.quick)
+            r = engines.run(e, sc, n_ref, dt_ref)
+            if r["diverged"]:
+                log(f"  {e}: reference n={n_ref} dt={dt_ref:.3g} diverged: {r['diverged']}")
+                entry["engines"][e] = {"reference": None, "note": r["diverged"]}
+                continue
+            ref = figures(case, r)
+            log(f"  {e}: reference n={n_ref} dt={dt_ref:.3g}: "
+                + ", ".join(f"{m} {ref[m]:.5g}" for m in case["metrics"])
+                + f" ({r['wall']:.1f} s wall)")
+            best, rows = search(e, case, ref, screen, budget, log)
+            entry["engines"][e] = {"reference": {"n": n_ref, "dt": dt_ref, "figures": ref},
+                                   "best": best, "rows": rows}
+        refs = {e: v["reference"]["figures"] for e, v in entry["engines"].items() if v.get("reference")}
+        if "moordyn" in refs:
+            entry["converged_difference"] = {
+                e: cases_mod.rel_errors(refs[e], refs["moordyn"], case["metrics"])
+                for e in refs if e != "moordyn"}
+        report["cases"][name] = entry
+    towed = [k for k in selected if k.startswith("towed")]
+    if towed:
+        log(f"\n== cost vs element count ({towed[0]}, 20 s from the static start)")
+        report["scaling"] = {e: scaling(e, all_cases[towed[0]]["scenario"], 20.0, log) for e in eng}
+    report["total_wall"] = time.perf_counter() - t_start
+    print_tables(report)
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=1, default=float)
+    log(f"\nwritten {args.out} ({report['total_wall']:.0f} s)")
+
+
+def print_tables(report):
+    """Markdown tables of the cheapest 1 % settings, the ratio, the scaling and the cross-check."""
+    print("\n| case | code | elements | dt (s) | error reached | s per sim s | x real time | ours/MoorDyn |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, entry in report["cases"].items():
+        md = (entry["engines"].get("moordyn") or {}).get("best")
+        for e, v in entry["engines"].items():
+            b = v.get("best")
+            if not b:
+                print(f"| {name} | {e} | – | – | no setting met 1 % | – | – | – |")
+                continue
+            ratio = f"{b['s_per_s'] / md['s_per_s']:.2f}" if md and e != "moordyn" else ""
+            print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
+                  f"{b['s_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {ratio} |")
+    if report.get("scaling"):
+        print("\n| code | " + " | ".join(f"n={n}" for n in SCALING_ELEMENTS) + " |  (s per sim s)")
+        print("|---|" + "---|" * len(SCALING_ELEMENTS))
+        for e, row in report["scaling"].items():
+            print(f"| {e} | " + " | ".join("div" if row[n] is None else f"{row[n]:.4f}"
+                                           for n in SCALING_ELEMENTS) + " |")
+    print("\nconverged answers, ours vs MoorDyn (relative difference per metric):")
+    for name, entry in report["cases"].items():
+        for e, d in entry.get("converged_difference", {}).items():
+            print(f"  {name:18s} {e:14s} " + ", ".join(f"{m} {100 * d[m]:.2f} %"
+                                                        for m in entry["metrics"]))
+
+
+if __name__ == "__main__":
+    main()
