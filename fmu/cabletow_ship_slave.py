@@ -40,15 +40,20 @@ class ShipSurge(Fmi2Slave):
         self.initial_velocity = 1.543
         self.thrust = 5000.0
         self.tow_force_x = 0.0
-        self.velocity_x = 0.0
+        self.velocity_x = self.initial_velocity
         self.position_x = 0.0
         for name, (causality, _unit, text, *_rest) in SHIP_VARIABLES.items():
             cause = getattr(Fmi2Causality, causality)
             fixed = causality == "parameter"
+            setter = self._set_initial_velocity if name == "initial_velocity" else None
             self.register_variable(Real(
-                name, causality=cause, description=text,
+                name, causality=cause, description=text, setter=setter,
                 variability=Fmi2Variability.fixed if fixed else Fmi2Variability.continuous,
                 initial=Fmi2Initial.exact if fixed else None), nested=False)
+
+    def _set_initial_velocity(self, value: float):
+        """The velocity output shows the initial velocity during initialisation (m/s)."""
+        self.initial_velocity = self.velocity_x = value
 
     def exit_initialization_mode(self):
         self.velocity_x = self.initial_velocity
