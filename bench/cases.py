@@ -110,6 +110,8 @@ def with_settings(scenario, elements, dt, integrator=None):
     sc = copy.deepcopy(scenario)
     sc["cable"]["elements"] = int(elements)
     sc["solver"]["dt"] = float(dt)
+    # Simulation.run steps at most one output interval at a time: never let it cap the step size
+    sc["solver"]["output_interval"] = max(float(sc["solver"].get("output_interval", 0.1)), float(dt))
     if integrator is not None:
         sc["solver"]["integrator"] = integrator
     return sc
