@@ -1,0 +1,153 @@
+"""Galerkin element forces of the spline cable element and their Jacobians (eqs. 19, 21-27, corrected).
+
+Strong form (eq. 14 with the paper's typos fixed, see docs/model.md):
+    F' + q = m r_tt,      F = -EI r''' + lambda t + Q (r' x r''),
+    lambda = T - EI k^2,  k^2 = r'' . r'',  t = r'/|r'|,
+where s is the unstretched arc length and Q = GJ tau the (uniform, eq. 12) torque. As in eq. 27
+("T_i is the elastic force in the element") the tension is one value per element,
+    T_i = EA eps_i,   eps_i = (integral |r'| ds) / L_i - 1,
+the strain of the element's arc length. A pointwise T = EA (|r'| - 1) locks: a cubic in s cannot keep
+|r'| constant along a curved element, and with EA/T ~ 1e4 the parametric-speed ripple of the spline
+(relative size (L k)^2) would dominate the tension (docs/model.md).
+Weak form (eq. 19) with the element shape functions phi_j (spline.py) as weights:
+    G_j = integral( q phi_j - F phi_j' ) ds        (generalized force on DOF group j, N)
+(the boundary term [F phi_j] cancels between elements and is the reaction at prescribed ends).
+The inertia enters q as -(m I + m_a) r_tt with r_tt the spline through the nodal accelerations
+(consistent mass, eq. 25), m the mass per length and m_a the added-mass matrix of hydro.py.
+The -EI r''' part of F gives the bending term EI r''' phi_j' of eq. 22, the lambda t part eq. 23, the
+torque part eq. 24, and q phi_j eq. 26. Integrals use ng-point Gauss-Legendre quadrature.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .hydro import added_mass_blocks, morison_drag
+from .spline import evaluate_element, shape_functions
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """Cross-product matrices [a]x with [a]x b = a x b, for a (..., 3) -> (..., 3, 3)."""
+    z = np.zeros(a.shape[:-1])
+    return np.stack([np.stack([z, -a[..., 2], a[..., 1]], -1),
+                     np.stack([a[..., 2], z, -a[..., 0]], -1),
+                     np.stack([-a[..., 1], a[..., 0], z], -1)], -2)
+
+
+@dataclass(frozen=True)
+class CableProperties:
+    """Section and hydrodynamic properties of the cable (SI)."""
+    EA: float                 # axial stiffness, N
+    EI: float                 # bending stiffness, N m^2
+    GJ: float                 # torsional stiffness, N m^2
+    mass_per_length: float    # kg/m
+    diameter: float           # m
+    water_density: float      # kg/m^3
+    cd_n: float               # normal drag coefficient (reference area d per unit length)
+    cd_t: float               # tangential drag coefficient (reference area d per unit length)
+    ca_n: float               # normal added-mass coefficient
+    ca_t: float               # tangential added-mass coefficient
+    weight: tuple             # wet weight per length as a vector (weight - buoyancy), N/m, eq. 8
+
+    @property
+    def area(self) -> float:
+        """Cross-section area pi d^2 / 4 (m^2)."""
+        return np.pi * self.diameter**2 / 4.0
+
+    @property
+    def rho_area(self) -> float:
+        """Mass of displaced water per length rho_w pi d^2 / 4 (kg/m)."""
+        return self.water_density * self.area
+
+    @property
+    def half_rho_d(self) -> float:
+        """0.5 rho_w d (kg/m^2), the Morison drag prefactor."""
+        return 0.5 * self.water_density * self.diameter
+
+
+class ElementQuadrature:
+    """Shape functions of every element at the Gauss points, for the current element lengths."""
+
+    def __init__(self, L: np.ndarray, n_gauss: int):
+        x, w = np.polynomial.legendre.leggauss(n_gauss)
+        self.xi = 0.5 * (x + 1.0)
+        self.L = np.asarray(L, dtype=float).copy()
+        self.weights = 0.5 * w[None, :] * self.L[:, None]        # ds weights, (ne, ng), m
+        self.phi, self.dphi, self.d2phi, self.d3phi = shape_functions(self.xi, self.L)
+        ends = shape_functions(np.array([0.0, 1.0]), self.L)
+        self.phi_ends, self.dphi_ends = ends[0], ends[1]          # (ne, 2, 4)
+
+
+@dataclass
+class ElementState:
+    """Centreline quantities at the Gauss points (ne, ng, ...)."""
+    r: np.ndarray       # position, m
+    p: np.ndarray       # r', -
+    rpp: np.ndarray     # r'', 1/m
+    r3: np.ndarray      # r''', 1/m^2
+    stretch: np.ndarray  # |r'| at the Gauss points
+    t: np.ndarray       # unit tangent
+    tension: np.ndarray  # element tension T_i = EA eps_i (ne,), N
+
+
+def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementState:
+    """Evaluate the spline of element DOFs X (ne, 4, 3) at the Gauss points."""
+    r = evaluate_element(X, quad.phi)
+    p = evaluate_element(X, quad.dphi)
+    rpp = evaluate_element(X, quad.d2phi)
+    r3 = evaluate_element(X, quad.d3phi)
+    stretch = np.linalg.norm(p, axis=-1)
+    t = p / stretch[..., None]
+    strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
+    return ElementState(r, p, rpp, r3, stretch, t, EA * strain)
+
+
+def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc: np.ndarray,
+                   props: CableProperties, current_velocity: np.ndarray, torque: float, want_jacobian: bool):
+    """Generalized element forces G (ne, 4, 3) of eq. 19 (N), and optionally dG/dX, dG/dV, dG/dA.
+
+    V, Acc: element velocity / acceleration DOFs (ne, 4, 3) (nodal values and curvature rates);
+    current_velocity: water velocity at the Gauss points (ne, ng, 3); torque: Q = GJ tau (N m).
+    want_jacobian: False, True (all Jacobians) or "mass" (only dG/dA, for the explicit integrator).
+    Jacobians are (ne, 4, 4, 3, 3): [element, weight group j, DOF group m, component, component].
+    """
+    EA, EI = props.EA, props.EI
+    k2 = np.einsum("egc,egc->eg", st.rpp, st.rpp)
+    lam = st.tension[:, None] - EI * k2                                   # eq. 27 corrected
+    F = lam[..., None] * st.t - EI * st.r3                                # eq. 14 / 19
+    if torque != 0.0:
+        F = F + torque * np.cross(st.p, st.rpp)
+    v = evaluate_element(V, quad.phi)
+    v_rel = current_velocity - v
+    drag = morison_drag(v_rel, st.t, props.half_rho_d, props.cd_n, props.cd_t, want_jacobian is True)
+    if want_jacobian is True:
+        drag, dh_dv, dh_dt = drag
+    mass = added_mass_blocks(st.t, props.ca_n * props.rho_area, props.ca_t * props.rho_area)
+    mass = mass + props.mass_per_length * np.eye(3)                       # (ne, ng, 3, 3), kg/m
+    acc = evaluate_element(Acc, quad.phi)
+    q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
+    w = quad.weights
+    G = np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
+    if not want_jacobian:
+        return G, F
+    H_A = -np.einsum("eg,egj,egm,egab->ejmab", w, quad.phi, quad.phi, mass)
+    if want_jacobian == "mass":
+        return G, F, None, None, H_A
+    eye = np.eye(3)
+    ttT = st.t[..., :, None] * st.t[..., None, :]
+    inv_l = (1.0 / st.stretch)[..., None, None]
+    K_pp = (lam[..., None, None] * inv_l) * (eye - ttT)                   # d(lambda t)/dr' at fixed T_i
+    K_pq = -2.0 * EI * st.t[..., :, None] * st.rpp[..., None, :]          # d(lambda t)/dr''
+    if torque != 0.0:
+        K_pp = K_pp - torque * skew(st.rpp)
+        K_pq = K_pq + torque * skew(st.p)
+    dq_dp = dh_dt @ ((eye - ttT) * inv_l)                                 # drag turns with t
+    a = np.einsum("eg,egj,egc->ejc", w, quad.dphi, st.t)                # d(arc length)/dX, (ne, 4, 3)
+    H_X = (-(EA / quad.L)[:, None, None, None, None] * a[:, :, None, :, None] * a[:, None, :, None, :]
+           - np.einsum("eg,egj,egm,egab->ejmab", w, quad.dphi, quad.dphi, K_pp)
+           - np.einsum("eg,egj,egm,egab->ejmab", w, quad.dphi, quad.d2phi, K_pq)
+           + EI * np.einsum("eg,egj,egm->ejm", w, quad.dphi, quad.d3phi)[..., None, None] * eye
+           + np.einsum("eg,egj,egm,egab->ejmab", w, quad.phi, quad.dphi, dq_dp))
+    H_V = -np.einsum("eg,egj,egm,egab->ejmab", w, quad.phi, quad.phi, dh_dv)
+    return G, F, H_X, H_V, H_A

@@ -1,0 +1,82 @@
+"""End conditions: prescribed motion of fixed / ship (fairlead) ends, and the towed body at the bottom end."""
+from __future__ import annotations
+
+import numpy as np
+
+from .hydro import _quadratic
+
+# Relative speed (m/s) below which the constant-force body drag is faded out linearly (keeps it smooth).
+CONSTANT_DRAG_FADE = 0.05
+
+
+def interp_rows(rows: np.ndarray, t: float) -> np.ndarray:
+    """Linear interpolation of a schedule table rows[:, 0] = time, rows[:, 1:] = values; held beyond."""
+    if rows.shape[0] == 0:
+        return np.zeros(rows.shape[1] - 1)
+    return np.array([np.interp(t, rows[:, 0], rows[:, c]) for c in range(1, rows.shape[1])])
+
+
+class EndMotion:
+    """World-frame motion of a 'fixed' or 'prescribed' end (m, m/s).
+
+    position(t) = base + A sin(2 pi t / period), where base integrates the commanded velocity (the
+    velocity schedule, or the input set by ``set_velocity``, held constant over a step).
+    """
+
+    def __init__(self, spec, t0: float):
+        self.prescribed = spec.type == "prescribed"
+        self.base = np.array(spec.position, dtype=float)
+        self.schedule = np.asarray(spec.velocity_schedule, dtype=float).reshape(-1, 4) if self.prescribed \
+            else np.zeros((0, 4))
+        self.amplitude = np.array(spec.oscillation_amplitude if self.prescribed else (0.0, 0.0, 0.0), float)
+        self.omega = 2.0 * np.pi / spec.oscillation_period if self.prescribed else 0.0
+        self.commanded: np.ndarray | None = None       # set_inputs override of the schedule
+        # the oscillation is measured from t0 so the end starts at its given position
+        self.t0 = float(t0)
+
+    def set_velocity(self, v) -> None:
+        """Override the velocity schedule with a constant commanded velocity (m/s) from now on."""
+        self.commanded = np.array(v, dtype=float)
+
+    def commanded_velocity(self, t: float) -> np.ndarray:
+        """Velocity of the integrated (non-oscillating) part at time t (m/s)."""
+        if self.commanded is not None:
+            return self.commanded.copy()
+        return interp_rows(self.schedule, t)
+
+    def position(self, t: float) -> np.ndarray:
+        return self.base + self.amplitude * np.sin(self.omega * (t - self.t0))
+
+    def velocity(self, t: float) -> np.ndarray:
+        return self.commanded_velocity(t) + self.amplitude * self.omega * np.cos(self.omega * (t - self.t0))
+
+    def advance(self, t: float, h: float) -> None:
+        """Integrate the commanded velocity over [t, t+h] (trapezoidal: exact for the piecewise-linear
+        schedule between its breakpoints, and for a held input)."""
+        if self.prescribed:
+            self.base = self.base + 0.5 * h * (self.commanded_velocity(t) + self.commanded_velocity(t + h))
+
+
+class TowedBody:
+    """Point body at the bottom end: mass, added mass, wet weight, drag and thrust (world frame, SI)."""
+
+    def __init__(self, spec, water_density: float):
+        self.mass = spec.mass + spec.added_mass                     # kg (inertia incl. added mass)
+        self.weight = np.array([0.0, 0.0, -spec.wet_weight])        # N
+        self.thrust = np.array(spec.thrust, dtype=float)            # N
+        self.model = spec.drag_model
+        self.half_rho_cda = 0.5 * water_density * spec.cda          # kg/m
+        self.drag_force = spec.drag_force                           # N
+
+    def force(self, v_rel: np.ndarray):
+        """Total external force on the body (N) and its derivative with respect to the body velocity."""
+        if self.model == "quadratic":
+            q, J = _quadratic(v_rel)
+            drag, d_dv = self.half_rho_cda * q, -self.half_rho_cda * J
+        elif self.model == "constant":
+            speed = np.sqrt(v_rel @ v_rel + CONSTANT_DRAG_FADE**2)
+            drag = self.drag_force * v_rel / speed
+            d_dv = -self.drag_force * (np.eye(3) / speed - np.outer(v_rel, v_rel) / speed**3)
+        else:
+            drag, d_dv = np.zeros(3), np.zeros((3, 3))
+        return self.weight + self.thrust + drag, d_dv

@@ -1,0 +1,159 @@
+"""Time integration of the equations of motion f(q, q_t, q_tt, t) = 0 at the free nodes (eq. 32; f
+includes the consistent cable mass and the body's inertia, see model.py).
+
+* ``RK4``: the paper's explicit fourth-order Runge-Kutta on the first-order form (Sec. 4, Fig. 3).
+  Conditionally stable: the step must resolve the axial wave crossing the shortest element.
+* ``GeneralizedAlpha``: implicit generalized-alpha (Chung & Hulbert 1993, in the form of Arnold &
+  Bruls 2007 that enforces the equations of motion exactly at t_{n+1}) with Newton iterations on the
+  banded augmented system of model.py. Second-order accurate, unconditionally stable for linear
+  problems, with controllable high-frequency damping rho_inf, so that stiff axial modes
+  (EA/m up to 1e8 m^2/s^2) do not force microsecond steps.
+
+Both work on a ``DynamicState`` and leave prescribed nodes to the end motions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class DynamicState:
+    """Nodal state (all (N+1, 3)): positions q (m), velocities v (m/s), accelerations acc (m/s^2) and
+    the generalized-alpha algorithmic acceleration a (m/s^2)."""
+    q: np.ndarray
+    v: np.ndarray
+    acc: np.ndarray
+    a: np.ndarray
+
+    def copy(self) -> "DynamicState":
+        return DynamicState(self.q.copy(), self.v.copy(), self.acc.copy(), self.a.copy())
+
+
+class StepFailure(Exception):
+    """An integration step failed; ``node`` is where the residual was worst."""
+
+    def __init__(self, cause: str, node: int):
+        self.cause = cause
+        self.node = node
+        super().__init__(cause)
+
+
+def prescribed_kinematics(model, t: float):
+    """[(node, position, velocity)] of the prescribed nodes at time t."""
+    out = []
+    for node, motion in ((0, model.top_motion), (model.n_nodes - 1, model.bottom_motion)):
+        if motion is not None:
+            out.append((node, motion.position(t), motion.velocity(t)))
+    return out
+
+
+def _check_finite(state: DynamicState) -> None:
+    bad = ~np.all(np.isfinite(state.q) & np.isfinite(state.v), axis=1)
+    if bad.any():
+        raise StepFailure("non-finite positions or velocities", int(np.argmax(bad)))
+
+
+class RK4:
+    """Classical explicit Runge-Kutta, the paper's integrator."""
+
+    name = "rk4"
+
+    def _derivative(self, model, q, v, t):
+        """Velocities and accelerations: the accelerations solve the (linear in q_tt) equations
+        f(q, v, q_tt) = 0 through the banded mass system; prescribed nodes get zero acceleration."""
+        q, v = q.copy(), v.copy()
+        for node, pos, vel in prescribed_kinematics(model, t):
+            q[node], v[node] = pos, vel
+        ev = model.evaluate(q, v, np.zeros_like(q), t, want_jacobian="mass")
+        fixed = model.prescribed_nodes()
+        f = ev.f.copy()
+        f[fixed] = 0.0
+        try:
+            acc = model.newton_solve(ev.H_A, -ev.nodal_da, f, fixed)
+        except np.linalg.LinAlgError:
+            raise StepFailure("singular mass matrix", 0) from None
+        return v, acc
+
+    def step(self, model, s: DynamicState, t: float, h: float) -> DynamicState:
+        k1q, k1v = self._derivative(model, s.q, s.v, t)
+        k2q, k2v = self._derivative(model, s.q + 0.5 * h * k1q, s.v + 0.5 * h * k1v, t + 0.5 * h)
+        k3q, k3v = self._derivative(model, s.q + 0.5 * h * k2q, s.v + 0.5 * h * k2v, t + 0.5 * h)
+        k4q, k4v = self._derivative(model, s.q + h * k3q, s.v + h * k3v, t + h)
+        q = s.q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
+        v = s.v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        acc = (k1v + 2 * k2v + 2 * k3v + k4v) / 6.0
+        for node, pos, vel in prescribed_kinematics(model, t + h):
+            acc[node] = (vel - s.v[node]) / h
+            q[node], v[node] = pos, vel
+        new = DynamicState(q, v, acc, acc.copy())
+        _check_finite(new)
+        return new
+
+
+class GeneralizedAlpha:
+    """Implicit generalized-alpha with Newton iterations (see module docstring).
+
+    rho_inf in [0, 1]: spectral radius at infinite step (1 = no numerical damping, trapezoidal rule).
+    Newton stops when the largest position correction is below newton_tol * cable length.
+    The unknowns are the accelerations at t_{n+1}; corrections are solved for as position increments
+    dq = beta' d(q_tt), with beta' = h^2 beta (1 - alpha_f) / (1 - alpha_m).
+    """
+
+    name = "implicit"
+
+    def __init__(self, rho_inf: float, newton_tol: float, max_iterations: int):
+        self.alpha_m = (2.0 * rho_inf - 1.0) / (rho_inf + 1.0)
+        self.alpha_f = rho_inf / (rho_inf + 1.0)
+        self.gamma = 0.5 + self.alpha_f - self.alpha_m
+        self.beta = 0.25 * (self.gamma + 0.5) ** 2
+        self.newton_tol = newton_tol
+        self.max_iterations = max_iterations
+        self.last_iterations = 0
+
+    def step(self, model, s: DynamicState, t: float, h: float) -> DynamicState:
+        am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
+        beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
+        gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
+        q_pred = s.q + h * s.v + h * h * (0.5 - beta) * s.a
+        v_pred = s.v + h * (1.0 - gamma) * s.a
+        fixed = model.prescribed_nodes()
+        kin = prescribed_kinematics(model, t + h)
+        acc = s.acc.copy()
+        for node, pos, vel in kin:
+            acc[node] = (vel - s.v[node]) / h
+        tol = self.newton_tol * max(float(model.L.sum()), 1.0)
+        for it in range(1, self.max_iterations + 1):
+            a_new = ((1.0 - af) * acc + af * s.acc - am * s.a) / (1.0 - am)
+            q = q_pred + h * h * beta * a_new
+            v = v_pred + h * gamma * a_new
+            for node, pos, vel in kin:
+                q[node], v[node] = pos, vel
+            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True)
+            f = ev.f
+            f[fixed] = 0.0
+            if not np.all(np.isfinite(f)):
+                raise StepFailure("non-finite residual in Newton iteration", int(np.argmax(~np.isfinite(f).all(1))))
+            H = ev.H_X + (gamma_p / beta_p) * ev.H_V + ev.H_A / beta_p
+            D = -(gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
+            try:
+                dq = model.newton_solve(H, D, f, fixed)
+            except np.linalg.LinAlgError:
+                raise StepFailure("singular Newton matrix", int(np.argmax(np.abs(f).max(1)))) from None
+            acc = acc + dq / beta_p
+            if np.max(np.abs(dq)) <= tol:
+                break
+        else:
+            raise StepFailure(f"Newton did not converge in {self.max_iterations} iterations "
+                              f"(last correction {np.max(np.abs(dq)):.3g} m)", int(np.argmax(np.abs(f).max(1))))
+        self.last_iterations = it
+        a_new = ((1.0 - af) * acc + af * s.acc - am * s.a) / (1.0 - am)
+        q = q_pred + h * h * beta * a_new
+        v = v_pred + h * gamma * a_new
+        for node, pos, vel in kin:
+            a_new[node] = acc[node]
+            q[node], v[node] = pos, vel
+        new = DynamicState(q, v, acc, a_new)
+        _check_finite(new)
+        return new

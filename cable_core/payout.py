@@ -1,0 +1,49 @@
+"""Payout and reel-in at the top end (the paper's Section 5).
+
+The winch is at node 0; nodes 1..N are material points. Paying out a length dl makes the first
+element dl longer (new, unstretched cable enters at s = 0); reeling in makes it shorter. When the first
+element grows past GROW_LIMIT element lengths a node is inserted one nominal element length from
+node 1 (its position, velocity and accelerations interpolated on the element's spline, so the centreline
+does not move), and when it shrinks below MERGE_LIMIT the first two elements are merged (node 1 is
+removed). The two limits leave a hysteresis band, so a node is never inserted and removed back and
+forth. The lumped nodal masses follow the element lengths, so the cable mass is always
+mass_per_length * length, i.e. the initial mass plus the integral of mass_per_length * payout rate.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .integrators import DynamicState
+from .spline import shape_functions
+
+GROW_LIMIT = 1.5    # insert a node when L_1 > GROW_LIMIT * nominal element length
+MERGE_LIMIT = 0.25  # merge the first two elements when L_1 < MERGE_LIMIT * nominal element length
+
+
+def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: float) -> np.ndarray:
+    """Value at local xi of element 1 of the spline through the nodal vectors ``nodal`` (N+1, 3);
+    ``boundary`` is the eq.-31 end vector (the clamped tangents for positions, zero for rates)."""
+    M = model.spline.solve_S(model.spline.apply_C(nodal) + boundary)
+    phi = shape_functions(np.array([xi]), model.L[:1])[0][0, 0]          # (4,)
+    return phi[0] * nodal[0] + phi[1] * nodal[1] + phi[2] * M[0] + phi[3] * M[1]
+
+
+def change_length(model, state: DynamicState, dl: float, nominal: float) -> DynamicState:
+    """Lengthen (dl > 0) or shorten the first element by dl (m), re-meshing when a limit is crossed.
+
+    Updates ``model``'s element lengths in place and returns the (possibly re-meshed) state.
+    """
+    L = model.L.copy()
+    L[0] += dl
+    model.set_lengths(L)
+    fields = (state.q, state.v, state.acc, state.a)
+    if L[0] > GROW_LIMIT * nominal:
+        xi = 1.0 - nominal / L[0]                 # the new node lies one nominal length above node 1
+        zero = np.zeros_like(model.b)
+        rows = [_first_element_value(model, x, model.b if x is state.q else zero, xi) for x in fields]
+        state = DynamicState(*(np.insert(x, 1, row, axis=0) for x, row in zip(fields, rows)))
+        model.set_lengths(np.concatenate([[L[0] - nominal, nominal], L[1:]]))
+    elif L[0] < MERGE_LIMIT * nominal and L.size > 1:
+        state = DynamicState(*(np.delete(x, 1, axis=0) for x in fields))
+        model.set_lengths(np.concatenate([[L[0] + L[1]], L[2:]]))
+    return state

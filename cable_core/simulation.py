@@ -1,0 +1,244 @@
+"""Time-domain simulation of one scenario (the paper's Fig. 3 loop): inputs, payout, integration,
+outputs, divergence handling and complete save / restore of the state."""
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .ends import interp_rows
+from .errors import ReelInLimitError, SolverDivergence
+from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure
+from .model import CableModel
+from .payout import change_length
+from .static import initial_guess, solve_static
+
+OUTPUT_UNITS = {
+    "time": "s",
+    "tension_top": "N", "force_top_x": "N", "force_top_y": "N", "force_top_z": "N",
+    "tension_bottom": "N", "tension_min": "N", "tension_max": "N",
+    "top_x": "m", "top_y": "m", "top_z": "m",
+    "body_x": "m", "body_y": "m", "body_z": "m", "body_depth": "m",
+    "layback": "m", "cable_length": "m", "n_nodes": "-",
+    "payout_rate": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
+    "twist_torque": "N m",
+}
+
+# A failed step is retried with the step halved up to this many times before SolverDivergence.
+MAX_STEP_HALVINGS = 4
+
+
+def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate) -> dict:
+    """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t."""
+    ev = model.evaluate(q, v, acc, t)
+    # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
+    # on the end node, i.e. the end reaction of the weak form (eq. 19)
+    force_top, force_bottom = ev.end_forces
+    top, bottom = q[0], q[-1]
+    return {
+        "time": float(t),
+        "tension_top": float(np.linalg.norm(force_top)),
+        "force_top_x": float(force_top[0]), "force_top_y": float(force_top[1]),
+        "force_top_z": float(force_top[2]),
+        "tension_bottom": float(np.linalg.norm(force_bottom)),
+        "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
+        "top_x": float(top[0]), "top_y": float(top[1]), "top_z": float(top[2]),
+        "body_x": float(bottom[0]), "body_y": float(bottom[1]), "body_z": float(bottom[2]),
+        "body_depth": float(-bottom[2]),
+        "layback": float(np.hypot(*(bottom[:2] - top[:2]))),
+        "cable_length": float(model.L.sum()),
+        "n_nodes": float(model.n_nodes),
+        "payout_rate": float(payout_rate),
+        "ship_vx": float(ship_velocity[0]), "ship_vy": float(ship_velocity[1]),
+        "ship_vz": float(ship_velocity[2]),
+        "twist_torque": float(ev.torque),
+    }
+
+
+@dataclass
+class Result:
+    """Recorded run: ``time`` (k,) s, ``outputs[name]`` (k,) in OUTPUT_UNITS, node-position snapshots
+    (a list of (n_i, 3) arrays in m, node 0 = top) at ``snapshot_times`` (s)."""
+    time: np.ndarray
+    outputs: dict
+    snapshot_times: np.ndarray
+    snapshots: list = field(default_factory=list)
+
+
+class Simulation:
+    """Dynamic simulation of scenario ``sc`` starting from its initial condition at solver.t_start."""
+
+    def __init__(self, sc):
+        self.scenario = sc
+        self.model = CableModel(sc)
+        self.integrator = (RK4() if sc.solver.integrator == "rk4" else
+                           GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol,
+                                            sc.solver.max_newton_iterations))
+        self.nominal_element = sc.winch.element_length
+        self._payout_schedule = np.asarray(sc.winch.payout_schedule, dtype=float).reshape(-1, 2)
+        self._payout_command: float | None = None
+        self.time = float(sc.solver.t_start)
+        self.steps = 0
+        if sc.initial.method == "static":
+            q = solve_static(sc, self.model).positions
+            v_free = np.array(sc.initial.ship_velocity, dtype=float)
+        else:
+            q = initial_guess(self.model, sc)
+            v_free = np.zeros(3)
+        v = np.tile(v_free, (self.model.n_nodes, 1))
+        for node, motion in ((0, self.model.top_motion), (-1, self.model.bottom_motion)):
+            if motion is not None:
+                v[node] = motion.velocity(self.time)
+        self.state = DynamicState(q, v, np.zeros_like(q), np.zeros_like(q))
+
+    # ----------------------------------------------------------------- inputs
+    def set_inputs(self, ship_velocity=None, payout_rate=None) -> None:
+        """Override the scenario schedules from now on: top-end velocity (m/s, world) and payout rate
+        (m/s, positive out). Values are held until the next call."""
+        if ship_velocity is not None:
+            v = np.asarray(ship_velocity, dtype=float).reshape(3)
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"ship_velocity must be finite, got {tuple(v)}")
+            if self.model.top_motion is None or not self.model.top_motion.prescribed:
+                raise ValueError("ship_velocity: the scenario's top end is not 'prescribed'")
+            self.model.top_motion.set_velocity(v)
+        if payout_rate is not None:
+            p = float(payout_rate)
+            if not math.isfinite(p):
+                raise ValueError(f"payout_rate must be finite, got {p}")
+            self._payout_command = p
+
+    def payout_rate(self, t: float) -> float:
+        """Payout rate (m/s) at time t: the commanded input, else the scenario schedule."""
+        if self._payout_command is not None:
+            return self._payout_command
+        return float(interp_rows(self._payout_schedule, t)[0]) if self._payout_schedule.size else 0.0
+
+    # ----------------------------------------------------------------- stepping
+    def step(self, dt: float) -> None:
+        """Advance by dt seconds in equal internal steps no longer than solver.dt.
+
+        Raises SolverDivergence / ReelInLimitError; the simulation then stays at the state reached
+        after the last successful internal step.
+        """
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt}")
+        n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
+        h = dt / n
+        for _ in range(n):
+            self._internal_step(h, MAX_STEP_HALVINGS)
+
+    def _internal_step(self, h: float, halvings_left: int) -> None:
+        saved = self.get_state()
+        t = self.time
+        try:
+            rate = 0.5 * (self.payout_rate(t) + self.payout_rate(t + h))
+            if rate != 0.0:
+                new_length = self.model.L.sum() + rate * h
+                if new_length < self.scenario.winch.min_length:
+                    raise ReelInLimitError(t, new_length, self.scenario.winch.min_length)
+                self.state = change_length(self.model, self.state, rate * h, self.nominal_element)
+            for motion in (self.model.top_motion, self.model.bottom_motion):
+                if motion is not None:
+                    motion.advance(t, h)
+            self.state = self.integrator.step(self.model, self.state, t, h)
+        except StepFailure as failure:
+            self.set_state(saved)
+            if halvings_left > 0:
+                self._internal_step(0.5 * h, halvings_left - 1)
+                self._internal_step(0.5 * h, halvings_left - 1)
+                return
+            element = min(failure.node, self.model.n_nodes - 2)
+            raise SolverDivergence(t, max(element, 0), failure.cause) from None
+        except ReelInLimitError:
+            self.set_state(saved)
+            raise
+        self.time = t + h
+        self.steps += 1
+
+    # ----------------------------------------------------------------- outputs
+    def outputs(self) -> dict:
+        """Outputs at the current state (names and units: OUTPUT_UNITS)."""
+        top = self.model.top_motion
+        ship_v = top.velocity(self.time) if top is not None else self.state.v[0]
+        return compute_outputs(self.model, self.state.q, self.state.v, self.state.acc, self.time,
+                               ship_v, self.payout_rate(self.time))
+
+    def node_positions(self) -> np.ndarray:
+        """Node positions (N+1, 3) in m, node 0 = top."""
+        return self.state.q.copy()
+
+    def node_tangents(self) -> np.ndarray:
+        """Unit tangents (N+1, 3) of the centreline at the nodes, pointing from top to bottom."""
+        return self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time).tangents
+
+    def run(self, duration: float | None = None, progress=None) -> Result:
+        """Run for ``duration`` s (default solver.duration), recording outputs every
+        solver.output_interval and snapshots every solver.snapshot_interval.
+
+        ``progress(fraction)`` is called after each output step. On SolverDivergence the exception
+        carries the partial ``Result`` as ``.result``.
+        """
+        sv = self.scenario.solver
+        duration = sv.duration if duration is None else float(duration)
+        n_out = max(1, math.ceil(duration / sv.output_interval - 1e-9))
+        dt_out = duration / n_out
+        snap_every = max(1, round(sv.snapshot_interval / dt_out))
+        rows = [self.outputs()]
+        snaps, snap_t = [self.node_positions()], [self.time]
+        try:
+            for i in range(1, n_out + 1):
+                self.step(dt_out)
+                rows.append(self.outputs())
+                if i % snap_every == 0 or i == n_out:
+                    snaps.append(self.node_positions())
+                    snap_t.append(self.time)
+                if progress is not None:
+                    progress(i / n_out)
+        except (SolverDivergence, ReelInLimitError) as err:
+            err.result = _result(rows, snap_t, snaps)
+            raise
+        return _result(rows, snap_t, snaps)
+
+    # ----------------------------------------------------------------- state
+    def get_state(self) -> bytes:
+        """Complete simulation state as bytes (numpy .npz, no pickle)."""
+        m = self.model
+        arrays = {
+            "q": self.state.q, "v": self.state.v, "acc": self.state.acc, "a": self.state.a,
+            "L": m.L, "time": np.array(self.time), "steps": np.array(self.steps),
+            "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
+        }
+        for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
+            if motion is not None:
+                arrays[f"{name}_base"] = motion.base
+                arrays[f"{name}_commanded"] = (np.full(3, np.nan) if motion.commanded is None
+                                               else motion.commanded)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+
+    def set_state(self, blob: bytes) -> None:
+        """Restore a state produced by get_state (of a Simulation of the same scenario)."""
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        m = self.model
+        if not np.array_equal(m.L, d["L"]):
+            m.set_lengths(d["L"])
+        self.state = DynamicState(d["q"].copy(), d["v"].copy(), d["acc"].copy(), d["a"].copy())
+        self.time = float(d["time"])
+        self.steps = int(d["steps"])
+        pc = float(d["payout_command"])
+        self._payout_command = None if math.isnan(pc) else pc
+        for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
+            if motion is not None:
+                motion.base = d[f"{name}_base"].copy()
+                cmd = d[f"{name}_commanded"]
+                motion.commanded = None if np.isnan(cmd).any() else cmd.copy()
+
+
+def _result(rows, snap_t, snaps) -> Result:
+    outputs = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    return Result(time=outputs["time"], outputs=outputs, snapshot_times=np.array(snap_t), snapshots=snaps)

@@ -1,0 +1,163 @@
+"""Cubic-spline centreline: shape functions (eq. 16) and the curvature continuity system (eq. 31).
+
+Per element i (nodes a = i-1, b = i, unstretched length L, local coordinate xi = s/L in [0, 1]) the
+centreline is the Numerical-Recipes cubic spline in nodal positions r and nodal curvature vectors
+M = r'' (Press et al. 1992, eq. 3.3.3):
+
+    r(s) = A r_a + B r_b + C M_a + D M_b,   A = 1 - xi, B = xi,
+    C = (A^3 - A) L^2 / 6,   D = (B^3 - B) L^2 / 6.
+
+The nodal curvatures follow from the positions through the continuity of r' at the interior nodes
+(eq. 31), S M = C_op r + b, a tridiagonal system solved per component in O(N). End conditions:
+  * pinned / free end: zero bending moment, M = 0 (the row is replaced by the identity);
+  * clamped end: prescribed unit tangent r'_end (the first / last row of eq. 31, with the paper's
+    last-row typo corrected: L_N/6 multiplies M_{N-1} and L_N/3 multiplies M_N).
+S is symmetric; C_op is not once a pinned row is zeroed, so its transpose is applied explicitly.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_banded
+
+# Shape-function derivative orders used by the element code: value, d/ds, d2/ds2, d3/ds3.
+N_DOF_GROUPS = 4  # r_a, r_b, M_a, M_b
+
+
+def shape_functions(xi: np.ndarray, L: np.ndarray):
+    """Shape functions of eq. 16 and their s-derivatives at local points xi for elements of length L.
+
+    xi: (ng,) points in [0, 1]; L: (ne,) element lengths (m).
+    Returns phi, dphi, d2phi, d3phi, each (ne, ng, 4), ordered (r_a, r_b, M_a, M_b).
+    """
+    L = np.asarray(L, dtype=float)[:, None]
+    B = np.broadcast_to(np.asarray(xi, dtype=float)[None, :], (L.shape[0], len(xi)))
+    A = 1.0 - B
+    one = np.ones_like(A)
+    zero = np.zeros_like(A)
+    phi = np.stack([A, B, (A**3 - A) * L**2 / 6.0, (B**3 - B) * L**2 / 6.0], axis=-1)
+    dphi = np.stack([-one / L, one / L, -(3.0 * A**2 - 1.0) * L / 6.0, (3.0 * B**2 - 1.0) * L / 6.0], axis=-1)
+    d2phi = np.stack([zero, zero, A, B], axis=-1)
+    d3phi = np.stack([zero, zero, -one / L, one / L], axis=-1)
+    return phi, dphi, d2phi, d3phi
+
+
+class CurvatureSystem:
+    """The tridiagonal system S M = C_op r + b of eq. 31 for given element lengths and end types.
+
+    L: (N,) element lengths (m); top_clamped / bottom_clamped select the end rows.
+    Tridiagonal operators are stored as (lower, diag, upper) arrays of the full size N+1 with
+    lower[0] and upper[-1] unused.
+    """
+
+    def __init__(self, L: np.ndarray, top_clamped: bool, bottom_clamped: bool):
+        L = np.asarray(L, dtype=float)
+        n = L.size + 1
+        self.L = L
+        self.top_clamped = top_clamped
+        self.bottom_clamped = bottom_clamped
+        lo = np.zeros(n)
+        di = np.zeros(n)
+        up = np.zeros(n)
+        # interior rows k = 1..N-1 (eq. 31)
+        di[1:-1] = (L[:-1] + L[1:]) / 3.0
+        lo[1:-1] = L[:-1] / 6.0
+        up[1:-1] = L[1:] / 6.0
+        c_lo = np.zeros(n)
+        c_di = np.zeros(n)
+        c_up = np.zeros(n)
+        c_lo[1:-1] = 1.0 / L[:-1]
+        c_up[1:-1] = 1.0 / L[1:]
+        c_di[1:-1] = -(1.0 / L[:-1] + 1.0 / L[1:])
+        if top_clamped:   # L1/3 M0 + L1/6 M1 = (r1 - r0)/L1 - r'_0
+            di[0], up[0] = L[0] / 3.0, L[0] / 6.0
+            c_di[0], c_up[0] = -1.0 / L[0], 1.0 / L[0]
+        else:             # pinned: M0 = 0
+            di[0] = 1.0
+        if bottom_clamped:  # L_N/6 M_{N-1} + L_N/3 M_N = r'_N - (r_N - r_{N-1})/L_N
+            lo[-1], di[-1] = L[-1] / 6.0, L[-1] / 3.0
+            c_lo[-1], c_di[-1] = 1.0 / L[-1], -1.0 / L[-1]
+        else:
+            di[-1] = 1.0
+        # A pinned end's M is zero, so its column in the neighbouring row is dropped: S stays symmetric.
+        if not top_clamped:
+            lo[1] = 0.0
+        if not bottom_clamped:
+            up[-2] = 0.0
+        self.S = (lo, di, up)
+        self.C = (c_lo, c_di, c_up)
+        ab = np.zeros((3, n))
+        ab[0, 1:] = up[:-1]
+        ab[1] = di
+        ab[2, :-1] = lo[1:]
+        self._ab = ab
+
+    def solve_S(self, rhs: np.ndarray) -> np.ndarray:
+        """S^-1 rhs for rhs of shape (N+1, k); S is symmetric so this is also S^-T rhs."""
+        return solve_banded((1, 1), self._ab, rhs, check_finite=False)
+
+    @staticmethod
+    def _tri_apply(op, x, transpose=False):
+        lo, di, up = op
+        y = di[:, None] * x
+        if transpose:
+            y[1:] += up[:-1, None] * x[:-1]
+            y[:-1] += lo[1:, None] * x[1:]
+        else:
+            y[1:] += lo[1:, None] * x[:-1]
+            y[:-1] += up[:-1, None] * x[1:]
+        return y
+
+    def apply_C(self, x: np.ndarray) -> np.ndarray:
+        """C_op x for nodal vectors x (N+1, 3)."""
+        return self._tri_apply(self.C, x)
+
+    def apply_CT(self, x: np.ndarray) -> np.ndarray:
+        """C_op^T x for nodal vectors x (N+1, 3)."""
+        return self._tri_apply(self.C, x, transpose=True)
+
+    def boundary_rhs(self, top_tangent, bottom_tangent) -> np.ndarray:
+        """The b vector of eq. 31: -r'_0 in the first row, +r'_N in the last (clamped ends only)."""
+        b = np.zeros((self.L.size + 1, 3))
+        if self.top_clamped:
+            b[0] = -np.asarray(top_tangent, dtype=float)
+        if self.bottom_clamped:
+            b[-1] = np.asarray(bottom_tangent, dtype=float)
+        return b
+
+    def curvatures(self, r: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Nodal curvature vectors M = S^-1 (C_op r + b) (1/m), eq. 31."""
+        return self.solve_S(self.apply_C(r) + b)
+
+    def rates(self, v: np.ndarray) -> np.ndarray:
+        """Time derivative of the nodal curvatures for nodal velocities v (element lengths and end
+        tangents held fixed): S^-1 C_op v."""
+        return self.solve_S(self.apply_C(v))
+
+    def generalized_nodal(self, G_r: np.ndarray, G_M: np.ndarray) -> np.ndarray:
+        """Map generalized forces on (r, M) to forces on the nodal positions: G_r + C^T S^-1 G_M.
+
+        This is the chain rule through eq. 31 (virtual work with dM = S^-1 C dr).
+        """
+        return G_r + self.apply_CT(self.solve_S(G_M))
+
+
+def evaluate_element(X: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Interpolate element DOFs X (ne, 4, 3) with shape-function values phi (ne, ng, 4) -> (ne, ng, 3)."""
+    return np.einsum("egj,ejc->egc", phi, X)
+
+
+def gather_element_dofs(r: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Element DOF array (ne, 4, 3) = (r_a, r_b, M_a, M_b) from nodal r, M (N+1, 3)."""
+    return np.stack([r[:-1], r[1:], M[:-1], M[1:]], axis=1)
+
+
+def scatter_element_forces(G: np.ndarray):
+    """Assemble element generalized forces G (ne, 4, 3) into nodal (G_r, G_M), each (N+1, 3)."""
+    ne = G.shape[0]
+    G_r = np.zeros((ne + 1, 3))
+    G_M = np.zeros((ne + 1, 3))
+    G_r[:-1] += G[:, 0]
+    G_r[1:] += G[:, 1]
+    G_M[:-1] += G[:, 2]
+    G_M[1:] += G[:, 3]
+    return G_r, G_M
