@@ -533,8 +533,9 @@ def _build(raw: dict[str, Any], source_path: str | None) -> Scenario:
     cable = _resolve_cable(*read["cable"])
     top = _resolve_end("top", *read["top"])
     bottom = _resolve_end("bottom", *read["bottom"])
-    if top.type == "free" and bottom.type == "free":
-        raise ScenarioError("bottom.type", "top and bottom cannot both be 'free'")
+    if top.type == "free" and bottom.type in ("free", "body") and read["initial"][0].get("method") != "straight":
+        raise ScenarioError("initial.method", "a cable with no fixed or prescribed end has no static "
+                            "equilibrium: use initial.method = 'straight'")
     body = None
     if bottom.type == "body":
         if "body" not in raw:
@@ -565,7 +566,7 @@ def _apply_overrides(raw: dict[str, Any], overrides: list[str] | dict[str, Any])
         items = []
         for item in overrides:
             if not isinstance(item, str) or "=" not in item:
-                raise ScenarioError(str(item), "override must be 'dotted.key=value', e.g. cable.length=120")
+                raise ScenarioError(_name(item), "override must be 'dotted.key=value', e.g. cable.length=120")
             k, text = item.split("=", 1)
             items.append((k.strip(), _parse_value(text)))
     else:

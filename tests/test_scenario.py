@@ -17,6 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 G = 9.80665
 
+KEYS_DOTTED = st.sampled_from(sorted(f"{t}.{k}" for t, cls in TABLES.items() for k in cls.__dataclass_fields__))
+
 BASE = {
     "cable": {"length": 60.0, "diameter": 0.02, "mass_per_length": 1.0, "EA": 2e7},
     "top": {"type": "prescribed", "position": [0.0, 0.0, 0.0]},
@@ -206,10 +208,12 @@ def test_error_message_has_range_and_unit():
         load_scenario(with_("cable.colour", "red"))
 
 
-def test_both_ends_free_is_rejected():
+def test_line_without_a_held_end_needs_a_straight_start():
     d = with_("top.type", "free", with_("top.position", DELETE, with_("bottom.type", "free",
                                                                       with_("body", DELETE))))
-    assert error_key(d) == "bottom.type"
+    assert error_key(d) == "initial.method"
+    assert load_scenario(with_("initial.method", "straight", d)).top.position is None
+    assert error_key(with_("top.type", "free", with_("top.position", DELETE))) == "initial.method"
 
 
 def test_payout_needs_a_held_top():
@@ -259,6 +263,21 @@ def test_overrides_strings_and_dict():
 def test_override_of_an_exclusive_pair_replaces_the_other_half():
     sc = load_scenario(BASE, ["cable.density=1500", "body.volume=0.05"])
     assert sc.cable.density == 1500.0 and sc.body.volume == 0.05
+
+
+def test_overrides_do_not_touch_the_source_dict():
+    d = copy.deepcopy(BASE)
+    load_scenario(d, ["cable.length=120", "solver.dt=0.1"])
+    assert d == BASE
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(KEYS_DOTTED, st.text(max_size=12)).map("=".join) | st.text(max_size=20), max_size=3))
+def test_random_overrides_load_or_raise_scenario_error(overrides):
+    try:
+        load_scenario(BASE, overrides)
+    except ScenarioError as exc:
+        assert exc.key
 
 
 def test_override_on_a_file_keeps_source_path():
