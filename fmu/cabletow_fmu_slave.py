@@ -8,6 +8,7 @@ Parameters are dotted scenario keys (``cable.EA`` -> override ``cable.EA``); onl
 master actually sets override the chosen scenario. The model is built in ``exit_initialization_mode``.
 Units: SI (m, s, kg, N); world frame x, y horizontal, z up; depth positive down.
 """
+import functools
 import json
 import math
 import struct
@@ -130,6 +131,27 @@ def _resolved_value(sc, var: Var):
     if var.kind == "int":
         return int(obj)
     return obj if var.kind == "str" else float(obj)
+
+
+_FATAL_KEEPALIVE = []
+
+
+def _fatal_guard(method):
+    """Log an escaping exception's message (fmi2Fatal) and keep the instance's Python objects alive.
+
+    pythonfmu 0.7.0 turns an exception into fmi2Fatal and then releases the instance's class, object
+    and log queue twice (once at the error, again in fmi2FreeInstance), which corrupts the host's
+    memory; one extra reference each, kept for the life of the process, makes that release safe.
+    """
+    @functools.wraps(method)
+    def guarded(self, *args):
+        try:
+            return method(self, *args)
+        except Exception as exc:
+            _FATAL_KEEPALIVE.append((type(self), self, self.log_queue))
+            self.log(f"CableTow {method.__name__} failed: {exc}", Fmi2Status.fatal)
+            raise
+    return guarded
 
 
 def _finite(value) -> bool:
@@ -280,6 +302,14 @@ class CableTow(Fmi2Slave):
 
     # ---- FMI life cycle ------------------------------------------------------------------------
 
+    get_real = _fatal_guard(Fmi2Slave.get_real)
+    get_integer = _fatal_guard(Fmi2Slave.get_integer)
+    get_string = _fatal_guard(Fmi2Slave.get_string)
+    set_real = _fatal_guard(Fmi2Slave.set_real)
+    set_integer = _fatal_guard(Fmi2Slave.set_integer)
+    set_string = _fatal_guard(Fmi2Slave.set_string)
+
+    @_fatal_guard
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         """The model starts at the master's start time (s)."""
         self._params[START_TIME.name] = float(start_time)
@@ -288,12 +318,14 @@ class CableTow(Fmi2Slave):
     def enter_initialization_mode(self):
         self._in_init = True
 
+    @_fatal_guard
     def exit_initialization_mode(self):
         self._in_init = False
         if self._needs_build():
             self._build()
         self._initialized = True
 
+    @_fatal_guard
     def do_step(self, current_time, step_size):
         """Advance t -> t + h with the inputs held; False (fmi2Discard) leaves the pre-step state."""
         if self._sim is None:
@@ -339,6 +371,7 @@ class CableTow(Fmi2Slave):
 
     # ---- FMU state: everything that affects the future -----------------------------------------
 
+    @_fatal_guard
     def _get_fmu_state(self):
         """Immutable bytes: header JSON (parameters, inputs, spec) + the core's complete state."""
         header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs,
@@ -347,6 +380,7 @@ class CableTow(Fmi2Slave):
         core = self._sim.get_state() if self._sim is not None else b""
         return STATE_MAGIC + struct.pack("<Q", len(head)) + head + core
 
+    @_fatal_guard
     def _set_fmu_state(self, state):
         if not isinstance(state, bytes) or not state.startswith(STATE_MAGIC):
             raise ValueError("not a CableTow FMU state")

@@ -97,7 +97,7 @@ def run_fmpy(cable_fmu, ship_fmu, m: Manoeuvre) -> dict:
         vr = _value_references(Path(path))
         for key, value in params.items():
             setter = {"Integer": s.setInteger, "String": s.setString}.get(types[key], s.setReal)
-            setter([vr[key]], [value.encode() if isinstance(value, str) else value])
+            setter([vr[key]], [value])
         s.exitInitializationMode()
         slaves[name], vrs[name] = s, vr
     cable, ship = slaves["cable"], slaves["ship"]

@@ -1,0 +1,332 @@
+"""CableTow.fmu at run time in fmpy: core agreement, steps, rollback, serialisation, reset, instances,
+bad inputs and failures. Coarse mesh and short runs keep it fast."""
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pythonfmu")
+fmpy = pytest.importorskip("fmpy")
+
+import cable_core  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE  # noqa: E402
+from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE  # noqa: E402
+from fmpy.fmi2 import calloc, free  # noqa: E402
+
+from fmu.build import DEFAULT_SCENARIO, build_fmu  # noqa: E402
+
+FAST = {"cable.elements": 4, "solver.dt": 0.1}
+OUTPUT_KEYS = {"cable.tension_top": "tension_top", "cable.force_x": "force_top_x",
+               "cable.force_z": "force_top_z", "cable.tension_min": "tension_min",
+               "vehicle.depth": "body_depth", "vehicle.x": "body_x", "cable.layback": "layback",
+               "cable.unstretched_length": "cable_length", "ship.tow_point_x": "top_x"}
+U = 1.543
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    path = build_fmu(out_dir=tmp_path_factory.mktemp("fmu_rt"))
+    unzip = fmpy.extract(str(path))
+    yield path, unzip
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
+class Instance:
+    """An FMU2Slave with value references by name and the log messages it sent."""
+
+    def __init__(self, fmu_dir, name="cable", params=None, start=0.0, init=True):
+        path, unzip = fmu_dir
+        self.md = fmpy.read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.messages = []
+
+        def log(_env, _name, status, _category, message):
+            self.messages.append((status, message.decode()))
+            print(f"[{name} status {status}] {message.decode()}")    # shown by pytest on failure
+
+        self._callbacks = fmi2CallbackFunctions(
+            logger=fmi2CallbackLoggerTYPE(log), allocateMemory=fmi2CallbackAllocateMemoryTYPE(calloc),
+            freeMemory=fmi2CallbackFreeMemoryTYPE(free))
+        self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip, modelIdentifier="CableTow",
+                           instanceName=name)
+        self.s.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.t = start
+        if init:
+            self.initialise(params, start)
+
+    def initialise(self, params=None, start=0.0):
+        self.s.setupExperiment(startTime=start)
+        self.s.enterInitializationMode()
+        for key, value in {**FAST, **(params or {})}.items():
+            self.set(key, value)
+        self.s.exitInitializationMode()
+        self.t = start
+
+    def set(self, name, value):
+        kind = self.types[name]
+        if kind == "Integer":
+            self.s.setInteger([self.vr[name]], [value])
+        elif kind == "String":
+            self.s.setString([self.vr[name]], [value])
+        else:
+            self.s.setReal([self.vr[name]], [value])
+
+    def get(self, name):
+        return (self.s.getInteger if self.types[name] == "Integer" else self.s.getReal)([self.vr[name]])[0]
+
+    def outputs(self):
+        return {name: self.get(name) for name in OUTPUT_KEYS}
+
+    def inputs(self, vx=U, payout=0.0):
+        self.set("ship.velocity_x", vx)
+        self.set("winch.payout_rate", payout)
+
+    def step(self, h):
+        self.s.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
+        self.t += h
+
+    def close(self):
+        self.s.terminate()
+        self.s.freeInstance()
+
+
+def _core(overrides=None):
+    sc = cable_core.load_scenario(DEFAULT_SCENARIO, overrides={**FAST, "solver.t_start": 0.0,
+                                                               **(overrides or {})})
+    return cable_core.Simulation(sc)
+
+
+def _core_outputs(sim):
+    out = sim.outputs()
+    return {name: out[key] for name, key in OUTPUT_KEYS.items()}
+
+
+def test_outputs_at_start_equal_the_core_initial_condition(fmu_dir):
+    inst = Instance(fmu_dir)
+    assert inst.outputs() == _core_outputs(_core())
+    # hanging vertically at rest: depth = unstretched length + a tiny elastic stretch, no layback
+    out = inst.outputs()
+    assert out["vehicle.depth"] == pytest.approx(60.0, rel=1e-3)
+    assert abs(out["cable.layback"]) < 1e-6
+    assert inst.get("cable.n_nodes") == FAST["cable.elements"] + 1
+    inst.close()
+
+
+def test_fmu_matches_core_bit_for_bit(fmu_dir):
+    inst, sim = Instance(fmu_dir), _core()
+    for k in range(15):
+        payout = 0.5 if k >= 5 else 0.0
+        inst.inputs(U, payout)
+        inst.step(0.2)
+        sim.set_inputs(ship_velocity=(U, 0.0, 0.0), payout_rate=payout)
+        sim.step(0.2)
+        assert inst.outputs() == _core_outputs(sim)
+    assert inst.get("cable.unstretched_length") == pytest.approx(60.0 + 0.5 * 10 * 0.2, rel=1e-12)
+    inst.close()
+
+
+def test_parameters_set_by_the_master_take_effect(fmu_dir):
+    inst = Instance(fmu_dir, params={"cable.length": 80.0, "cable.elements": 8})
+    assert inst.get("cable.unstretched_length") == 80.0
+    assert inst.get("cable.length") == 80.0
+    assert inst.get("cable.n_nodes") == 9
+    assert inst.get("vehicle.depth") == pytest.approx(80.0, rel=1e-3)
+    inst.close()
+    other = Instance(fmu_dir, params={"scenario": "paper_release_3p086"})
+    assert other.s.getString([other.vr["scenario"]])[0] == b"paper_release_3p086"
+    other.close()
+
+
+def test_bad_parameters_are_refused_at_initialisation(fmu_dir):
+    for params, words in [({"cable.EA": -1.0}, ["cable.EA"]),
+                          ({"scenario": "no_such_scenario"}, ["scenario", "paper_release_1p543"]),
+                          ({"solver.dt": math.nan}, ["solver.dt", "finite"])]:
+        inst = Instance(fmu_dir, init=False)
+        with pytest.raises(FMICallException):
+            inst.initialise(params)
+        text = " ".join(m for _s, m in inst.messages)
+        assert all(w in text for w in words), text
+        inst.s.freeInstance()
+
+
+def test_jittered_steps_from_simulate_fmu_match_exact_steps(fmu_dir):
+    path, _ = fmu_dir
+    messages = []
+
+    def logger(_c, _n, status, _cat, message):
+        messages.append(message.decode())
+
+    signal = np.array([(0.0, U, 0.0), (10.0, U, 0.0)],
+                      dtype=[("time", float), ("ship.velocity_x", float), ("winch.payout_rate", float)])
+    res = fmpy.simulate_fmu(str(path), start_time=0.0, stop_time=3.0, output_interval=0.1, input=signal,
+                            start_values=FAST, output=["cable.tension_top", "vehicle.depth"],
+                            logger=logger, debug_logging=True)
+    sim = _core()
+    sim.set_inputs(ship_velocity=(U, 0.0, 0.0), payout_rate=0.0)
+    for _ in range(30):
+        sim.step(0.1)
+    assert res["time"][-1] == pytest.approx(3.0)
+    assert res["cable.tension_top"][-1] == pytest.approx(sim.outputs()["tension_top"], rel=1e-6)
+    assert res["vehicle.depth"][-1] == pytest.approx(sim.outputs()["body_depth"], rel=1e-6)
+    assert not [m for m in messages if "differs from the FMU time" in m]
+
+
+def test_one_long_step_equals_many_short_steps(fmu_dir):
+    a, b = Instance(fmu_dir, "a"), Instance(fmu_dir, "b")
+    a.inputs(U, 0.3)
+    b.inputs(U, 0.3)
+    a.step(2.0)
+    for _ in range(10):
+        b.step(0.2)
+    for name, value in a.outputs().items():
+        assert b.outputs()[name] == pytest.approx(value, rel=1e-9, abs=1e-9), name
+    a.close()
+    b.close()
+
+
+def test_rollback_restores_and_repeats_bit_identically(fmu_dir):
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    inst.step(1.0)
+    state, t = inst.s.getFMUstate(), inst.t
+    before = inst.outputs()
+    inst.inputs(U, 2.0)             # 8 m of payout: grows the top element past 5 m, inserts a node
+    for _ in range(4):
+        inst.step(1.0)
+    first, nodes = inst.outputs(), inst.get("cable.n_nodes")
+    assert nodes > FAST["cable.elements"] + 1
+    inst.s.setFMUstate(state)
+    inst.t = t
+    assert inst.outputs() == before and inst.get("cable.n_nodes") == FAST["cable.elements"] + 1
+    inst.inputs(U, 2.0)
+    for _ in range(4):
+        inst.step(1.0)
+    assert inst.outputs() == first and inst.get("cable.n_nodes") == nodes
+    inst.s.freeFMUstate(state)
+    inst.close()
+
+
+def test_serialized_state_continues_identically_in_a_fresh_instance(fmu_dir):
+    a = Instance(fmu_dir, "a", params={"cable.EA": 1.5e7})
+    a.inputs(U, 0.5)
+    a.step(1.5)
+    blob = a.s.serializeFMUstate(a.s.getFMUstate())
+    a.inputs(0.8 * U, 0.2)
+    a.step(1.0)
+    b = Instance(fmu_dir, "b", init=False)
+    b.initialise()                              # default parameters: the state carries EA
+    b.s.setFMUstate(b.s.deSerializeFMUstate(bytes(blob)))
+    b.t = 1.5
+    assert b.get("cable.EA") == 1.5e7
+    b.inputs(0.8 * U, 0.2)
+    b.step(1.0)
+    assert b.outputs() == a.outputs()
+    a.close()
+    b.close()
+
+
+def test_reset_returns_to_the_fresh_initial_state(fmu_dir):
+    inst = Instance(fmu_dir, params={"cable.length": 70.0})
+    inst.inputs(U, 1.0)
+    inst.step(2.0)
+    inst.s.reset()
+    inst.initialise()
+    fresh = Instance(fmu_dir, "fresh")
+    assert inst.outputs() == fresh.outputs()
+    assert inst.get("cable.length") == 60.0
+    inst.close()
+    fresh.close()
+
+
+def test_two_instances_are_independent(fmu_dir):
+    alone = Instance(fmu_dir, "alone")
+    alone.inputs(U, 0.0)
+    alone.step(1.0)
+    reference = alone.outputs()
+    alone.close()
+    a = Instance(fmu_dir, "a")
+    b = Instance(fmu_dir, "b", params={"cable.length": 70.0, "cable.elements": 4})
+    a.inputs(U, 0.0)
+    b.inputs(-U, 1.0)
+    for _ in range(5):
+        a.step(0.2)
+        b.step(0.2)
+    assert a.outputs() == reference
+    assert b.get("cable.unstretched_length") == pytest.approx(71.0)
+    a.close()
+    b.close()
+
+
+def test_load_run_unload_and_load_again(fmu_dir):
+    results = []
+    for _ in range(2):
+        inst = Instance(fmu_dir)
+        inst.inputs(U, 0.0)
+        inst.step(0.5)
+        results.append(inst.outputs())
+        inst.close()
+        del inst
+    assert results[0] == results[1]
+
+
+@pytest.mark.parametrize("name,value,h,expect", [
+    ("winch.payout_rate", math.nan, 0.5, "winch.payout_rate = nan"),
+    ("ship.velocity_x", math.inf, 0.5, "ship.velocity_x = inf"),
+    ("ship.velocity_x", U, 0.0, "step size"),
+    ("ship.velocity_x", U, -0.1, "step size"),
+])
+def test_bad_input_or_step_is_discarded_and_leaves_the_state(fmu_dir, name, value, h, expect):
+    inst, clean = Instance(fmu_dir, "bad"), Instance(fmu_dir, "clean")
+    for x in (inst, clean):
+        x.inputs(U, 0.0)
+        x.step(0.5)
+    before = inst.outputs()
+    inst.set(name, value)
+    with pytest.raises(FMICallException) as err:
+        inst.s.doStep(currentCommunicationPoint=inst.t, communicationStepSize=h)
+    assert err.value.status == 2                               # fmi2Discard
+    assert any(status == 2 and expect in msg for status, msg in inst.messages), inst.messages
+    assert inst.outputs() == before
+    inst.inputs(U, 0.0)
+    inst.step(0.5)
+    clean.step(0.5)
+    assert inst.outputs() == clean.outputs()
+    inst.close()
+    clean.close()
+
+
+def test_reel_in_past_the_limit_is_discarded_at_the_pre_step_state(fmu_dir):
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    inst.step(0.5)
+    before = inst.outputs()
+    inst.inputs(U, -20.0)           # 100 m of reel-in from a 60 m cable
+    with pytest.raises(FMICallException) as err:
+        inst.s.doStep(currentCommunicationPoint=inst.t, communicationStepSize=5.0)
+    assert err.value.status == 2
+    assert any("min_length" in msg for _s, msg in inst.messages), inst.messages
+    assert inst.outputs() == before
+    inst.inputs(U, -1.0)            # a feasible retry
+    inst.step(1.0)
+    assert inst.get("cable.unstretched_length") == pytest.approx(59.0)
+    inst.close()
+
+
+def test_master_start_time_is_the_model_time(fmu_dir):
+    inst = Instance(fmu_dir, start=100.0)
+    inst.inputs(U, 0.0)
+    for _ in range(3):
+        inst.step(0.5)
+    assert not [m for _s, m in inst.messages if "differs" in m]
+    inst.close()
+
+
+def test_parameter_change_after_initialisation_is_ignored_with_a_warning(fmu_dir):
+    inst = Instance(fmu_dir)
+    inst.s.setReal([inst.vr["cable.EA"]], [1.0e6])
+    assert inst.get("cable.EA") == 2.0e7
+    assert any(status == 1 and "cable.EA" in msg for status, msg in inst.messages)
+    inst.close()
