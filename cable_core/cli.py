@@ -251,7 +251,7 @@ def cmd_run(args) -> int:
     write_timeseries(out / "timeseries.csv", recorder)
     write_snapshots(out / "snapshots.npz", recorder)
     write_json(out / "summary.json",
-               run_summary(sc, recorder, wall, status, error, getattr(sim, "n_steps", None)))
+               run_summary(sc, recorder, wall, status, error, sim.steps))
     plots = [] if args.no_plots else write_run_plots(out, recorder, sc.name)
 
     if code != EXIT_OK:
