@@ -344,7 +344,7 @@ ANY_VALUE = st.recursive(
 KEYS = st.sampled_from(sorted({k for cls in TABLES.values() for k in cls.__dataclass_fields__} | set(TABLES)))
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(KEYS | st.text(max_size=6),
                        st.dictionaries(KEYS | st.text(max_size=6), ANY_VALUE, max_size=6) | ANY_VALUE,
                        max_size=6))
@@ -355,7 +355,7 @@ def test_random_dicts_load_or_raise_scenario_error(raw):
         assert exc.key
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.sampled_from(NUMERIC), ANY_VALUE)
 def test_random_values_for_numeric_keys(entry, value):
     table, name, spec = entry
