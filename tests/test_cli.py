@@ -229,6 +229,16 @@ def test_divergence_leaves_only_finite_outputs(tmp_path):
     assert np.all(np.abs(column(header, data, "body_depth")) < 1e3)
 
 
+def test_build_fmu_prints_the_fmu_path(tmp_path):
+    import zipfile
+    proc = cable_sim("build-fmu", "--scenario", RELEASE, "--out", tmp_path / "fmu", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    path = Path(proc.stdout.strip().splitlines()[-1])
+    assert path.suffix == ".fmu" and path.parent == tmp_path / "fmu"
+    with zipfile.ZipFile(path) as z:
+        assert "modelDescription.xml" in z.namelist()
+
+
 def test_plotting_handles_ragged_snapshots(tmp_path):
     from cable_core import plotting
     s = [np.c_[np.zeros(n), np.zeros(n), -np.linspace(0, 10, n)] for n in (5, 9, 30)]
