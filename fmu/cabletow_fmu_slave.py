@@ -78,6 +78,8 @@ PARAMETERS = [
       for i, c in enumerate("xyz")],
     Var("winch.min_length", "winch.min_length", "m", "shortest cable length reel-in may reach",
         min=0, max=1e5),
+    Var("winch.element_length", "winch.element_length", "m",
+        "nominal length of the elements inserted during payout", min=0, max=1e5),
     Var("solver.dt", "solver.dt", "s", "internal time step (do_step sub-steps)", min=0, max=10),
     Var("solver.integrator", "solver.integrator", kind="str", description='"implicit" or "rk4"'),
 ]
@@ -116,6 +118,7 @@ OUTPUTS = [
 START_TIME = Var("solver.t_start", "solver.t_start", "s", "start time given by the master (setup_experiment)")
 PARAMETER_BY_NAME = {v.name: v for v in [*PARAMETERS, START_TIME]}
 STATE_MAGIC = b"CableTowFMUstate1\n"
+NS = 1_000_000_000                 # clock ticks per second
 BUILD_INFO_FILE = "cabletow_build.json"
 
 
@@ -174,6 +177,7 @@ class CableTow(Fmi2Slave):
         self._in_init = False
         self._initialized = False
         self._sim = None
+        self._t_ns = 0                # FMU time in integer nanoseconds: jitter-free, drift-free
         self._spec = None             # (scenario file, overrides) the current Simulation was built from
         self._out = {}
         base = cable_core.load_scenario(self._scenario_file(info["default_scenario"]))
@@ -297,6 +301,7 @@ class CableTow(Fmi2Slave):
             if name not in self._set:
                 self._inputs[name] = value
         self._sim = cable_core.Simulation(sc)
+        self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
         self._out = self._sim.outputs()
 
@@ -327,7 +332,10 @@ class CableTow(Fmi2Slave):
 
     @_fatal_guard
     def do_step(self, current_time, step_size):
-        """Advance t -> t + h with the inputs held; False (fmi2Discard) leaves the pre-step state."""
+        """Advance t -> t + h with the inputs held; False (fmi2Discard) leaves the pre-step state.
+
+        h is rounded to whole nanoseconds and the time kept as an integer nanosecond count, so the
+        jittered step sizes of masters (0.10000000000000003 s) integrate exactly like 0.1 s."""
         if self._sim is None:
             self.log("do_step before initialisation: initialising with the current parameters",
                      Fmi2Status.warning)
@@ -338,10 +346,13 @@ class CableTow(Fmi2Slave):
         bad = [f"{name} = {value!r}" for name, value in self._inputs.items() if not _finite(value)]
         if bad:
             return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
-        t_own = self._sim.time
+        t_own = self._t_ns / NS
         if abs(current_time - t_own) > 1e-6 * max(1.0, abs(t_own)):
             self.log(f"do_step current time {current_time!r} s differs from the FMU time {t_own!r} s; "
                      "integrating from the FMU time", Fmi2Status.warning)
+        step_ns = round(step_size * NS)
+        if step_ns == 0:
+            return True                 # below the clock's 1 ns resolution: nothing to integrate
         velocity = tuple(self._inputs[f"ship.velocity_{c}"] for c in "xyz")
         prescribed_top = self._sim.scenario.top.type == "prescribed"
         if not prescribed_top and any(velocity):
@@ -352,7 +363,7 @@ class CableTow(Fmi2Slave):
         try:
             self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
                                  payout_rate=self._inputs["winch.payout_rate"])
-            self._sim.step(step_size)
+            self._sim.step(step_ns / NS)
             out = self._sim.outputs()
             bad = [k for k, v in out.items() if not _finite(v)]
             if bad:
@@ -361,11 +372,12 @@ class CableTow(Fmi2Slave):
             self._sim.set_state(before)
             return self._discard(current_time, step_size, str(exc))
         self._out = out
+        self._t_ns += step_ns
         return True
 
     def _discard(self, current_time, step_size, why: str) -> bool:
         self.log(f"CableTow do_step(t = {current_time!r} s, h = {step_size!r} s) discarded: {why}. "
-                 f"The instance stays at t = {self._sim.time!r} s; retry with valid inputs or a smaller step.",
+                 f"The instance stays at t = {self._t_ns / NS!r} s; retry with valid inputs or a smaller step.",
                  Fmi2Status.discard)
         return False
 
@@ -374,7 +386,7 @@ class CableTow(Fmi2Slave):
     @_fatal_guard
     def _get_fmu_state(self):
         """Immutable bytes: header JSON (parameters, inputs, spec) + the core's complete state."""
-        header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs,
+        header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs, "t_ns": self._t_ns,
                   "spec": list(self._spec) if self._spec else None, "initialized": self._initialized}
         head = json.dumps(header).encode()
         core = self._sim.get_state() if self._sim is not None else b""
@@ -398,6 +410,7 @@ class CableTow(Fmi2Slave):
         self._params = header["params"]
         self._set = set(header["set"])
         self._inputs = header["inputs"]
+        self._t_ns = header["t_ns"]
         self._initialized = header["initialized"]
 
     @staticmethod

@@ -5,7 +5,8 @@
 u is the ship's surge velocity (m/s, world x), thrust the propeller thrust (N), tow_force_x the x
 component of the force the cable exerts on the ship (N, connect ``CableTow.cable.force_x``; negative
 when towing). Integrated with classical RK4 in sub-steps of at most ``MAX_SUBSTEP`` seconds, the input
-held over the communication step. Self-contained: needs only pythonfmu.
+held over the communication step, the step rounded to whole nanoseconds. Self-contained: needs only
+pythonfmu.
 """
 import math
 
@@ -68,8 +69,9 @@ class ShipSurge(Fmi2Slave):
             self.log(f"ShipSurge do_step discarded: need h > 0 and finite inputs, got h = {step_size!r}, "
                      f"thrust = {self.thrust!r}, tow_force_x = {self.tow_force_x!r}", Fmi2Status.discard)
             return False
-        n = max(1, math.ceil(step_size / MAX_SUBSTEP - 1e-9))
-        dt = step_size / n
+        step_ns = round(step_size * 1e9)    # whole nanoseconds: jittered steps integrate identically
+        n = max(1, math.ceil(step_ns / (MAX_SUBSTEP * 1e9) - 1e-9))
+        dt = step_ns / 1e9 / n
         u, x = self.velocity_x, self.position_x
         for _ in range(n):
             k1 = self._acceleration(u)

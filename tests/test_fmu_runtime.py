@@ -159,7 +159,9 @@ def test_jittered_steps_from_simulate_fmu_match_exact_steps(fmu_dir):
     def logger(_c, _n, status, _cat, message):
         messages.append(message.decode())
 
-    signal = np.array([(0.0, U, 0.0), (10.0, U, 0.0)],
+    # rows at t <= 0 only: fmpy holds the last row, so the input is exactly U (interpolating between
+    # two equal values can be off in the last bit)
+    signal = np.array([(-1.0, U, 0.0), (0.0, U, 0.0)],
                       dtype=[("time", float), ("ship.velocity_x", float), ("winch.payout_rate", float)])
     res = fmpy.simulate_fmu(str(path), start_time=0.0, stop_time=3.0, output_interval=0.1, input=signal,
                             start_values=FAST, output=["cable.tension_top", "vehicle.depth"],
@@ -169,9 +171,33 @@ def test_jittered_steps_from_simulate_fmu_match_exact_steps(fmu_dir):
     for _ in range(30):
         sim.step(0.1)
     assert res["time"][-1] == pytest.approx(3.0)
-    assert res["cable.tension_top"][-1] == pytest.approx(sim.outputs()["tension_top"], rel=1e-6)
-    assert res["vehicle.depth"][-1] == pytest.approx(sim.outputs()["body_depth"], rel=1e-6)
+    # the FMU rounds each step to whole nanoseconds: fmpy's jittered steps integrate exactly like 0.1 s
+    assert res["cable.tension_top"][-1] == sim.outputs()["tension_top"]
+    assert res["vehicle.depth"][-1] == sim.outputs()["body_depth"]
     assert not [m for m in messages if "differs from the FMU time" in m]
+
+
+def test_steps_differing_in_the_last_bit_give_identical_results(fmu_dir):
+    a, b = Instance(fmu_dir, "a"), Instance(fmu_dir, "b")
+    for x in (a, b):
+        x.inputs(U, 0.5)
+    jitter = [0.19999999999999996, 0.20000000000000007, 0.2, 0.20000000000000018]
+    for k in range(12):
+        a.step(0.2)
+        b.s.doStep(currentCommunicationPoint=b.t, communicationStepSize=jitter[k % 4])
+        b.t = (k + 1) * 0.2
+    assert a.outputs() == b.outputs()
+    a.close()
+    b.close()
+
+
+def test_steps_below_the_clock_resolution_change_nothing(fmu_dir):
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    before = inst.outputs()
+    inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-10)
+    assert inst.outputs() == before
+    inst.close()
 
 
 def test_one_long_step_equals_many_short_steps(fmu_dir):
@@ -181,8 +207,7 @@ def test_one_long_step_equals_many_short_steps(fmu_dir):
     a.step(2.0)
     for _ in range(10):
         b.step(0.2)
-    for name, value in a.outputs().items():
-        assert b.outputs()[name] == pytest.approx(value, rel=1e-9, abs=1e-9), name
+    assert a.outputs() == b.outputs()       # the same 20 internal steps of solver.dt = 0.1 s
     a.close()
     b.close()
 

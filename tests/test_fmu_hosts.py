@@ -1,0 +1,147 @@
+"""The FMUs in real co-simulation hosts: a ship surge FMU towing the cable FMU through a compressed
+release manoeuvre on fmpy, OSP libcosim and ecos (identical results), and a C host via LD_PRELOAD."""
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pythonfmu")
+fmpy = pytest.importorskip("fmpy")
+
+from fmu.build import build_fmu, build_ship_fmu  # noqa: E402
+from fmu.cabletow_ship_slave import ShipSurge  # noqa: E402
+from fmu.cosim_example import HOSTS, Manoeuvre  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SHIP = {"mass": 2.0e4, "resistance_coefficient": 2100.0, "initial_velocity": 0.0}
+THRUST = 5000.0      # N, the ShipSurge default thrust input
+RELEASE = Manoeuvre(stop_time=75.0, step=0.2, payout_start=30.0, payout_stop=55.0, rate=1.0, ramp=2.0,
+                    cable={"cable.elements": 4, "solver.dt": 0.1, "winch.element_length": 15.0}, ship=SHIP)
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fmu_hosts")
+    return build_fmu(out_dir=out), build_ship_fmu(out)
+
+
+@pytest.fixture(scope="module")
+def fmpy_run(fmus):
+    return HOSTS["fmpy"](*fmus, RELEASE)
+
+
+def _at(res, t):
+    return int(np.argmin(np.abs(res["time"] - t)))
+
+
+def test_payout_adds_the_commanded_length(fmpy_run):
+    r = fmpy_run
+    assert r["cable_length"][_at(r, 29.0)] == 60.0
+    # trapezoid 0 -> 1 m/s -> 0 with equal ramps: area = rate * (payout_stop - payout_start) = 25 m
+    assert r["cable_length"][-1] == pytest.approx(85.0, abs=1e-9)
+    assert r["depth"][-1] > r["depth"][_at(r, 29.0)] + 10.0       # the released body goes deeper
+
+
+def test_ship_feels_the_tow_force_every_step(fmpy_run):
+    """Each step's mean ship acceleration equals (thrust - k u|u| + F_x) / m with F_x the cable force
+    passed at the step start: the coupling is closed both ways."""
+    r, m, k = fmpy_run, SHIP["mass"], SHIP["resistance_coefficient"]
+    u = np.concatenate([[SHIP["initial_velocity"]], r["ship_velocity"]])
+    fx = np.concatenate([[0.0], r["force_x"][:-1]])      # force held over each step (at its start)
+    u_mid = 0.5 * (u[1:] + u[:-1])
+    lhs = m * np.diff(u) / RELEASE.step
+    rhs = THRUST - k * u_mid * np.abs(u_mid) + fx
+    assert np.max(np.abs(lhs - rhs)) < 2e-3 * THRUST
+    assert np.min(fx[5:]) < -300.0                          # the cable does pull the ship back
+
+
+def test_ship_slows_as_tension_rises_during_payout(fmpy_run):
+    r = fmpy_run
+    free_speed = np.sqrt(THRUST / SHIP["resistance_coefficient"])       # 1.543 m/s without the cable
+    before, after = _at(r, 30.0), _at(r, 75.0)
+    assert r["ship_velocity"][before] < free_speed - 0.05
+    # quasi-steady tow (the body still trails back slowly): thrust ~ hull resistance + cable pull
+    u0, k = r["ship_velocity"][before], SHIP["resistance_coefficient"]
+    assert np.sqrt((THRUST + r["force_x"][before]) / k) == pytest.approx(u0, rel=1e-2)
+    assert np.sqrt((THRUST + r["force_x"][after]) / k) == pytest.approx(r["ship_velocity"][after], rel=3e-3)
+    assert r["ship_velocity"][after] < u0 - 0.005
+    pull_before = -np.mean(r["force_x"][_at(r, 25.0):before])
+    pull_after = -np.mean(r["force_x"][_at(r, 70.0):after])
+    assert pull_after > pull_before + 100.0
+    assert np.mean(r["tension_top"][_at(r, 70.0):after]) > np.mean(r["tension_top"][_at(r, 25.0):before])
+
+
+@pytest.mark.parametrize("host", ["libcosim", "ecos"])
+def test_hosts_give_identical_results(fmus, fmpy_run, host):
+    pytest.importorskip({"libcosim": "libcosimpy", "ecos": "ecospy"}[host])
+    other = HOSTS[host](*fmus, RELEASE)
+    assert other.keys() == fmpy_run.keys()
+    for key, values in fmpy_run.items():
+        assert np.array_equal(other[key], values), key
+
+
+def test_ship_fmu_agrees_with_its_python_class(fmus):
+    """The ShipSurge FMU in fmpy equals the slave class stepped directly."""
+    res = fmpy.simulate_fmu(str(fmus[1]), start_time=0.0, stop_time=10.0, output_interval=0.5,
+                            start_values={"mass": 2.0e4, "initial_velocity": 0.0},
+                            output=["velocity_x", "position_x"])
+    ship = ShipSurge(instance_name="direct")
+    ship.mass, ship.initial_velocity = 2.0e4, 0.0
+    ship.exit_initialization_mode()
+    for _ in range(20):
+        ship.do_step(0.0, 0.5)
+    assert res["velocity_x"][-1] == ship.velocity_x and res["position_x"][-1] == ship.position_x
+    # no cable: u(t) = u_inf tanh(t u_inf k / m) from rest
+    u_inf = np.sqrt(THRUST / 2100.0)
+    assert ship.velocity_x == pytest.approx(u_inf * np.tanh(10.0 * u_inf * 2100.0 / 2.0e4), rel=1e-6)
+
+
+def _libpython():
+    path = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
+    return path if path.suffix == ".so" and path.is_file() else None
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or _libpython() is None,
+                    reason="needs a C compiler and a shared libpython")
+def test_c_host_with_preloaded_libpython(fmus, tmp_path):
+    exe = tmp_path / "cabletow_host"
+    subprocess.run(["cc", "-O2", "-o", str(exe), str(REPO / "fmu" / "c_host" / "cabletow_host.c"), "-ldl"],
+                   check=True, timeout=120)
+    unzip = tmp_path / "CableTow"
+    zipfile.ZipFile(fmus[0]).extractall(unzip)
+    root = ET.parse(unzip / "modelDescription.xml").getroot()
+    vr = {sv.get("name"): sv.get("valueReference") for sv in root.find("ModelVariables")}
+    paths = sysconfig.get_paths()
+    env = {**os.environ, "LD_PRELOAD": str(_libpython()), "PYTHONHOME": sys.base_prefix,
+           "PYTHONPATH": os.pathsep.join(dict.fromkeys([paths["purelib"], paths["platlib"]])),
+           "_ROS_WHEELS_BOOTSTRAP_COMPLETE": "1"}
+    args = [str(exe), str(unzip), root.get("guid"), "10", "0.2", f"{vr['ship.velocity_x']}=1.543",
+            f"{vr['solver.dt']}=0.1", "--", vr["cable.tension_top"], vr["vehicle.depth"]]
+    run = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    rows = np.array([[float(x) for x in line.split(",")] for line in run.stdout.split()])
+    assert rows.shape == (11, 3)
+
+    md = fmpy.read_model_description(str(fmus[0]))
+    ref = fmpy.fmi2.FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier="CableTow",
+                              instanceName="py")
+    ref.instantiate()
+    ref.setupExperiment(startTime=0.0)
+    ref.enterInitializationMode()
+    ref.setReal([int(vr["ship.velocity_x"]), int(vr["solver.dt"])], [1.543, 0.1])
+    ref.exitInitializationMode()
+    outs = [int(vr["cable.tension_top"]), int(vr["vehicle.depth"])]
+    expected = [[0.0, *ref.getReal(outs)]]
+    for k in range(10):
+        ref.doStep(currentCommunicationPoint=k * 0.2, communicationStepSize=0.2)
+        expected.append([(k + 1) * 0.2, *ref.getReal(outs)])
+    ref.terminate()
+    ref.freeInstance()
+    assert np.array_equal(rows, np.array(expected))
