@@ -55,7 +55,7 @@ class NodeProcess:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         env = isolate_environment(domain_id, self.workdir / "log", dict(os.environ))
-        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [env.get("PYTHONPATH"), str(REPO)]))
         env["PYTHONUNBUFFERED"] = "1"
         params_file = write_params(self.workdir / "params.yaml", params)
         self.out_path = self.workdir / "node.out"
@@ -96,8 +96,8 @@ class Client:
         self.executor.add_node(self.node)
         self.received = {name: [] for name in TOPICS}
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        for name, kind in TOPICS.items():
-            self.node.create_subscription(kind, name, self._recorder(name), reliable)
+        self.subscriptions = {name: self.node.create_subscription(kind, name, self._recorder(name), reliable)
+                              for name, kind in TOPICS.items()}
         self.cmd_vel = self.node.create_publisher(Twist, "ship/cmd_vel", 10)
         self.payout = self.node.create_publisher(Float64, "winch/payout_rate", 10)
         self.clock = self.node.create_publisher(ClockMsg, "/clock", 10)
@@ -122,10 +122,18 @@ class Client:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.01, max(end - time.monotonic(), 0.0)))
 
-    def wait_ready(self, timeout: float = 60.0, first_topic: str = "cable/poses"):
-        """Wait until the node subscribes to our command topics and (if given) first_topic has a message."""
-        self.spin_until(lambda: self.cmd_vel.get_subscription_count() > 0
-                        and self.payout.get_subscription_count() > 0, timeout, "the node's subscriptions")
+    def wait_ready(self, process: NodeProcess, timeout: float = 60.0, first_topic: str = "cable/poses",
+                   sim_time: bool = False):
+        """Wait until the node and this client have discovered each other's topics (and /clock if
+        sim_time) and, if given, first_topic has a message; fails at once if the node process exits."""
+        publishers = [self.cmd_vel, self.payout] + ([self.clock] if sim_time else [])
+
+        def discovered():
+            if process.proc.poll() is not None:
+                raise AssertionError(f"node exited with {process.proc.returncode}:\n{process.output()}")
+            return (all(p.get_subscription_count() > 0 for p in publishers)
+                    and all(s.get_publisher_count() > 0 for s in self.subscriptions.values()))
+        self.spin_until(discovered, timeout, "discovery of the node's topics")
         if first_topic:
             self.spin_until(lambda: self.received[first_topic], timeout, f"a first {first_topic} message")
 

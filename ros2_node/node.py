@@ -78,6 +78,7 @@ class CableNode(Node):
         self._overruns = 0
         self._dropped = 0.0
         self._rejected = 0
+        self._last_reject_warning = {}
         self._diag_window = self._new_window()
 
         self.create_subscription(Twist, "ship/cmd_vel", self._on_cmd_vel, SUB_QOS)
@@ -132,8 +133,12 @@ class CableNode(Node):
         return self._steady.now().nanoseconds * 1e-9
 
     def _reject(self, what: str, why: str):
+        """Count a rejected input; warn at most every WARN_THROTTLE seconds per topic."""
         self._rejected += 1
-        self.get_logger().warning(f"rejected {what}: {why}", throttle_duration_sec=WARN_THROTTLE)
+        now = self._steady_now()
+        if now - self._last_reject_warning.get(what, -math.inf) >= WARN_THROTTLE:
+            self._last_reject_warning[what] = now
+            self.get_logger().warning(f"rejected {what}: {why}")
 
     # ---------------------------------------------------------------- inputs
     def _on_cmd_vel(self, msg: Twist):
@@ -204,8 +209,9 @@ class CableNode(Node):
         if now < self._last_now:
             self.get_logger().warning("node clock jumped backwards: re-anchoring simulated time")
             self._t0_ros = None
-        if self._t0_ros is None:
+        if self._t0_ros is None:   # (re)start: tie the simulated time to the clock, publish the state
             self._t0_ros, self._t0_sim = now, self.sim.time
+            self._publish()
         if self._last_now > -math.inf:
             self._diag_window["ros"] += max(now - self._last_now, 0.0)
         self._last_now = now
@@ -299,7 +305,7 @@ class CableNode(Node):
             level, message = DiagnosticStatus.ERROR, f"solver diverged: {self._failure}; call ~/reset"
         elif self._t0_ros is None and self.get_clock().now().nanoseconds == 0:
             level, message = DiagnosticStatus.WARN, "waiting for /clock (use_sim_time)"
-        elif window["overruns"] or window["dropped"] > 0 or keep_up < 0.9:
+        elif window["overruns"] > 0.1 * len(window["compute"]) or window["dropped"] > 0 or keep_up < 0.9:
             level, message = DiagnosticStatus.WARN, "solver cannot keep up with the clock"
         elif self._reel_in_blocked:
             level, message = DiagnosticStatus.WARN, "reel-in stopped at winch.min_length"
@@ -330,20 +336,23 @@ class CableNode(Node):
 
 
 def main(args=None) -> int:
-    """Console script ``cable-ros``: run the node until SIGINT/SIGTERM; 2 on bad parameters."""
+    """Console script ``cable-ros``: run the node until SIGINT/SIGTERM (exit 0); 2 on bad parameters."""
     rclpy.init(args=args)
+    node = None
     try:
         node = CableNode()
+        rclpy.spin(node)
     except (ConfigError, cable_core.CableSimError) as err:
         print(f"cable-ros: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
         return 2
-    try:
-        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:   # start-up or a callback cut short by SIGINT/SIGTERM fails on the closed context
+        if rclpy.ok():
+            raise
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 

@@ -1,0 +1,292 @@
+"""The cable_sim node as a separate process, driven over DDS kept on this machine.
+
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a test-specific ROS_DOMAIN_ID and
+ROS_LOG_DIR in a temporary folder (ros2_node.harness). Waits are on discovery or messages.
+Expected values come from the scenario's inputs (weights, integrated payout), not from the node.
+"""
+
+import math
+import os
+import signal
+import time
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+import cable_core  # noqa: E402
+from ros2_node.config import DEFAULT_SCENARIO  # noqa: E402
+from ros2_node.harness import (Client, NodeProcess, diagnostic_values, isolate_environment,  # noqa: E402
+                               stamp_seconds)
+
+DOMAIN = 60 + os.getpid() % 40
+# the paper's release scenario, shortened to 30 m in six 5 m elements to be quick
+COARSE = ["cable.length=30", "cable.elements=6"]
+LENGTH = 30.0
+# its inputs: 1.0 kg/m cable of 20 mm in 1025 kg/m^3 sea water, a 1200 N (wet) body
+G, RHO, MASS_PER_M, DIAMETER, BODY_WET_WEIGHT = 9.80665, 1025.0, 1.0, 0.020, 1200.0
+WET_WEIGHT_PER_M = (MASS_PER_M - RHO * math.pi * DIAMETER ** 2 / 4) * G
+TOW_POINT = np.array([5.0, 0.0, 0.0])   # initial_ship_pose [10, 0, 0] with tow_point_offset [-5, 0, 0]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_dds(tmp_path_factory):
+    isolate_environment(DOMAIN, tmp_path_factory.mktemp("ros_log"))
+
+
+@contextmanager
+def running(workdir, ns, params, sim_time=False, first_topic="cable/poses"):
+    """A node process in namespace ns and a client beside it; both stopped at the end."""
+    proc = NodeProcess(workdir, DOMAIN, params, ns=ns)
+    client = Client(DOMAIN, ns=ns)
+    try:
+        client.wait_ready(proc, sim_time=sim_time, first_topic=None if sim_time else first_topic)
+        yield proc, client
+    finally:
+        client.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+def tow_and_body(msg):
+    return (np.array([msg.poses[0].position.x, msg.poses[0].position.y, msg.poses[0].position.z]),
+            np.array([msg.poses[-1].position.x, msg.poses[-1].position.y, msg.poses[-1].position.z]))
+
+
+def polyline_length(msg):
+    p = np.array([[q.position.x, q.position.y, q.position.z] for q in msg.poses])
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
+    """Latest diagnostics values once predicate(values) holds for a newly received message."""
+    seen = len(client.received["/diagnostics"])
+
+    def ok():
+        return any(predicate(diagnostic_values(m)) for _, m in client.received["/diagnostics"][seen:])
+    client.spin_until(ok, timeout, what)
+    return diagnostic_values(client.latest("/diagnostics"))
+
+
+# ------------------------------------------------------------------ real time (wall clock)
+@pytest.fixture(scope="module")
+def realtime(tmp_path_factory):
+    params = {"scenario_overrides": COARSE, "world_frame": "sea", "ship_frame": "vessel",
+              "publish_rate": 50, "initial_ship_pose": [10.0, 0.0, 0.0],
+              "tow_point_offset": [-5.0, 0.0, 0.0], "command_timeout": 0.5}
+    with running(tmp_path_factory.mktemp("rt"), "/rt", params) as pair:
+        yield pair
+
+
+def test_rates_stamps_and_frames(realtime):
+    proc, client = realtime
+    client.spin_for(0.5)
+    start = time.monotonic()
+    client.spin_for(3.0)
+    for topic in ("cable/poses", "cable/tension", "body/pose", "cable/markers"):
+        times = [t for t, _ in client.received[topic] if t >= start]
+        rate = (len(times) - 1) / (times[-1] - times[0])
+        assert abs(rate - 50.0) < 5.0, f"{topic} at {rate:.1f} Hz"
+    diagnostics = [t for t, _ in client.received["/diagnostics"] if t >= start]
+    assert 2 <= len(diagnostics) <= 4
+    stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"]]
+    assert np.all(np.diff(stamps) > 0)
+    assert np.median(np.diff(stamps)) == pytest.approx(0.02, abs=1e-6)
+    assert client.latest("cable/poses").header.frame_id == "sea"
+    assert client.latest("body/pose").header.frame_id == "sea"
+    assert client.latest("cable/tension").header.frame_id == "vessel"
+    markers = client.latest("cable/markers").markers
+    assert markers[0].header.frame_id == "sea"
+    assert len(markers[0].points) == len(client.latest("cable/poses").poses) == 7
+    assert any(diagnostic_values(m)["level"] == 0 for t, m in client.received["/diagnostics"] if t >= start)
+
+
+def test_at_rest_tension_is_the_hanging_weight(realtime):
+    proc, client = realtime
+    expected = BODY_WET_WEIGHT + WET_WEIGHT_PER_M * LENGTH          # 1399.5 N straight down
+    f = client.latest("cable/tension").wrench.force
+    assert (f.x, f.y) == pytest.approx((0.0, 0.0), abs=1e-3 * expected)
+    assert f.z == pytest.approx(-expected, rel=2e-3)
+    sc = cable_core.load_scenario(DEFAULT_SCENARIO, overrides=COARSE)
+    assert math.sqrt(f.x ** 2 + f.y ** 2 + f.z ** 2) == pytest.approx(
+        cable_core.solve_static(sc).outputs["tension_top"], rel=2e-3)
+    tow, body = tow_and_body(client.latest("cable/poses"))
+    np.testing.assert_allclose(tow, TOW_POINT, atol=1e-6)
+    np.testing.assert_allclose(body, TOW_POINT - (0.0, 0.0, LENGTH), atol=0.05)
+    assert client.latest("body/depth").data == pytest.approx(LENGTH, abs=0.05)
+    quat = client.latest("cable/poses").poses[3].orientation   # x axis along the tangent: straight down
+    assert 2 * (quat.x * quat.z - quat.w * quat.y) == pytest.approx(-1.0, abs=1e-3)
+
+
+def test_bad_commands_do_not_reach_the_solver(realtime):
+    proc, client = realtime
+    before = diagnostic_values(client.latest("/diagnostics"))
+    for surge in (math.nan, math.inf, 1000.0):
+        client.send_twist(surge)
+    client.send_twist(0.0, 0.0, yaw_rate=50.0)
+    client.send_payout(math.nan)
+    client.send_payout(-100.0)
+    values = wait_diagnostics(client, lambda v: int(v["rejected_commands"]) >= int(before["rejected_commands"]) + 4,
+                              what="the rejected commands to be counted")
+    assert values["solver_status"] == "ok" and values["command_source"] == "none"
+    tow, _ = tow_and_body(client.latest("cable/poses"))
+    np.testing.assert_allclose(tow, TOW_POINT, atol=1e-9)
+    assert float(values["cable_length_m"]) == LENGTH
+    assert "rejected ship/cmd_vel" in proc.output() and "rejected winch/payout_rate" in proc.output()
+    assert proc.proc.poll() is None
+
+
+def test_stale_command_times_out_and_reset_restores(realtime):
+    proc, client = realtime
+    start = time.monotonic()
+    while time.monotonic() - start < 1.5:             # 2 m/s ahead, streamed at about 50 Hz
+        client.send_twist(2.0)
+        client.spin_for(0.02)
+    tow_moving, _ = tow_and_body(client.latest("cable/poses"))
+    assert tow_moving[0] - TOW_POINT[0] > 2.0
+    client.spin_for(1.0)                              # no more commands: stops after 0.5 s
+    x_a = tow_and_body(client.latest("cable/poses"))[0][0]
+    client.spin_for(0.4)
+    x_b = tow_and_body(client.latest("cable/poses"))[0][0]
+    assert x_b == pytest.approx(x_a, abs=1e-9)
+    assert x_a - tow_moving[0] < 2.0 * 0.6            # at most the 0.5 s timeout (plus a tick) more
+    assert diagnostic_values(client.latest("/diagnostics"))["command_source"] in ("timeout", "cmd_vel")
+    n_before = len(client.received["cable/poses"])
+    response = client.reset()
+    assert response.success
+
+    def back_home():
+        return [m for _, m in client.received["cable/poses"][n_before:]
+                if np.allclose(tow_and_body(m)[0], TOW_POINT, atol=1e-9)]
+    client.spin_until(back_home, 5.0, "the tow point back at its initial position")
+    np.testing.assert_allclose(tow_and_body(back_home()[0])[1], TOW_POINT - (0.0, 0.0, LENGTH), atol=0.05)
+    stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"]]
+    assert np.all(np.diff(stamps) > 0)
+
+
+def test_sigterm_exits_cleanly(realtime):
+    proc, client = realtime
+    assert proc.stop(signal.SIGTERM, timeout=10.0) == 0
+    assert "Traceback" not in proc.output()
+
+
+# ------------------------------------------------------------------ simulated time (/clock)
+class Lockstep:
+    """Drives a use_sim_time node: publish /clock one physics step at a time, wait for its state."""
+
+    def __init__(self, client, dt=0.05, t=100.0):
+        self.client, self.dt, self.t = client, dt, t
+
+    def latest_stamp(self):
+        poses = self.client.received["cable/poses"]
+        return stamp_seconds(poses[-1][1].header) if poses else -math.inf
+
+    def _wait(self, done, what):
+        start = time.monotonic()
+        resent = start
+        while not done():                            # /clock is best effort: re-send while waiting
+            now = time.monotonic()
+            assert now - start < 20.0, f"timed out waiting for {what}"
+            if now - resent > 0.2:
+                self.client.send_clock(self.t)
+                resent = now
+            self.client.executor.spin_once(timeout_sec=0.005)
+
+    def start(self):
+        self.client.send_clock(self.t)
+        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, "the first state")
+
+    def run(self, seconds, surge=0.0, payout=0.0):
+        """Advance the clock by `seconds` with the given commands (re-sent every step)."""
+        for _ in range(round(seconds / self.dt)):
+            self.t = round(self.t + self.dt, 9)
+            self.client.send_twist(surge)
+            self.client.send_payout(payout)
+            self.client.send_clock(self.t)
+            self._wait(lambda: self.latest_stamp() >= self.t - self.dt - 1e-9, f"the state at {self.t:g} s")
+        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, f"the state at {self.t:g} s")
+
+
+@pytest.fixture(scope="module")
+def simtime(tmp_path_factory):
+    params = {"scenario_overrides": COARSE, "use_sim_time": True, "publish_rate": 20.0,
+              "physics_dt": 0.05, "command_timeout": 5.0,
+              "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0]}
+    with running(tmp_path_factory.mktemp("st"), "/st", params, sim_time=True) as (proc, client):
+        lock = Lockstep(client)
+        lock.start()
+        yield proc, client, lock
+
+
+def test_sim_time_stamps_follow_clock(simtime):
+    proc, client, lock = simtime
+    first = len(client.received["cable/poses"])
+    lock.run(1.0)
+    stamps = np.array([stamp_seconds(m.header) for _, m in client.received["cable/poses"][first:]])
+    assert np.all(np.diff(stamps) > 0)
+    steps = (stamps - 100.0) / lock.dt
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)   # states at clock ticks only
+    assert stamps[-1] == pytest.approx(lock.t, abs=1e-9)
+
+
+def test_under_way_body_trails_and_rises(simtime):
+    proc, client, lock = simtime
+    results = {}
+    for speed in (1.0, 2.0):
+        lock.run(40.0, surge=speed)
+        tow, body = tow_and_body(client.latest("cable/poses"))
+        force = client.latest("cable/tension").wrench.force
+        results[speed] = (tow, body, math.sqrt(force.x ** 2 + force.y ** 2 + force.z ** 2), force.x)
+    (tow1, body1, t1, fx1), (tow2, body2, t2, fx2) = results[1.0], results[2.0]
+    assert tow2[0] - tow1[0] == pytest.approx(80.0, abs=0.5)         # 40 s at 2 m/s
+    for tow, body in ((tow1, body1), (tow2, body2)):
+        assert body[0] < tow[0] - 3.0                                  # trails astern
+        assert abs(body[1]) < 1e-6                                     # straight ahead: no sideways
+    assert -body2[2] < -body1[2] - 1.0                                 # faster: shallower
+    assert tow2[0] - body2[0] > tow1[0] - body1[0]                     # and a longer layback
+    assert fx1 < 0 and fx2 < fx1                                       # drag pulls the ship astern
+    assert t2 > t1
+
+
+def test_payout_lengthens_cable_and_adds_poses(simtime):
+    proc, client, lock = simtime
+    assert client.reset().success
+    lock.run(0.5)
+    n0 = len(client.latest("cable/poses").poses)
+    assert polyline_length(client.latest("cable/poses")) == pytest.approx(LENGTH, rel=2e-3)
+    lock.run(12.0, payout=1.0)
+    lock.run(0.5)
+    msg = client.latest("cable/poses")
+    assert polyline_length(msg) == pytest.approx(LENGTH + 12.0, abs=0.15)   # 12 s at 1 m/s
+    assert len(msg.poses) >= n0 + 2                                           # 5 m elements
+    values = wait_diagnostics(client, lambda v: True)
+    assert float(values["cable_length_m"]) == pytest.approx(LENGTH + 12.0, abs=0.1)
+    assert client.latest("body/depth").data == pytest.approx(LENGTH + 12.0, abs=0.2)
+
+
+# ------------------------------------------------------------------ failures
+def test_bad_parameters_exit_with_a_clear_message(tmp_path):
+    cases = {"publish_rate": {"publish_rate": -5.0},
+             "cable.lenght": {"scenario_overrides": ["cable.lenght=3"]},
+             "timeout_action": {"timeout_action": "panic"}}
+    procs = {words: NodeProcess(tmp_path / words, DOMAIN, params, ns="/bad")
+             for words, params in cases.items()}
+    for words, proc in procs.items():
+        proc.proc.wait(60)
+        assert proc.stop() == 2
+        assert words in proc.output() and "Traceback" not in proc.output(), proc.output()
+
+
+def test_divergence_is_reported_and_node_stays_resettable(tmp_path):
+    # explicit RK4 at 0.05 s on a stiff cable (axial wave crosses a 5 m element in 1 ms) blows up
+    params = {"scenario_overrides": COARSE + ["solver.integrator=rk4"], "physics_dt": 0.05,
+              "publish_rate": 20.0}
+    with running(tmp_path, "/div", params, first_topic="/diagnostics") as (proc, client):
+        values = wait_diagnostics(client, lambda v: v["level"] == 2, timeout=10.0, what="diagnostics ERROR")
+        assert "diverged" in values["message"] and values["solver_status"] == "diverged"
+        assert "diverged" in proc.output()
+        assert client.reset().success
+        assert proc.proc.poll() is None
+        assert proc.stop() == 0

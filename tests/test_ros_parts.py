@@ -1,0 +1,82 @@
+"""ROS node pieces that need no DDS: parameter validation, ship/tow-point kinematics, message contents."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ros2_node.config import DEFAULT_SCENARIO, ConfigError, validate
+from ros2_node.kinematics import ShipState, quat_to_matrix, quats_along, yaw_of
+
+
+def test_defaults_and_integer_numbers_accepted():
+    cfg = validate({"publish_rate": 50, "tow_point_offset": [-10, 0, 2]})
+    assert cfg.publish_rate == 50.0 and isinstance(cfg.publish_rate, float)
+    assert cfg.tow_point_offset == (-10.0, 0.0, 2.0)
+    assert cfg.scenario == str(DEFAULT_SCENARIO)
+    assert cfg.timeout_action == "stop" and cfg.world_frame == "world"
+
+
+@pytest.mark.parametrize("values, name, words", [
+    ({"publish_rate": 0.0}, "publish_rate", "(0, 1000]"),
+    ({"publish_rate": float("nan")}, "publish_rate", "finite"),
+    ({"publish_rate": "fast"}, "publish_rate", "number"),
+    ({"physics_dt": 2.0}, "physics_dt", "[0, 1]"),
+    ({"tow_point_offset": [1.0, 2.0]}, "tow_point_offset", "3 numbers"),
+    ({"timeout_action": "explode"}, "timeout_action", "stop, hold"),
+    ({"world_frame": " "}, "world_frame", "non-empty"),
+    ({"scenario": "/no/such.toml"}, "scenario", "no such file"),
+    ({"scenario_overrides": "cable.length=3"}, "scenario_overrides", "list of strings"),
+    ({"max_sped": 3.0}, "max_sped", "allowed"),
+])
+def test_bad_parameters_name_the_parameter_and_range(values, name, words):
+    with pytest.raises(ConfigError) as info:
+        validate(values)
+    assert info.value.name == name
+    assert name in str(info.value) and words in str(info.value)
+
+
+def test_tow_point_velocity_includes_the_lever_arm():
+    # stern tow point 10 m behind the reference point, heading north (yaw = 90 deg)
+    ship = ShipState(5.0, 7.0, math.pi / 2, (-10.0, 0.0, 1.0))
+    np.testing.assert_allclose(ship.tow_point(), [5.0, -3.0, 1.0], atol=1e-12)
+    ship.linear = np.array([2.0, 0.0, 0.0])
+    ship.angular = np.array([0.0, 0.0, 0.1])
+    # ship frame: (2, 0, 0) + (0, 0, 0.1) x (-10, 0, 1) = (2, -1, 0); rotated by +90 deg: (1, 2, 0)
+    np.testing.assert_allclose(ship.tow_velocity(), [1.0, 2.0, 0.0], atol=1e-12)
+
+
+def test_constant_turn_closes_the_circle():
+    ship = ShipState(0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+    ship.linear, ship.angular = np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.2])
+    steps, dt = 1000, 2 * math.pi / 0.2 / 1000
+    for k in range(steps):
+        ship.p, ship.q = ship.predict(dt)
+        if k == steps // 2 - 1:   # half way round a circle of radius u / r = 10 m, turning left
+            np.testing.assert_allclose(ship.p, [0.0, 20.0, 0.0], atol=1e-3)
+            assert abs(abs(yaw_of(ship.q)) - math.pi) < 1e-9
+    np.testing.assert_allclose(ship.p, [0.0, 0.0, 0.0], atol=1e-3)
+
+
+def test_pose_orientation_points_along_tangent():
+    tangents = np.array([[0.0, 0.0, -2.0], [1.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.3, -0.2, -0.9]])
+    quats = quats_along(tangents)
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-12)
+    for q, t in zip(quats, tangents):
+        np.testing.assert_allclose(quat_to_matrix(q)[:, 0], t / np.linalg.norm(t), atol=1e-12)
+
+
+def test_tension_wrench_in_ship_frame():
+    pytest.importorskip("rclpy")
+    from std_msgs.msg import Header
+
+    from ros2_node.kinematics import quat_from_yaw
+    from ros2_node.messages import tension_wrench
+    rotation = quat_to_matrix(quat_from_yaw(math.pi / 2))   # ship heading north
+    # cable pulls south (astern) and down: in the ship frame that is -x and -z
+    msg = tension_wrench(Header(frame_id="base_link"), (0.0, -300.0, -400.0), rotation, (-10.0, 0.0, 0.0))
+    force, torque = msg.wrench.force, msg.wrench.torque
+    np.testing.assert_allclose([force.x, force.y, force.z], [-300.0, 0.0, -400.0], atol=1e-9)
+    # (-10, 0, 0) x (-300, 0, -400) = (0, -4000, 0): the pull down at the stern pitches the bow up
+    np.testing.assert_allclose([torque.x, torque.y, torque.z], [0.0, -4000.0, 0.0], atol=1e-9)
+    assert msg.header.frame_id == "base_link"
