@@ -355,3 +355,51 @@ def test_parameter_change_after_initialisation_is_ignored_with_a_warning(fmu_dir
     assert inst.get("cable.EA") == 2.0e7
     assert any(status == 1 and "cable.EA" in msg for status, msg in inst.messages)
     inst.close()
+
+
+def test_diverging_solve_is_discarded_and_a_smaller_step_succeeds(fmu_dir):
+    # explicit RK4 on 5 m elements with EA = 2e7 N is stable only below ~1.5 ms (wave speed 4.5 km/s)
+    params = {"solver.integrator": "rk4", "solver.dt": 0.5, "cable.elements": 12}
+    inst = Instance(fmu_dir, params=params)
+    inst.inputs(U, 0.0)
+    before = inst.outputs()
+    with pytest.raises(FMICallException) as err, np.errstate(all="ignore"):
+        inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
+    assert err.value.status == 2
+    assert any(status == 2 and "diverged" in msg for status, msg in inst.messages), inst.messages
+    assert inst.outputs() == before                          # back at t = 0, not at t = 0.5
+    for _ in range(5):
+        inst.step(0.001)
+    assert all(math.isfinite(v) for v in inst.outputs().values())
+    assert inst.get("cable.tension_top") == pytest.approx(before["cable.tension_top"], rel=0.05)
+    inst.close()
+
+
+def test_scenario_parameter_accepts_a_file_path(fmu_dir, tmp_path):
+    own = tmp_path / "my_tow.toml"
+    own.write_text(DEFAULT_SCENARIO.read_text().replace("length = 60.0", "length = 40.0"))
+    inst = Instance(fmu_dir, params={"scenario": str(own)})
+    assert inst.get("cable.unstretched_length") == 40.0
+    assert inst.get("cable.length") == 40.0                 # parameters show the scenario in use
+    inst.close()
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in DEFAULT_SCENARIO.parent.glob("*.toml")))
+def test_every_bundled_scenario_runs_with_the_inputs_left_unset(fmu_dir, name):
+    inst = Instance(fmu_dir, params={"scenario": name})
+    sc = cable_core.load_scenario(DEFAULT_SCENARIO.parent / f"{name}.toml")
+    assert inst.get("ship.velocity_x") == sc.initial.ship_velocity[0]
+    assert inst.get("winch.payout_rate") == 0.0
+    inst.step(0.2)
+    assert inst.get("cable.unstretched_length") == pytest.approx(sc.cable.length)
+    inst.close()
+
+
+def test_fixed_top_scenario_discards_a_ship_velocity(fmu_dir):
+    inst = Instance(fmu_dir, params={"scenario": "paper_flume"})
+    inst.set("ship.velocity_x", 1.0)
+    with pytest.raises(FMICallException) as err:
+        inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+    assert err.value.status == 2
+    assert any("'fixed'" in msg and "ship velocity" in msg for _s, msg in inst.messages), inst.messages
+    inst.close()
