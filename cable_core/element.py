@@ -6,12 +6,12 @@ Strong form (eq. 14 with the paper's typos fixed, see docs/model.md):
 where s is the unstretched arc length and Q = GJ tau the (uniform, eq. 12) torque. As in eq. 27
 ("T_i is the elastic force in the element") the tension is one value per element,
     T_i = EA eps_i,   eps_i = (integral |r'| ds) / L_i - 1,
-the strain of the element's arc length. A pointwise T = EA (|r'| - 1) locks: a cubic in s cannot keep
-|r'| constant along a curved element, and with EA/T ~ 1e4 the parametric-speed ripple of the spline
-(relative size (L k)^2) would dominate the tension (docs/model.md).
-Weak form (eq. 19) with the element shape functions phi_j (spline.py) as weights:
-    G_j = integral( q phi_j - F phi_j' ) ds        (generalized force on DOF group j, N)
-(the boundary term [F phi_j] cancels between elements and is the reaction at prescribed ends).
+the strain of the element's arc length; this is the gradient of the strain energy 1/2 EA L_i eps_i^2.
+A pointwise T = EA (|r'| - 1) locks: a cubic in s cannot keep |r'| constant along a curved element,
+and with EA/T ~ 1e4 the parametric-speed ripple of the spline (relative size (L k)^2) would dominate
+the tension. A linear strain projection was tried and rejected for the same reason: on a curved towed
+cable the ripple has a linear part, and the element tensions swung by +-5 kN around 1.5 kN
+(docs/model.md).
 The inertia enters q as -(m I + m_a) r_tt with r_tt the spline through the nodal accelerations
 (consistent mass, eq. 25), m the mass per length and m_a the added-mass matrix of hydro.py.
 The -EI r''' part of F gives the bending term EI r''' phi_j' of eq. 22, the lambda t part eq. 23, the
@@ -88,6 +88,7 @@ class ElementState:
     r3: np.ndarray      # r''', 1/m^2
     stretch: np.ndarray  # |r'| at the Gauss points
     t: np.ndarray       # unit tangent
+    strain: np.ndarray  # element strain eps_i (ne,)
     tension: np.ndarray  # element tension T_i = EA eps_i (ne,), N
 
 
@@ -100,7 +101,7 @@ def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementS
     stretch = np.linalg.norm(p, axis=-1)
     t = p / stretch[..., None]
     strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
-    return ElementState(r, p, rpp, r3, stretch, t, EA * strain)
+    return ElementState(r, p, rpp, r3, stretch, t, strain, EA * strain)
 
 
 def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc: np.ndarray,
@@ -143,8 +144,9 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
         K_pp = K_pp - torque * skew(st.rpp)
         K_pq = K_pq + torque * skew(st.p)
     dq_dp = dh_dt @ ((eye - ttT) * inv_l)                                 # drag turns with t
-    a = np.einsum("eg,egj,egc->ejc", w, quad.dphi, st.t)                # d(arc length)/dX, (ne, 4, 3)
-    H_X = (-(EA / quad.L)[:, None, None, None, None] * a[:, :, None, :, None] * a[:, None, :, None, :]
+    a = np.einsum("eg,egj,egc->ejc", w, quad.dphi, st.t)                # L d(eps_i)/dX, (ne, 4, 3)
+    EA_L = (EA / quad.L)[:, None, None, None, None]
+    H_X = (-EA_L * a[:, :, None, :, None] * a[:, None, :, None, :]
            - np.einsum("eg,egj,egm,egab->ejmab", w, quad.dphi, quad.dphi, K_pp)
            - np.einsum("eg,egj,egm,egab->ejmab", w, quad.dphi, quad.d2phi, K_pq)
            + EI * np.einsum("eg,egj,egm->ejm", w, quad.dphi, quad.d3phi)[..., None, None] * eye

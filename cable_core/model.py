@@ -25,8 +25,9 @@ from scipy.linalg import solve_banded
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
 from .hydro import CurrentField, added_mass_blocks
-from .spline import CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces
-from .torsion import mean_geometric_torsion, torque
+from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces,
+                     shape_functions)
+from .torsion import torque
 
 BLOCK = 9        # unknowns per node in the augmented Newton system: dq, dM, mu
 HALF_BAND = 2 * BLOCK - 1
@@ -37,7 +38,7 @@ class Evaluation:
     """Everything computed from one state (q, v)."""
     f: np.ndarray            # generalized nodal forces incl. inertia (N+1, 3), N
     M: np.ndarray            # nodal curvatures (N+1, 3), 1/m
-    tension: np.ndarray      # element tensions T_i = EA eps_i (ne,), N
+    tension: np.ndarray      # element tensions T_i (ne,), N
     tangents: np.ndarray     # nodal unit tangents (N+1, 3)
     torque: float            # Q = GJ tau, N m
     end_forces: tuple        # cable-only generalized forces on the end nodes (top, bottom), N
@@ -116,10 +117,7 @@ class CableModel:
         V = gather_element_dofs(v, self.spline.rates(v))
         Acc = gather_element_dofs(acc, self.spline.rates(acc))
         st = element_state(self.quad, X, p.EA)
-        Q = 0.0
-        if p.GJ > 0.0:
-            gamma = mean_geometric_torsion(st.p, st.rpp, st.r3, self.quad.weights, self.L)
-            Q = torque(p.GJ, self.L, gamma, *self.twist_ends(t))
+        Q = torque(p.GJ, self.L, *self.twist_ends(t))
         u = self.current.velocity(st.r[..., 2])
         out = element_forces(self.quad, st, V, Acc, p, u, Q, want_jacobian)
         G = out[0]
@@ -144,6 +142,14 @@ class CableModel:
         if want_jacobian:
             ev.H_X, ev.H_V, ev.H_A = out[2], out[3], out[4]
         return ev
+
+    def centreline(self, q: np.ndarray, points_per_element: int = 8) -> np.ndarray:
+        """Points (m) along the spline centreline of eq. 16, node 0 first: points_per_element per
+        element plus the last node, shape (ne * points_per_element + 1, 3)."""
+        X = gather_element_dofs(q, self.curvatures(q))
+        xi = np.arange(points_per_element) / points_per_element
+        phi = shape_functions(xi, self.L)[0]
+        return np.concatenate([evaluate_element(X, phi).reshape(-1, 3), q[-1:]], axis=0)
 
     def cable_mass(self) -> float:
         """Structural mass of the cable (kg): mass_per_length times the unstretched length."""
@@ -170,7 +176,8 @@ class CableModel:
         X = gather_element_dofs(q, self.curvatures(q))
         st = element_state(self.quad, X, p.EA)
         k2 = np.einsum("egc,egc->eg", st.rpp, st.rpp)
-        strain = 0.5 * np.sum(self.L * st.tension**2 / p.EA) + 0.5 * p.EI * np.sum(self.quad.weights * k2)
+        strain = (0.5 * p.EA * np.sum(self.L * st.strain**2)
+                  + 0.5 * p.EI * np.sum(self.quad.weights * k2))
         gravity = -np.sum(self.quad.weights * (st.r @ np.asarray(p.weight)))
         if self.body is not None:
             gravity -= float(self.body.weight @ q[-1])

@@ -47,6 +47,18 @@ def _catenary_points(a_pos, b_pos, length, s):
     return a_pos + x[:, None] * e_h + z[:, None] * np.array([0.0, 0.0, 1.0])
 
 
+def _prestretched(model: CableModel, s: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Distances (m) of the nodes from the top of a straight line hanging along ``direction``, each
+    element stretched by the weight it carries (so that the start has tension and lateral stiffness)."""
+    w = np.asarray(model.props.weight)
+    below = model.L[::-1].cumsum()[::-1] - 0.5 * model.L          # cable below each element's middle
+    load = below[:, None] * w
+    if model.body is not None:
+        load = load + model.body.weight + model.body.thrust
+    tension = np.clip(load @ direction, 0.0, None)
+    return np.concatenate([[0.0], np.cumsum(model.L * (1.0 + tension / model.props.EA))])
+
+
 def initial_guess(model: CableModel, sc) -> np.ndarray:
     """Straight line (free bottom) or catenary (both ends placed) node positions at t_start (m)."""
     s = np.concatenate([[0.0], np.cumsum(model.L)])
@@ -61,7 +73,7 @@ def initial_guess(model: CableModel, sc) -> np.ndarray:
             return cat
         return top + (s / length)[:, None] * (bottom - top)
     if top is not None:
-        return top + s[:, None] * direction
+        return top + _prestretched(model, s, direction)[:, None] * direction
     if bottom is not None:
         return bottom - (length - s)[:, None] * direction
     return s[:, None] * direction
@@ -74,56 +86,92 @@ def _static_residual(model, q, v, t):
     return ev, f
 
 
-def equilibrium(model: CableModel, q0: np.ndarray, v: np.ndarray, t: float, tol: float,
-                max_iterations: int = 200):
-    """Newton / dynamic-relaxation solve of f(q, v) = 0 from q0. Returns (q, iterations, residual)."""
-    fixed = model.prescribed_nodes()
-    q = q0.copy()
+def _newton(model, q, v, t, fixed, tol_q, max_iterations):
+    """Damped Newton with Deuflhard's natural monotonicity test: a step is accepted when the
+    simplified Newton correction at the trial point (same Jacobian) is smaller than the step itself.
+    Unlike a residual test, this is not fooled by the large residual that a small rotation of a very
+    stiff cable creates. Returns (q, iterations, converged)."""
     ev, f = _static_residual(model, q, v, t)
-    force_scale = max(float(np.abs(ev.f).max()), float(np.abs(model.props.weight).max()
-                      * model.L.sum()), 1.0)
-    mass_scale = model.props.mass_per_length * float(model.L.max())
-    dtau = None              # pseudo time step of dynamic relaxation; None = pure Newton
-    tol_q = tol * max(float(model.L.sum()), 1.0)
-    if np.abs(f).max(initial=0.0) <= 1e-12 * force_scale:      # nothing free, or already balanced
-        return q, 0, float(np.abs(f).max(initial=0.0))
+    zero_d = np.zeros_like(ev.nodal_da)
     for it in range(1, max_iterations + 1):
-        merit = float(np.sum(f * f))
-        if dtau is None:
-            H, D = ev.H_X, np.zeros_like(ev.nodal_da)
-        else:   # pseudo-time step: the consistent mass / dtau^2, plus a nodal mass for the body
-            H = ev.H_X + ev.H_A / dtau**2
-            D = (mass_scale * np.eye(3) - ev.nodal_da) / dtau**2
         try:
-            dq = model.newton_solve(H, D, f, fixed)
-        except np.linalg.LinAlgError:        # no stiffness yet (e.g. an unstretched chain with EI = 0)
-            dq = np.zeros_like(f)
+            dq = model.newton_solve(ev.H_X, zero_d, f, fixed)
+        except np.linalg.LinAlgError:            # no stiffness yet, e.g. an unstretched chain
+            return q, it, False
         if not np.all(np.isfinite(dq)):
-            dq = np.zeros_like(dq)
-        accepted = False
+            return q, it, False
+        size = np.abs(dq).max()
+        if size <= tol_q:
+            return q + dq, it, True
         step = 1.0
-        for _ in range(8 if dtau is None else 1):
-            q_try = q + step * dq
-            ev_try, f_try = _static_residual(model, q_try, v, t)
-            if np.all(np.isfinite(f_try)) and np.sum(f_try * f_try) < (1.0 - 1e-4 * step) * merit:
-                accepted = True
-                break
+        for _ in range(6):
+            ev_try, f_try = _static_residual(model, q + step * dq, v, t)
+            if np.all(np.isfinite(f_try)):
+                dq_bar = model.newton_solve(ev.H_X, zero_d, f_try, fixed)
+                if np.abs(dq_bar).max() <= (1.0 - 0.25 * step) * size:
+                    break
             step *= 0.5
-        if accepted:
-            q, ev, f = q_try, ev_try, f_try
-            if dtau is not None:
-                dtau *= 2.0
-                if dtau > 1e6:
-                    dtau = None
-            if np.max(np.abs(step * dq)) <= tol_q and np.abs(f).max() <= 1e-6 * force_scale:
-                return q, it, float(np.abs(f).max())
         else:
-            # Newton stalled: switch to (or continue with a smaller step of) dynamic relaxation
-            dtau = 1.0 if dtau is None else dtau / 4.0
-            if dtau < 1e-9:
+            return q, it, False                  # no progress: rotations too large for Newton
+        q, ev, f = q + step * dq, ev_try, f_try
+    return q, max_iterations, False
+
+
+def _relax(model, q, v, t, fixed, tol_q, max_steps):
+    """Dynamic relaxation: backward-Euler pseudo dynamics M (q_tt + c q_t) = f(q, v) with the model's
+    consistent mass and damping c = 2 sqrt(g / length), the pseudo step tau growing while the inner
+    Newton converges. Stops when a step moves no node by more than 1e-4 of the cable length."""
+    length = float(model.L.sum())
+    c = 2.0 * np.sqrt(9.81 / length)
+    tau, vel = 0.1 * np.sqrt(length / 9.81), np.zeros_like(q)
+    for step in range(1, max_steps + 1):
+        q_n, q_try, converged = q, q.copy(), False
+        k = 1.0 / tau**2 + c / tau               # d(a_eff)/dq
+        for _ in range(8):
+            a_eff = (q_try - q_n - tau * vel) / tau**2 + c * (q_try - q_n) / tau
+            ev = model.evaluate(q_try, v, a_eff, t, want_jacobian=True)
+            f = ev.f
+            f[fixed] = 0.0
+            try:
+                dq = model.newton_solve(ev.H_X + k * ev.H_A, -k * ev.nodal_da
+                                        + k * model.props.mass_per_length * 1e-6 * np.eye(3), f, fixed)
+            except np.linalg.LinAlgError:
                 break
-    raise SolverDivergence(t, int(np.argmax(np.abs(f).max(axis=1))) if f.size else 0,
-                           f"static equilibrium not found in {max_iterations} iterations "
+            if not np.all(np.isfinite(dq)):
+                break
+            q_try = q_try + dq
+            if np.abs(dq).max() <= tol_q:
+                converged = True
+                break
+        if not converged:
+            tau *= 0.25
+            continue
+        vel, q = (q_try - q_n) / tau, q_try
+        tau *= 1.5
+        if np.abs(q - q_n).max() <= 1e-4 * length:
+            return q, step
+    return q, max_steps
+
+
+def equilibrium(model: CableModel, q0: np.ndarray, v: np.ndarray, t: float, tol: float,
+                max_rounds: int = 5):
+    """Solve f(q, v) = 0 from q0 (see the module docstring). Returns (q, iterations, residual in N).
+
+    Converged when a full Newton step moves no node by more than tol * cable length.
+    """
+    fixed = model.prescribed_nodes()
+    tol_q = tol * max(float(model.L.sum()), 1.0)
+    q, total = q0.copy(), 0
+    for _ in range(max_rounds):
+        q, it, converged = _newton(model, q, v, t, fixed, tol_q, 30)
+        total += it
+        if converged:
+            return q, total, float(np.abs(_static_residual(model, q, v, t)[1]).max())
+        q, it = _relax(model, q, v, t, fixed, tol_q, 500)
+        total += it
+    f = _static_residual(model, q, v, t)[1]
+    raise SolverDivergence(t, int(np.argmax(np.abs(f).max(axis=1))),
+                           f"static equilibrium not found in {total} iterations "
                            f"(residual {np.abs(f).max():.3g} N)")
 
 

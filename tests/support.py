@@ -1,0 +1,51 @@
+"""Shared helpers of the physics tests: scenario construction and linearisation about a static state."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sl
+
+import cable_core
+from cable_core.model import CableModel
+
+G = 9.80665
+
+
+def scenario(cable: dict, top: dict, bottom: dict, **tables) -> cable_core.Scenario:
+    """A scenario from plain dicts (the TOML structure)."""
+    return cable_core.load_scenario({"cable": cable, "top": top, "bottom": bottom, **tables})
+
+
+def wet_weight_per_length(sc) -> float:
+    """(m - rho_w A) g in N/m, computed from the scenario's inputs."""
+    c, env = sc.cable, sc.environment
+    return (c.mass_per_length - env.water_density * np.pi * c.diameter**2 / 4.0) * env.gravity
+
+
+def linear_modes(sc, component: int, n_modes: int):
+    """Angular frequencies (rad/s) of the small oscillations of the free nodes in one world component
+    about the static equilibrium, from finite-difference stiffness and mass matrices of the model's
+    force function (independent of its analytic Jacobian)."""
+    st = cable_core.solve_static(sc)
+    model = CableModel(sc)
+    q0 = st.positions
+    zero = np.zeros_like(q0)
+    free = [k for k in range(model.n_nodes) if k not in model.prescribed_nodes()]
+
+    def force(dx, da):
+        q = q0.copy()
+        acc = zero.copy()
+        q[free, component] += dx
+        acc[free, component] += da
+        return model.evaluate(q, zero, acc, 0.0).f[free, component]
+
+    n = len(free)
+    K = np.zeros((n, n))
+    M = np.zeros((n, n))
+    eps = 1e-6 * float(model.L.sum())
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = eps
+        K[:, i] = -(force(e, 0 * e) - force(-e, 0 * e)) / (2 * eps)
+        M[:, i] = -(force(0 * e, e) - force(0 * e, -e)) / (2 * eps)
+    w2 = np.sort(sl.eigvals(K, M).real)
+    return np.sqrt(w2[:n_modes])

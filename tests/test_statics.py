@@ -1,0 +1,211 @@
+"""Static equilibrium against analytic and independently integrated solutions, and its convergence."""
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import fsolve
+
+import cable_core
+from cable_core.model import CableModel
+from support import scenario, wet_weight_per_length
+
+# --------------------------------------------------------------------------- elastic catenary
+SPAN, DROP, LENGTH = 80.0, -30.0, 100.0
+
+
+def catenary_case(elements, EA=1e6):
+    return scenario(cable={"length": LENGTH, "diameter": 0.05, "mass_per_length": 10.0, "EA": EA,
+                           "EI": 0.0, "elements": elements},
+                    top={"type": "fixed", "position": [0, 0, 0]},
+                    bottom={"type": "fixed", "position": [SPAN, 0, DROP]})
+
+
+def irvine_catenary(w, EA):
+    """Elastic catenary (Irvine 1981) from the top end A to B: returns (H, V_A, x(s), z(s)), with V_A
+    the vertical component of the cable force at A along increasing s (z up)."""
+    def xz(H, VA, s):
+        x = H * s / EA + H / w * (np.arcsinh((VA + w * s) / H) - np.arcsinh(VA / H))
+        z = (VA * s + w * s * s / 2) / EA + H / w * (np.sqrt(1 + ((VA + w * s) / H) ** 2)
+                                                    - np.sqrt(1 + (VA / H) ** 2))
+        return x, z
+    H, VA = fsolve(lambda p: np.array(xz(p[0], p[1], LENGTH)) - [SPAN, DROP], [100.0, -100.0], xtol=1e-13)
+    return H, VA, (lambda s: xz(H, VA, s))
+
+
+@pytest.fixture(scope="module")
+def catenary_reference():
+    sc = catenary_case(8)
+    w = wet_weight_per_length(sc)
+    H, VA, curve = irvine_catenary(w, sc.cable.EA)
+    return {"w": w, "TA": np.hypot(H, VA), "TB": np.hypot(H, VA + w * LENGTH), "curve": curve}
+
+
+def _node_errors(n, ref):
+    st = cable_core.solve_static(catenary_case(n))
+    x, z = ref["curve"](np.linspace(0.0, LENGTH, n + 1))
+    return st, np.hypot(st.positions[:, 0] - x, st.positions[:, 2] - z)
+
+
+def test_elastic_catenary_end_tensions_and_shape(catenary_reference):
+    """8 elements (12.5 m): end tensions within 0.05 % of the analytic elastic catenary (measured
+    1.5e-4, 1.6e-4). Node positions at their unstretched arc lengths: within 0.1 % of the length
+    at 8 elements and 0.02 % at 16 (measured 6 cm and 1 cm; the largest errors sit next to the ends,
+    where the moment-free spline end r'' = 0 meets a cable with EI = 0, see docs/model.md)."""
+    ref = catenary_reference
+    st, err8 = _node_errors(8, ref)
+    assert st.outputs["tension_top"] == pytest.approx(ref["TA"], rel=5e-4)
+    assert st.outputs["tension_bottom"] == pytest.approx(ref["TB"], rel=5e-4)
+    assert err8.max() < 1e-3 * LENGTH
+    _, err16 = _node_errors(16, ref)
+    assert err16.max() < 2e-4 * LENGTH
+    # sag: the lowest point of the discrete centreline vs the analytic catenary's, within 0.1 % L
+    z_min = ref["curve"](np.linspace(0.0, LENGTH, 20001))[1].min()
+    model = CableModel(catenary_case(8))
+    assert model.centreline(st.positions)[:, 2].min() == pytest.approx(z_min, abs=1e-3 * LENGTH)
+
+
+def test_catenary_converges_fast_at_coarse_meshes(catenary_reference):
+    """Error in the top tension and in the node positions vs element count (8, 16, 32): monotone,
+    the tension close to third order (measured 3.3, 3.05), the positions at least second order
+    (measured 2.4, 2.2), and the tension within 0.5 % already with 4 elements (measured 0.3 %)."""
+    ref = catenary_reference
+    counts = [8, 16, 32]
+    t_err, x_err = [], []
+    for n in counts:
+        st, e = _node_errors(n, ref)
+        t_err.append(abs(st.outputs["tension_top"] / ref["TA"] - 1))
+        x_err.append(e.max())
+    t_order = np.log2(np.array(t_err[:-1]) / np.array(t_err[1:]))
+    x_order = np.log2(np.array(x_err[:-1]) / np.array(x_err[1:]))
+    assert t_order.min() > 2.8, t_order
+    assert x_order.min() > 2.0, x_order
+    coarse = cable_core.solve_static(catenary_case(4)).outputs["tension_top"]
+    assert coarse == pytest.approx(ref["TA"], rel=5e-3)
+
+
+# --------------------------------------------------------------------------- cantilever
+@pytest.mark.parametrize("elements", [1, 3])
+def test_cantilever_tip_deflection(elements):
+    """Clamped horizontal cable, no gravity, small tip load P: tip deflection P L^3 / (3 EI). The exact
+    deflection is a cubic, which the clamped/free spline reproduces with any element count; 1e-6
+    covers the geometric nonlinearity (delta/L)^2 ~ 1e-8 (measured 2e-8). EA L^2 / EI = 4e7: the
+    element-mean strain (eq. 27's T_i) does not lock, a pointwise or linear strain did (0.7 %)."""
+    L, EI, P = 2.0, 100.0, 0.01
+    sc = scenario(cable={"length": L, "diameter": 0.02, "density": 1025.0, "EA": 1e9, "EI": EI,
+                         "elements": elements, "point_loads": [[0, 0.0, 0.0, -P]]},
+                  top={"type": "fixed", "position": [0, 0, 0], "bending": "clamped", "tangent": [1, 0, 0]},
+                  bottom={"type": "free"},
+                  environment={"gravity": 0.0},
+                  initial={"direction": [1, 0, 0]})
+    st = cable_core.solve_static(sc)
+    assert -st.positions[-1, 2] == pytest.approx(P * L**3 / (3 * EI), rel=1e-6)
+
+
+# --------------------------------------------------------------------------- towed cable
+RHO, D, CDN, CDT, EA_TOW = 1025.0, 0.020, 1.5, 0.03, 2e7
+BODY_W, CDA, L_TOW = 1200.0, 0.21, 120.0
+
+
+def towed_case(U, elements, EI=20.0):
+    return scenario(cable={"length": L_TOW, "diameter": D, "mass_per_length": 1.0, "EA": EA_TOW, "EI": EI,
+                           "cd_normal": CDN, "cd_tangential": CDT, "elements": elements},
+                    top={"type": "prescribed", "position": [0, 0, 0]},
+                    bottom={"type": "body"},
+                    body={"mass": 200.0, "wet_weight": BODY_W, "cda": CDA},
+                    environment={"water_density": RHO},
+                    initial={"ship_velocity": [U, 0, 0]})
+
+
+def steady_tow_ode(U, w):
+    """Independent reference: the 2-D steady cable equations dF/ds = -q, dr/ds = t (1 + T/EA)
+    integrated along the unstretched arc length from the body (s = L) to the ship (s = 0), with the
+    same Morison drag on the relative flow (-U, 0) and no bending. Returns (depth, layback, T_top)."""
+    def rhs(s, y):
+        F = y[2:]
+        T = np.hypot(*F)
+        t = F / T
+        vrel = np.array([-U, 0.0])
+        vt = (vrel @ t) * t
+        vn = vrel - vt
+        h = 0.5 * RHO * D * (CDN * np.hypot(*vn) * vn + CDT * np.hypot(*vt) * vt)
+        q = h + np.array([0.0, -w])
+        return np.concatenate([t * (1 + T / EA_TOW), -q])
+    F_L = np.array([-0.5 * RHO * CDA * U * U, -BODY_W])      # body weight + drag, carried by the cable
+    sol = solve_ivp(rhs, (L_TOW, 0.0), np.concatenate([[0.0, 0.0], F_L]), rtol=1e-11, atol=1e-10)
+    x0, z0, Fx0, Fz0 = sol.y[:, -1]
+    return z0, abs(x0), np.hypot(Fx0, Fz0)
+
+
+@pytest.mark.parametrize("U", [1.543, 3.086])
+def test_steady_tow_matches_integrated_cable_equations(U):
+    """Static solve with a steady tow vs the independent ODE integration, 12 elements (10 m): depth,
+    layback and top tension within 0.2 % (measured at most 0.11 %). EI = 0.02 (bending length
+    sqrt(EI/T) ~ 4 mm, so the ODE without bending is the same physics)."""
+    sc = towed_case(U, 12, EI=0.02)
+    depth, layback, tension = steady_tow_ode(U, wet_weight_per_length(sc))
+    o = cable_core.solve_static(sc).outputs
+    assert o["body_depth"] == pytest.approx(depth, rel=2e-3)
+    assert o["layback"] == pytest.approx(layback, rel=2e-3)
+    assert o["tension_top"] == pytest.approx(tension, rel=2e-3)
+
+
+def test_towed_convergence_with_element_count():
+    """Top-tension error vs the ODE reference at 1.543 m/s falls at least 3x per halving of the
+    elements (6, 12, 24, 48; measured 5.6e-4, 4.8e-5, 6.5e-6, 9.5e-7) and the body depth is within
+    0.3 % with 6 elements (20 m long; measured 0.1 %)."""
+    U = 1.543
+    sc0 = towed_case(U, 6, EI=0.02)
+    depth, _, tension = steady_tow_ode(U, wet_weight_per_length(sc0))
+    outs = [cable_core.solve_static(towed_case(U, n, EI=0.02)).outputs for n in (6, 12, 24, 48)]
+    err = [abs(o["tension_top"] / tension - 1) for o in outs]
+    assert all(b < a / 3 for a, b in zip(err, err[1:])), err
+    assert outs[0]["body_depth"] == pytest.approx(depth, rel=3e-3)
+
+
+# --------------------------------------------------------------------------- torsion
+def _twisted(bottom):
+    return scenario(cable={"length": 50.0, "diameter": 0.02, "mass_per_length": 1.0, "EA": 1e6, "GJ": 40.0,
+                           "EI": 50.0, "elements": 8},
+                    top={"type": "fixed", "position": [0, 0, 0], "twist": "fixed"},
+                    bottom={"type": "fixed", "position": bottom, "twist": "fixed", "rotation": 0.8})
+
+
+def test_uniform_twist_torque_straight():
+    """Both ends fixed in rotation, the bottom rotated by Phi: the torque is GJ Phi / L (eq. 30)."""
+    st = cable_core.solve_static(_twisted([0, 0, -50.5]))
+    assert st.outputs["twist_torque"] == pytest.approx(40.0 * 0.8 / 50.0, rel=1e-12)
+
+
+def test_twisted_catenary_keeps_uniform_twist_and_leaves_its_plane():
+    """A sagging cable with the same end rotations: still Q = GJ Phi / L (twist measured against a
+    parallel-transported frame, writhe neglected, see docs/model.md), and the torque's force
+    Q r' x r'' (eq. 14) pushes the catenary out of its plane, to the side given by the sign of Q."""
+    st = cable_core.solve_static(_twisted([30.0, 0.0, -20.0]))
+    assert st.outputs["twist_torque"] == pytest.approx(40.0 * 0.8 / 50.0, rel=1e-12)
+    y = st.positions[:, 1]
+    assert np.abs(y).max() > 1e-3
+    flipped = cable_core.solve_static(cable_core.load_scenario(_twisted([30.0, 0.0, -20.0]).to_dict(),
+                                                               overrides=["bottom.rotation=-0.8"]))
+    np.testing.assert_allclose(flipped.positions[:, 1], -y, atol=1e-9)
+
+
+def test_free_swivel_carries_no_torque():
+    sc = scenario(cable={"length": 50.0, "diameter": 0.02, "mass_per_length": 1.0, "EA": 1e6, "GJ": 40.0},
+                  top={"type": "fixed", "position": [0, 0, 0], "twist": "fixed", "rotation": 1.0},
+                  bottom={"type": "fixed", "position": [30, 0, -20]})
+    assert cable_core.solve_static(sc).outputs["twist_torque"] == 0.0
+
+
+def test_static_solver_recovers_from_a_slack_start():
+    """A line much longer than its chord (straight-line start impossible, catenary start used) and a
+    vertical chain starting unstretched with EI = 0 (singular Newton matrix at the start: the
+    dynamic-relaxation fallback must take over) both reach equilibrium."""
+    slack = scenario(cable={"length": 60.0, "diameter": 0.02, "mass_per_length": 1.0, "EA": 1e6},
+                     top={"type": "fixed", "position": [0, 0, 0]},
+                     bottom={"type": "fixed", "position": [20, 0, -5]})
+    st = cable_core.solve_static(slack)
+    assert st.residual < 1e-3 and st.positions[:, 2].min() < -15
+    chain = scenario(cable={"length": 10.0, "diameter": 0.02, "mass_per_length": 2.0, "EA": 1e7, "EI": 0.0},
+                     top={"type": "fixed", "position": [0, 0, 0]}, bottom={"type": "free"})
+    st = cable_core.solve_static(chain)
+    w = wet_weight_per_length(chain)
+    assert st.outputs["tension_top"] == pytest.approx(w * 10.0, rel=1e-6)
