@@ -1,6 +1,7 @@
 """The ``cable-sim`` command line: run, static, validate and build-fmu.
 
-Exit codes: 0 success, 2 bad input (scenario or option; the message names the key),
+Exit codes: 0 success, 2 bad input (scenario or option; the message names the key; or an
+output folder that cannot be written),
 3 solver failure (divergence, reel-in limit; the results computed up to it are still written),
 130 interrupted (partial results written).
 """
@@ -396,6 +397,9 @@ def main(argv: list[str] | None = None) -> int:
         code = EXIT_INPUT
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        code = EXIT_INPUT
+    except OSError as exc:
+        print(f"error: cannot write the results: {exc}", file=sys.stderr)
         code = EXIT_INPUT
     except CableSimError as exc:
         print(f"error: {exc}", file=sys.stderr)

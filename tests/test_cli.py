@@ -93,6 +93,13 @@ def test_run_bad_duration_option(tmp_path):
     assert proc.returncode == 2 and "--duration" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_unwritable_out_dir_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    proc = cable_sim("run", RELEASE, "--duration", "0.1", "--out", blocker / "sub", cwd=tmp_path)
+    assert proc.returncode == 2 and "cannot write" in proc.stderr and "Traceback" not in proc.stderr
+
+
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     """2 s of the paper's release scenario (ship accelerating from rest), all files written."""
