@@ -11,8 +11,9 @@ loop), OSP libcosim (``libcosimpy``) and ``ecospy``. Each returns a dict of arra
 Command line: ``python -m fmu.cosim_example [--host fmpy|libcosim|ecos] [--out DIR]``.
 """
 import argparse
-import math
+import ctypes
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,9 +171,20 @@ def run_libcosim(cable_fmu, ship_fmu, m: Manoeuvre) -> dict:
     return _arrays(rows)
 
 
+def load_ecospy():
+    """Import ecospy after loading the ``tbb`` wheel's libtbb (installed in ``sys.prefix/lib``, which
+    is not on the library path unless something else put it there)."""
+    for lib in sorted(Path(sys.prefix, "lib").glob("libtbb.so.*"), key=lambda p: len(p.name))[:1]:
+        ctypes.CDLL(str(lib), mode=ctypes.RTLD_GLOBAL)
+    import ecospy
+
+    return ecospy
+
+
 def run_ecos(cable_fmu, ship_fmu, m: Manoeuvre) -> dict:
     """ecospy (Vico's ecos) fixed-step simulation; the payout rate is set between steps."""
-    from ecospy import EcosSimulation, EcosSimulationStructure
+    ecospy = load_ecospy()
+    EcosSimulation, EcosSimulationStructure = ecospy.EcosSimulation, ecospy.EcosSimulationStructure
 
     structure = EcosSimulationStructure()
     structure.add_model("cable", str(Path(cable_fmu).resolve()))

@@ -17,7 +17,7 @@ fmpy = pytest.importorskip("fmpy")
 
 from fmu.build import build_fmu, build_ship_fmu  # noqa: E402
 from fmu.cabletow_ship_slave import ShipSurge  # noqa: E402
-from fmu.cosim_example import HOSTS, Manoeuvre  # noqa: E402
+from fmu.cosim_example import HOSTS, Manoeuvre, load_ecospy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHIP = {"mass": 2.0e4, "resistance_coefficient": 2100.0, "initial_velocity": 0.0}
@@ -80,7 +80,13 @@ def test_ship_slows_as_tension_rises_during_payout(fmpy_run):
 
 @pytest.mark.parametrize("host", ["libcosim", "ecos"])
 def test_hosts_give_identical_results(fmus, fmpy_run, host):
-    pytest.importorskip({"libcosim": "libcosimpy", "ecos": "ecospy"}[host])
+    if host == "libcosim":
+        pytest.importorskip("libcosimpy")
+    else:
+        try:
+            load_ecospy()
+        except (ImportError, OSError) as exc:
+            pytest.skip(f"ecospy not usable: {exc}")
     other = HOSTS[host](*fmus, RELEASE)
     assert other.keys() == fmpy_run.keys()
     for key, values in fmpy_run.items():
