@@ -52,6 +52,9 @@ SPECS = (
     Spec("command_timeout", 0.5, "float",
          "a command (cmd_vel, payout, odom) older than this is stale (s, steady clock)",
          0.0, 3600.0, lo_open=True),
+    Spec("odom_correction_time", 0.5, "float",
+         "time constant (s) over which the ship pose converges to ship/odom (no jumps)",
+         0.0, 60.0, lo_open=True),
     Spec("timeout_action", "stop", "str",
          "on stale commands: 'stop' (zero ship speed and payout) or 'hold' (keep the last command)"),
     Spec("max_speed", 10.0, "float",
@@ -82,6 +85,7 @@ class Config:
     tow_point_offset: tuple
     initial_ship_pose: tuple
     command_timeout: float
+    odom_correction_time: float
     timeout_action: str
     max_speed: float
     max_yaw_rate: float

@@ -9,6 +9,7 @@ steady-clock time-out, never fixed sleeps.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -19,6 +20,7 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist, WrenchStamped
+from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -101,6 +103,7 @@ class Client:
         self.cmd_vel = self.node.create_publisher(Twist, "ship/cmd_vel", 10)
         self.payout = self.node.create_publisher(Float64, "winch/payout_rate", 10)
         self.clock = self.node.create_publisher(ClockMsg, "/clock", 10)
+        self.odom = self.node.create_publisher(Odometry, "ship/odom", 10)
         self.reset_client = self.node.create_client(Trigger, "cable_sim/reset")
 
     def _recorder(self, name):
@@ -144,6 +147,16 @@ class Client:
 
     def send_payout(self, rate: float):
         self.payout.publish(Float64(data=float(rate)))
+
+    def send_odom(self, position, yaw: float, surge: float = 0.0, yaw_rate: float = 0.0,
+                  frame_id: str = "world"):
+        """Odometry of a ship at position (m) heading yaw (rad), body-frame surge and yaw rate."""
+        msg = Odometry()
+        msg.header.frame_id, msg.child_frame_id = frame_id, "base_link"
+        msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = map(float, position)
+        msg.pose.pose.orientation.w, msg.pose.pose.orientation.z = math.cos(yaw / 2), math.sin(yaw / 2)
+        msg.twist.twist.linear.x, msg.twist.twist.angular.z = float(surge), float(yaw_rate)
+        self.odom.publish(msg)
 
     def send_clock(self, seconds: float):
         ns = int(round(seconds * 1e9))

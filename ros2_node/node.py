@@ -112,7 +112,7 @@ class CableNode(Node):
     def _reset_run_state(self):
         """Ship at its initial pose at rest, no commands, clock anchor cleared, solver status OK."""
         x, y, yaw = self.cfg.initial_ship_pose
-        self.ship = ShipState(x, y, yaw, self.cfg.tow_point_offset)
+        self.ship = ShipState(x, y, yaw, self.cfg.tow_point_offset, self.cfg.odom_correction_time)
         self._twist = self._twist_time = None
         self._payout = 0.0
         self._payout_time = None
@@ -179,8 +179,13 @@ class CableNode(Node):
             self.get_logger().warning(f"ship/odom frame '{msg.header.frame_id}' is not world_frame "
                                       f"'{self.cfg.world_frame}': used as if it were",
                                       throttle_duration_sec=10.0)
-        self.ship.p, self.ship.q = pos, quat / np.linalg.norm(quat)
+        error = self.ship.set_target(pos, quat / np.linalg.norm(quat))
         self.ship.linear, self.ship.angular = v, w
+        if error > 1.0:
+            self.get_logger().warning(
+                f"ship/odom pose is {error:.3g} m from the node's ship pose (is initial_ship_pose the "
+                f"vessel's start?): converging with time constant {self.cfg.odom_correction_time:g} s",
+                throttle_duration_sec=WARN_THROTTLE)
         self._odom_time = self._steady_now()
 
     def _apply_commands(self):
@@ -263,7 +268,7 @@ class CableNode(Node):
             self.get_logger().error(f"{err}; simulation frozen at t = {self.sim.time:g} s, "
                                     f"call ~/reset to restart")
             return False
-        self.ship.p, self.ship.q = p_new, q_new
+        self.ship.advance(p_new, q_new, self.dt)
         return True
 
     def _publish(self):

@@ -198,12 +198,15 @@ class Lockstep:
         self.client.send_clock(self.t)
         self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, "the first state")
 
-    def run(self, seconds, surge=0.0, payout=0.0):
-        """Advance the clock by `seconds` with the given commands (re-sent every step)."""
+    def run(self, seconds, surge=0.0, payout=0.0, odom=None):
+        """Advance the clock by `seconds` with the given commands (re-sent every step);
+        odom(t) -> (position, yaw) also sends ship/odom."""
         for _ in range(round(seconds / self.dt)):
             self.t = round(self.t + self.dt, 9)
             self.client.send_twist(surge)
             self.client.send_payout(payout)
+            if odom is not None:
+                self.client.send_odom(*odom(self.t))
             self.client.send_clock(self.t)
             self._wait(lambda: self.latest_stamp() >= self.t - self.dt - 1e-9, f"the state at {self.t:g} s")
         self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, f"the state at {self.t:g} s")
@@ -290,3 +293,15 @@ def test_divergence_is_reported_and_node_stays_resettable(tmp_path):
         assert client.reset().success
         assert proc.proc.poll() is None
         assert proc.stop() == 0
+
+
+def test_odometry_overrides_cmd_vel(simtime):
+    proc, client, lock = simtime
+    assert client.reset().success
+    lock.run(0.5)
+    t_start = lock.t
+    # odometry: the ship moves at 1 m/s from its initial pose, while cmd_vel asks for 3 m/s
+    lock.run(10.0, surge=3.0, odom=lambda t: ((10.0 + (t - t_start), 0.0, 0.0), 0.0, 1.0))
+    tow, _ = tow_and_body(client.latest("cable/poses"))
+    np.testing.assert_allclose(tow, TOW_POINT + (10.0, 0.0, 0.0), atol=0.06)   # within a step at 1 m/s
+    assert wait_diagnostics(client, lambda v: True)["command_source"] == "odom"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ros2_node.config import DEFAULT_SCENARIO, ConfigError, validate
-from ros2_node.kinematics import ShipState, quat_to_matrix, quats_along, yaw_of
+from ros2_node.kinematics import ShipState, quat_from_yaw, quat_to_matrix, quats_along, yaw_of
 
 
 def test_defaults_and_integer_numbers_accepted():
@@ -51,11 +51,30 @@ def test_constant_turn_closes_the_circle():
     ship.linear, ship.angular = np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.2])
     steps, dt = 1000, 2 * math.pi / 0.2 / 1000
     for k in range(steps):
-        ship.p, ship.q = ship.predict(dt)
+        ship.advance(*ship.predict(dt), dt)
         if k == steps // 2 - 1:   # half way round a circle of radius u / r = 10 m, turning left
             np.testing.assert_allclose(ship.p, [0.0, 20.0, 0.0], atol=1e-3)
             assert abs(abs(yaw_of(ship.q)) - math.pi) < 1e-9
     np.testing.assert_allclose(ship.p, [0.0, 0.0, 0.0], atol=1e-3)
+
+
+def test_measured_pose_is_approached_without_a_jump():
+    # the true ship starts 0.36 m and 0.1 rad off the node's pose; both move at 1 m/s along their heading
+    ship = ShipState(0.0, 0.0, 0.0, (-10.0, 0.0, 0.0), correction_time=0.5)
+    ship.linear = np.array([1.0, 0.0, 0.0])
+    start, heading = np.array([0.3, -0.2, 0.0]), np.array([math.cos(0.1), math.sin(0.1), 0.0])
+    dt, tow_prev, fastest = 0.02, ship.tow_point(), 0.0
+    for k in range(150):                                       # 3 s = 6 time constants
+        if k % 5 == 0:                                         # odometry at 10 Hz
+            ship.set_target(start + heading * k * dt, quat_from_yaw(0.1))
+        ship.advance(*ship.predict(dt), dt)
+        fastest = max(fastest, np.linalg.norm(ship.tow_point() - tow_prev) / dt)
+        tow_prev = ship.tow_point()
+    np.testing.assert_allclose(ship.p, start + heading * 3.0, atol=0.01)
+    assert yaw_of(ship.q) == pytest.approx(0.1, abs=1e-3)
+    # no jump: the tow point never moves faster than 1 m/s plus the error over the correction time
+    # (0.36 m, and 10 m lever arm x 0.1 rad = 1 m, over 0.5 s)
+    assert fastest < 1.0 + (0.36 + 1.0) / 0.5
 
 
 def test_pose_orientation_points_along_tangent():
@@ -70,7 +89,6 @@ def test_tension_wrench_in_ship_frame():
     pytest.importorskip("rclpy")
     from std_msgs.msg import Header
 
-    from ros2_node.kinematics import quat_from_yaw
     from ros2_node.messages import tension_wrench
     rotation = quat_to_matrix(quat_from_yaw(math.pi / 2))   # ship heading north
     # cable pulls south (astern) and down: in the ship frame that is -x and -z
@@ -80,3 +98,14 @@ def test_tension_wrench_in_ship_frame():
     # (-10, 0, 0) x (-300, 0, -400) = (0, -4000, 0): the pull down at the stern pitches the bow up
     np.testing.assert_allclose([torque.x, torque.y, torque.z], [0.0, -4000.0, 0.0], atol=1e-9)
     assert msg.header.frame_id == "base_link"
+
+
+def test_example_params_file_is_valid():
+    yaml = pytest.importorskip("yaml")
+    from ros2_node.config import SPECS
+    path = DEFAULT_SCENARIO.parents[1] / "ros2_node" / "params.example.yaml"
+    params = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
+    params.pop("use_sim_time")
+    assert set(params) == {s.name for s in SPECS}      # every parameter documented in the example
+    cfg = validate(params)
+    assert cfg.tow_point_offset == (-30.0, 0.0, 0.0)

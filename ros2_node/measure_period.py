@@ -1,0 +1,118 @@
+"""Computation per control period of the cable node at 50 Hz; prints tables, asserts nothing.
+
+    python -m ros2_node.measure_period [--seconds 20] [--set cable.elements=24 ...]
+
+Default case: the paper's towed cable at its full 120 m (scenarios/paper_release_1p543.toml with
+cable.length=120, cable.elements=24, i.e. the scenario's 5 m elements), towed at 1.543 m/s, physics
+step 0.02 s, publish rate 50 Hz. Two measurements:
+
+A. in this process: the node's own per-period work (one physics sub-step, then building and
+   publishing every message), timed piece by piece over ``seconds`` of simulated time;
+B. the node as a separate process in real time, driven by cmd_vel at 50 Hz from a client that
+   also subscribes to every output; its /diagnostics report the period load and overruns.
+
+DDS stays on this machine (LOCALHOST discovery, a private domain id, logs in a temporary folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .harness import Client, NodeProcess, diagnostic_values, isolate_environment
+
+PAPER_120M = ["cable.length=120", "cable.elements=24"]
+SPEED = 1.543      # m/s, the paper's lower tow speed
+RATE = 50.0        # Hz
+
+
+def _row(name: str, samples) -> str:
+    a = 1e3 * np.asarray(samples)
+    period = 1e3 / RATE
+    return (f"| {name:<26} | {a.mean():7.2f} | {np.median(a):7.2f} | {np.percentile(a, 95):7.2f} | "
+            f"{a.max():7.2f} | {100 * a.mean() / period:5.1f} % |")
+
+
+def in_process(overrides: list[str], seconds: float, domain_id: int) -> None:
+    """Measurement A: time _substep and _publish of a CableNode without spinning it."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from .node import CableNode
+    rclpy.init(domain_id=domain_id)
+    try:
+        node = CableNode(parameter_overrides=[Parameter("scenario_overrides", value=overrides),
+                                              Parameter("publish_rate", value=RATE)])
+        node._t0_ros, node._t0_sim = 0.0, node.sim.time
+        node.ship.linear = np.array([SPEED, 0.0, 0.0])
+        step, publish = [], []
+        for _ in range(int(round(seconds * RATE))):
+            t0 = time.perf_counter()
+            node._substep()
+            t1 = time.perf_counter()
+            node._publish()
+            publish.append(time.perf_counter() - t1)
+            step.append(t1 - t0)
+        total = np.add(step, publish)
+        print(f"A. in-process, {len(step)} periods, {node.sim.outputs()['n_nodes']:.0f} nodes, "
+              f"physics step {node.dt:g} s (ms; share = mean / {1e3 / RATE:g} ms period)")
+        print("| part                       |    mean |  median |     p95 |     max | share   |")
+        print("|---|---|---|---|---|---|")
+        print(_row("physics sub-step", step))
+        print(_row("outputs + messages + publish", publish))
+        print(_row("whole period", total))
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+def as_process(overrides: list[str], seconds: float, domain_id: int, workdir: Path) -> None:
+    """Measurement B: the node process in real time, its own /diagnostics."""
+    proc = NodeProcess(workdir / "node", domain_id, {"scenario_overrides": overrides, "publish_rate": RATE})
+    client = Client(domain_id)
+    try:
+        client.wait_ready(proc)
+        start = time.monotonic()
+        while time.monotonic() - start < seconds:
+            client.send_twist(SPEED)
+            client.spin_for(1.0 / RATE)
+        rows = [diagnostic_values(m) for t, m in client.received["/diagnostics"] if t > start + 1.5]
+        print(f"\nB. node process in real time for {seconds:g} s, {len(rows)} diagnostics windows "
+              f"(period_load = compute / wall time)")
+        print("| window | period_load | step_time_mean_ms | step_time_max_ms | overruns | real_time_factor |")
+        print("|---|---|---|---|---|---|")
+        for i, v in enumerate(rows):
+            print(f"| {i} | {v['period_load']} | {v['step_time_mean_ms']} | {v['step_time_max_ms']} | "
+                  f"{v['overruns_window']} | {v['real_time_factor']} |")
+        times = [t for t, _ in client.received["cable/poses"] if t > start + 1.5]
+        if len(times) > 1:
+            print(f"cable/poses received at {(len(times) - 1) / (times[-1] - times[0]):.1f} Hz")
+    finally:
+        client.close()
+        proc.stop()
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="length of each measurement (s)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="extra scenario override (repeatable)")
+    args = parser.parse_args(argv)
+    overrides = PAPER_120M + args.set
+    domain_id = 150 + os.getpid() % 50
+    print(f"scenario overrides: {overrides}; {os.cpu_count()} CPUs; "
+          f"load average {os.getloadavg()[0]:.2f} at start\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        isolate_environment(domain_id, Path(tmp) / "log")
+        in_process(overrides, args.seconds, domain_id)
+        as_process(overrides, args.seconds, domain_id, Path(tmp))
+    print(f"\nload average {os.getloadavg()[0]:.2f} at the end")
+
+
+if __name__ == "__main__":
+    main()
