@@ -1,5 +1,6 @@
 """CableTow.fmu at run time in fmpy: core agreement, steps, rollback, serialisation, reset, instances,
 bad inputs and failures. Coarse mesh and short runs keep it fast."""
+import gc
 import math
 import shutil
 
@@ -149,7 +150,13 @@ def test_bad_parameters_are_refused_at_initialisation(fmu_dir):
             inst.initialise(params)
         text = " ".join(m for _s, m in inst.messages)
         assert all(w in text for w in words), text
-        inst.s.freeInstance()
+        inst.s.freeInstance()       # pythonfmu releases the failed instance's objects a second time here
+        del inst
+        gc.collect()                # ... which must not corrupt the interpreter (see _fatal_guard)
+    healthy = Instance(fmu_dir)
+    healthy.inputs(U, 0.0)
+    healthy.step(0.2)
+    healthy.close()
 
 
 def test_jittered_steps_from_simulate_fmu_match_exact_steps(fmu_dir):
