@@ -42,8 +42,9 @@ WARN_THROTTLE = 2.0   # s between repeats of the same warning
 def build_scenario(cfg):
     """Load cfg.scenario with the node's overrides: physics step, tow point at the initial pose, at rest.
 
-    The scenario's top.position is replaced by the tow point of ``initial_ship_pose`` and
-    initial.ship_velocity by zero (the ship starts at rest); top.type must be "prescribed".
+    The scenario's top.position is replaced by the tow point of ``initial_ship_pose``,
+    initial.ship_velocity and top.oscillation_amplitude by zero (the ship starts at rest and its
+    motion comes from the topics only); top.type must be "prescribed".
     """
     x, y, yaw = cfg.initial_ship_pose
     top = [float(v) for v in ShipState(x, y, yaw, cfg.tow_point_offset).tow_point()]
@@ -51,7 +52,7 @@ def build_scenario(cfg):
     if cfg.physics_dt > 0:
         overrides.append(f"solver.dt={cfg.physics_dt!r}")
     overrides += [f"top.position=[{top[0]!r}, {top[1]!r}, {top[2]!r}]",
-                  "initial.ship_velocity=[0.0, 0.0, 0.0]"]
+                  "initial.ship_velocity=[0.0, 0.0, 0.0]", "top.oscillation_amplitude=[0.0, 0.0, 0.0]"]
     sc = cable_core.load_scenario(cfg.scenario, overrides=overrides)
     if sc.top.type != "prescribed":
         raise ConfigError("scenario", f"top.type must be 'prescribed' (the ship's tow point), "

@@ -109,3 +109,10 @@ def test_example_params_file_is_valid():
     assert set(params) == {s.name for s in SPECS}      # every parameter documented in the example
     cfg = validate(params)
     assert cfg.tow_point_offset == (-30.0, 0.0, 0.0)
+
+
+def test_every_parameter_is_documented():
+    from ros2_node.config import SPECS
+    doc = (DEFAULT_SCENARIO.parents[1] / "docs" / "ros2.md").read_text()
+    missing = [s.name for s in SPECS if f"| `{s.name}` |" not in doc]
+    assert not missing, f"parameters missing from docs/ros2.md: {missing}"
