@@ -56,16 +56,12 @@ class Manoeuvre:
         return self.payout((k + 0.5) * self.step)
 
 
-def _value_references(fmu: Path) -> dict:
+def _variables(fmu) -> tuple:
+    """({name: value reference}, {name: FMI type name}) of an FMU."""
     from fmpy import read_model_description
 
-    return {v.name: v.valueReference for v in read_model_description(str(fmu)).modelVariables}
-
-
-def _typed(fmu: Path) -> dict:
-    from fmpy import read_model_description
-
-    return {v.name: v.type for v in read_model_description(str(fmu)).modelVariables}
+    variables = read_model_description(str(fmu)).modelVariables
+    return {v.name: v.valueReference for v in variables}, {v.name: v.type for v in variables}
 
 
 def _record(rows: list, k: int, m: Manoeuvre, cable: dict, ship: dict):
@@ -94,8 +90,7 @@ def run_fmpy(cable_fmu, ship_fmu, m: Manoeuvre) -> dict:
         s.instantiate()
         s.setupExperiment(startTime=0.0)
         s.enterInitializationMode()
-        types = _typed(Path(path))
-        vr = _value_references(Path(path))
+        vr, types = _variables(path)
         for key, value in params.items():
             setter = {"Integer": s.setInteger, "String": s.setString}.get(types[key], s.setReal)
             setter([vr[key]], [value])
@@ -143,9 +138,8 @@ def run_libcosim(cable_fmu, ship_fmu, m: Manoeuvre) -> dict:
     index, vrs = {}, {}
     for name, path in (("cable", cable_fmu), ("ship", ship_fmu)):
         index[name] = ex.add_local_slave(CosimLocalSlave(fmu_path=str(Path(path).resolve()), instance_name=name))
-        vrs[name] = _value_references(Path(path))
     for name, params, path in (("cable", m.cable, cable_fmu), ("ship", m.ship, ship_fmu)):
-        types = _typed(Path(path))
+        vrs[name], types = _variables(path)
         for key, value in params.items():
             setter = {"Integer": ex.integer_initial_value, "String": ex.string_initial_value}.get(
                 types[key], ex.real_initial_value)
