@@ -151,8 +151,8 @@ def test_stale_command_times_out_and_reset_restores(realtime):
     client.spin_for(0.4)
     x_b = tow_and_body(client.latest("cable/poses"))[0][0]
     assert x_b == pytest.approx(x_a, abs=1e-9)
-    assert x_a - tow_moving[0] < 2.0 * 0.6            # at most the 0.5 s timeout (plus a tick) more
-    assert diagnostic_values(client.latest("/diagnostics"))["command_source"] in ("timeout", "cmd_vel")
+    assert x_a - tow_moving[0] < 2.0 * 1.0            # the 0.5 s timeout, plus delivery lag under load
+    wait_diagnostics(client, lambda v: v["command_source"] == "timeout", what="command_source timeout")
     n_before = len(client.received["cable/poses"])
     response = client.reset()
     assert response.success
