@@ -5,7 +5,7 @@ import numpy as np
 
 from .hydro import _quadratic
 
-# Relative speed (m/s) below which the constant-force body drag is faded out linearly (keeps it smooth).
+# Relative speed (m/s) below which the constant-force body drag is smoothed out (keeps it differentiable).
 CONSTANT_DRAG_FADE = 0.05
 
 
@@ -19,8 +19,9 @@ def interp_rows(rows: np.ndarray, t: float) -> np.ndarray:
 class EndMotion:
     """World-frame motion of a 'fixed' or 'prescribed' end (m, m/s).
 
-    position(t) = base + A sin(2 pi t / period), where base integrates the commanded velocity (the
-    velocity schedule, or the input set by ``set_velocity``, held constant over a step).
+    position(t) = base + integral of the commanded velocity from base_time to t (trapezoidal) +
+    A sin(2 pi (t - t0) / period); the commanded velocity is the velocity schedule, or the input set by
+    ``set_velocity``, held constant over a step. ``advance`` moves (base, base_time) along.
     """
 
     def __init__(self, spec, t0: float):
@@ -33,6 +34,7 @@ class EndMotion:
         self.commanded: np.ndarray | None = None       # set_inputs override of the schedule
         # the oscillation is measured from t0 so the end starts at its given position
         self.t0 = float(t0)
+        self.base_time = float(t0)
 
     def set_velocity(self, v) -> None:
         """Override the velocity schedule with a constant commanded velocity (m/s) from now on."""
@@ -44,17 +46,32 @@ class EndMotion:
             return self.commanded.copy()
         return interp_rows(self.schedule, t)
 
+    def _travel(self, t: float) -> np.ndarray:
+        """Integral of the commanded velocity from base_time to t (trapezoidal: exact for a held
+        input and within a linear piece of the schedule)."""
+        return 0.5 * (t - self.base_time) * (self.commanded_velocity(self.base_time) + self.commanded_velocity(t))
+
     def position(self, t: float) -> np.ndarray:
-        return self.base + self.amplitude * np.sin(self.omega * (t - self.t0))
+        return self.base + self._travel(t) + self.amplitude * np.sin(self.omega * (t - self.t0))
 
     def velocity(self, t: float) -> np.ndarray:
         return self.commanded_velocity(t) + self.amplitude * self.omega * np.cos(self.omega * (t - self.t0))
 
+    def acceleration(self, t: float) -> np.ndarray:
+        """Acceleration at time t (m/s^2): the schedule's slope (zero for a held input) plus the
+        oscillation's; right-sided at schedule breakpoints."""
+        acc = -self.amplitude * self.omega**2 * np.sin(self.omega * (t - self.t0))
+        rows = self.schedule
+        if self.commanded is None and rows.shape[0] > 1 and rows[0, 0] <= t < rows[-1, 0]:
+            i = int(np.searchsorted(rows[:, 0], t, side="right")) - 1
+            acc = acc + (rows[i + 1, 1:] - rows[i, 1:]) / (rows[i + 1, 0] - rows[i, 0])
+        return acc
+
     def advance(self, t: float, h: float) -> None:
-        """Integrate the commanded velocity over [t, t+h] (trapezoidal: exact for the piecewise-linear
-        schedule between its breakpoints, and for a held input)."""
+        """Move the integrated position from t (= base_time) to t + h."""
         if self.prescribed:
-            self.base = self.base + 0.5 * h * (self.commanded_velocity(t) + self.commanded_velocity(t + h))
+            self.base = self.base + self._travel(t + h)
+            self.base_time = t + h
 
 
 class TowedBody:

@@ -55,26 +55,33 @@ def _check_finite(state: DynamicState) -> None:
         raise StepFailure("non-finite positions or velocities", int(np.argmax(bad)))
 
 
+def accelerations(model, q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+    """Nodal accelerations (m/s^2) solving the equations of motion f(q, v, q_tt) = 0, which are linear
+    in q_tt (banded mass system); prescribed nodes get their kinematic acceleration."""
+    acc = np.zeros_like(q)
+    for node, motion in ((0, model.top_motion), (model.n_nodes - 1, model.bottom_motion)):
+        if motion is not None:
+            acc[node] = motion.acceleration(t)
+    ev = model.evaluate(q, v, acc, t, want_jacobian="mass")
+    fixed = model.prescribed_nodes()
+    f = ev.f
+    f[fixed] = 0.0
+    try:
+        return acc + model.newton_solve(ev.H_A, -ev.nodal_da, f, fixed)
+    except np.linalg.LinAlgError:
+        raise StepFailure("singular mass matrix", 0) from None
+
+
 class RK4:
     """Classical explicit Runge-Kutta, the paper's integrator."""
 
     name = "rk4"
 
     def _derivative(self, model, q, v, t):
-        """Velocities and accelerations: the accelerations solve the (linear in q_tt) equations
-        f(q, v, q_tt) = 0 through the banded mass system; prescribed nodes get zero acceleration."""
         q, v = q.copy(), v.copy()
         for node, pos, vel in prescribed_kinematics(model, t):
             q[node], v[node] = pos, vel
-        ev = model.evaluate(q, v, np.zeros_like(q), t, want_jacobian="mass")
-        fixed = model.prescribed_nodes()
-        f = ev.f.copy()
-        f[fixed] = 0.0
-        try:
-            acc = model.newton_solve(ev.H_A, -ev.nodal_da, f, fixed)
-        except np.linalg.LinAlgError:
-            raise StepFailure("singular mass matrix", 0) from None
-        return v, acc
+        return v, accelerations(model, q, v, t)
 
     def step(self, model, s: DynamicState, t: float, h: float) -> DynamicState:
         k1q, k1v = self._derivative(model, s.q, s.v, t)
@@ -83,13 +90,11 @@ class RK4:
         k4q, k4v = self._derivative(model, s.q + h * k3q, s.v + h * k3v, t + h)
         q = s.q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
         v = s.v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
-        acc = (k1v + 2 * k2v + 2 * k3v + k4v) / 6.0
         for node, pos, vel in prescribed_kinematics(model, t + h):
-            acc[node] = (vel - s.v[node]) / h
             q[node], v[node] = pos, vel
-        new = DynamicState(q, v, acc, acc.copy())
-        _check_finite(new)
-        return new
+        _check_finite(DynamicState(q, v, q, q))
+        acc = accelerations(model, q, v, t + h)      # at the new state: the end reactions need it
+        return DynamicState(q, v, acc, acc.copy())
 
 
 class GeneralizedAlpha:

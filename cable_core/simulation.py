@@ -10,7 +10,7 @@ import numpy as np
 
 from .ends import interp_rows
 from .errors import ReelInLimitError, SolverDivergence
-from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure
+from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
 from .payout import change_length
 from .static import initial_guess, solve_static
@@ -91,7 +91,8 @@ class Simulation:
         for node, motion in ((0, self.model.top_motion), (-1, self.model.bottom_motion)):
             if motion is not None:
                 v[node] = motion.velocity(self.time)
-        self.state = DynamicState(q, v, np.zeros_like(q), np.zeros_like(q))
+        acc = accelerations(self.model, q, v, self.time)      # consistent start for generalized-alpha
+        self.state = DynamicState(q, v, acc, acc.copy())
 
     # ----------------------------------------------------------------- inputs
     def set_inputs(self, ship_velocity=None, payout_rate=None) -> None:
@@ -214,6 +215,7 @@ class Simulation:
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
             if motion is not None:
                 arrays[f"{name}_base"] = motion.base
+                arrays[f"{name}_base_time"] = np.array(motion.base_time)
                 arrays[f"{name}_commanded"] = (np.full(3, np.nan) if motion.commanded is None
                                                else motion.commanded)
         buf = io.BytesIO()
@@ -235,6 +237,7 @@ class Simulation:
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
             if motion is not None:
                 motion.base = d[f"{name}_base"].copy()
+                motion.base_time = float(d[f"{name}_base_time"])
                 cmd = d[f"{name}_commanded"]
                 motion.commanded = None if np.isnan(cmd).any() else cmd.copy()
 

@@ -1,0 +1,256 @@
+"""Dynamics against analytic solutions and conservation laws, the two integrators against each other,
+robustness (slack cable, divergence) and state save / restore."""
+import numpy as np
+import pytest
+from scipy.special import j0, jn_zeros
+
+import cable_core
+from cable_core.model import CableModel
+from support import G, linear_modes, scenario, wet_weight_per_length
+
+# --------------------------------------------------------------------------- hanging chain
+CHAIN_L = 10.0
+
+
+def chain_case(elements, **solver):
+    return scenario(cable={"length": CHAIN_L, "diameter": 0.02, "mass_per_length": 2.0, "EA": 1e7, "EI": 0.0,
+                           "elements": elements, "cd_normal": 0.0, "cd_tangential": 0.0, "ca_normal": 0.0},
+                    top={"type": "fixed", "position": [0, 0, 0]},
+                    bottom={"type": "free"},
+                    environment={"water_density": 1000.0},
+                    solver=solver)
+
+
+def chain_exact(sc, n):
+    """omega_n = (j_{0,n} / 2) sqrt(g_eff / L), g_eff = wet weight / mass per length."""
+    g_eff = wet_weight_per_length(sc) / sc.cable.mass_per_length
+    return jn_zeros(0, n) / 2.0 * np.sqrt(g_eff / CHAIN_L)
+
+
+@pytest.mark.parametrize("elements, tols", [(10, (1e-4, 1e-3, 1e-2)), (20, (1e-5, 1e-4, 1e-3))])
+def test_hanging_chain_frequencies(elements, tols):
+    """First three pendulum modes of a hanging chain (Bessel J0 zeros). Tolerances from the measured
+    errors (10 elements: 0, 4.5e-4, 6.3e-3; 20: 0, 3e-5, 6e-4) times ~2: the consistent spline mass
+    converges as h^4, a lumped mass would give 0.5 %, 5.6 % and 10 % with 10 elements."""
+    sc = chain_case(elements)
+    err = linear_modes(sc, component=0, n_modes=3) / chain_exact(sc, 3) - 1.0
+    assert np.all(np.abs(err) < np.array(tols)), err
+
+
+def test_hanging_chain_swings_at_its_fundamental_in_time():
+    """End-to-end: released from a small displacement shaped as the first mode, the free end swings
+    at omega_1 (zero crossings over 3 periods, implicit integrator without numerical damping);
+    0.3 % covers the 10-element discretisation and the period estimate from 0.01 s steps."""
+    sc = chain_case(10, integrator="implicit", rho_inf=1.0, dt=0.01)
+    w1 = chain_exact(sc, 1)[0]
+    sim = cable_core.Simulation(sc)
+    s = np.concatenate([[0.0], np.cumsum(sim.model.L)])
+    sim.state.q[:, 0] = 0.02 * j0(jn_zeros(0, 1)[0] * np.sqrt((CHAIN_L - s) / CHAIN_L))
+    sim.state.q[0, 0] = 0.0
+    period = 2 * np.pi / w1
+    xs, ts = [], []
+    while sim.time < 3.2 * period:
+        sim.step(0.01)
+        xs.append(sim.state.q[-1, 0])
+        ts.append(sim.time)
+    xs, ts = np.array(xs), np.array(ts)
+    i = np.where(np.sign(xs[1:]) != np.sign(xs[:-1]))[0]
+    crossings = ts[i] - xs[i] * (ts[i + 1] - ts[i]) / (xs[i + 1] - xs[i])
+    measured = 2.0 * np.mean(np.diff(crossings))
+    assert measured == pytest.approx(period, rel=3e-3)
+
+
+# --------------------------------------------------------------------------- taut string
+def test_taut_string_frequencies_with_bending_correction():
+    """Pinned-pinned pre-tensioned beam-string, no gravity: omega_n = k_n sqrt((T + EI k_n^2) / mu')
+    with k_n = n pi / l on the stretched length l and mass per stretched length mu' (string waves plus
+    the bending correction, 1 % / 4 % / 8 % here). 8 elements: within 0.1 %, 0.3 %, 1.5 %."""
+    L, mu, EA, T, EI = 10.0, 1.0, 1e6, 1000.0, 200.0
+    eps = T / EA
+    sc = scenario(cable={"length": L, "diameter": 0.02, "mass_per_length": mu, "EA": EA, "EI": EI,
+                         "elements": 8, "cd_normal": 0.0, "cd_tangential": 0.0, "ca_normal": 0.0},
+                  top={"type": "fixed", "position": [0, 0, 0]},
+                  bottom={"type": "fixed", "position": [L * (1 + eps), 0, 0]},
+                  environment={"gravity": 0.0})
+    measured = linear_modes(sc, component=1, n_modes=3)
+    ell, mu_s = L * (1 + eps), mu / (1 + eps)
+    k = np.arange(1, 4) * np.pi / ell
+    exact = k * np.sqrt((T + EI * k**2) / mu_s)
+    string_only = k * np.sqrt(T / mu_s)
+    assert np.all(exact / string_only - 1 > 0.009)          # the bending correction is material here
+    err = np.abs(measured / exact - 1)
+    assert np.all(err < [1e-3, 3e-3, 1.5e-2]), err
+
+
+# --------------------------------------------------------------------------- sinking cable
+def sinking_case():
+    return scenario(cable={"length": 20.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 1e6, "EI": 1.0,
+                           "elements": 4, "cd_normal": 1.2, "cd_tangential": 0.0, "ca_normal": 1.0},
+                    top={"type": "free"}, bottom={"type": "free"},
+                    initial={"method": "straight", "direction": [1, 0, 0]},
+                    solver={"dt": 0.002})
+
+
+def test_sinking_cable_added_mass_and_terminal_velocity():
+    """A horizontal cable released broadside in still water: initial acceleration w / (m + Ca rho A)
+    (added mass; drag is still zero), then terminal velocity sqrt(2 w / (rho d Cdn)) (drag).
+    1 %: the first 0.02 s already include a little drag (v / v_t ~ 1 %... its effect on a is ~ 1e-4)."""
+    sc = sinking_case()
+    c, rho = sc.cable, sc.environment.water_density
+    w = wet_weight_per_length(sc)
+    area = np.pi * c.diameter**2 / 4
+    a0 = w / (c.mass_per_length + c.ca_normal * rho * area)
+    v_t = np.sqrt(2 * w / (rho * c.diameter * c.cd_normal))
+    sim = cable_core.Simulation(sc)
+    sim.step(0.02)
+    assert -sim.state.v[:, 2].mean() / 0.02 == pytest.approx(a0, rel=1e-2)
+    sim.step(30.0 * v_t / a0)       # thirty time constants
+    np.testing.assert_allclose(-sim.state.v[:, 2], v_t, rtol=1e-3)
+
+
+# --------------------------------------------------------------------------- energy
+def swinging_chain(integrator, dt, rho_inf=1.0):
+    return scenario(cable={"length": 10.0, "diameter": 0.02, "mass_per_length": 2.0, "EA": 1e5, "EI": 1.0,
+                           "elements": 10, "cd_normal": 0.0, "cd_tangential": 0.0, "ca_normal": 0.0},
+                    top={"type": "fixed", "position": [0, 0, 0]},
+                    bottom={"type": "free"},
+                    environment={"water_density": 1000.0},
+                    initial={"method": "straight", "direction": [0.5, 0.0, -0.8660254]},
+                    solver={"integrator": integrator, "dt": dt, "rho_inf": rho_inf})
+
+
+def energy_history(sc, duration, every):
+    sim = cable_core.Simulation(sc)
+    m = sim.model
+    out = []
+    while sim.time < duration - 1e-9:
+        sim.step(every)
+        out.append(m.kinetic_energy(sim.state.q, sim.state.v) + m.potential_energy(sim.state.q))
+    e0 = m.kinetic_energy(cable_core.Simulation(sc).state.q, 0 * sim.state.v) + m.potential_energy(
+        cable_core.Simulation(sc).state.q)
+    return e0, np.array(out), sim
+
+
+@pytest.mark.parametrize("integrator, dt, tol", [("rk4", 1e-3, 1e-4), ("implicit", 2e-3, 3e-3)])
+def test_energy_is_conserved_without_drag(integrator, dt, tol):
+    """A chain released 30 deg from vertical swings with no drag: kinetic + strain + gravity energy
+    stays constant. The tolerance is relative to the potential energy released at the bottom of the
+    swing. RK4 (1 ms): measured drift ~1e-6. Generalized-alpha with rho_inf = 1 (the trapezoidal rule,
+    energy-conserving only for linear problems): measured ~1e-3."""
+    e0, e, sim = energy_history(swinging_chain(integrator, dt), 1.5, 0.05)
+    released = e0 - sim.model.potential_energy(cable_core.solve_static(chain_case(10)).positions)
+    assert released > 0
+    assert np.abs(e - e0).max() < tol * released
+
+
+def test_numerical_damping_only_removes_energy():
+    """With rho_inf = 0.5 the implicit integrator damps the high axial modes: energy never grows."""
+    e0, e, _ = energy_history(swinging_chain("implicit", 0.01, rho_inf=0.5), 1.5, 0.05)
+    assert e.max() <= e0 * (1 + 1e-9) + 1e-9
+
+
+# --------------------------------------------------------------------------- integrators agree
+def soft_tow(integrator, dt):
+    return scenario(cable={"length": 60.0, "diameter": 0.02, "mass_per_length": 1.0, "EA": 1e5, "EI": 20.0,
+                           "elements": 6, "cd_normal": 1.5, "cd_tangential": 0.03},
+                    top={"type": "prescribed", "position": [0, 0, 0],
+                         "velocity_schedule": [[0, 0, 0, 0], [5, 1.5, 0, 0]]},
+                    bottom={"type": "body"},
+                    body={"mass": 200.0, "wet_weight": 1200.0, "cda": 0.21},
+                    solver={"integrator": integrator, "dt": dt, "output_interval": 0.1})
+
+
+def test_implicit_and_explicit_integrators_agree():
+    """The ship accelerates from rest and tows for 10 s: RK4 at 5 ms and generalized-alpha at 20 ms
+    give the same top tension within 0.1 % and body position within 1 mm (measured 0.03 % and
+    0.1 mm; generalized-alpha damps the axial ringing a little, RK4 not at all)."""
+    a = cable_core.Simulation(soft_tow("rk4", 0.005)).run(10.0).outputs
+    b = cable_core.Simulation(soft_tow("implicit", 0.02)).run(10.0).outputs
+    assert np.abs(a["tension_top"] - b["tension_top"]).max() < 1e-3 * a["tension_top"].max()
+    assert np.abs(a["body_depth"] - b["body_depth"]).max() < 1e-3
+    assert np.abs(a["layback"] - b["layback"]).max() < 1e-3
+    assert a["layback"][-1] > 5.0          # the case does move
+
+
+# --------------------------------------------------------------------------- robustness
+def release_case(**over):
+    return cable_core.load_scenario("scenarios/paper_release_1p543.toml",
+                                    overrides={"cable.elements": 6, **over})
+
+
+def test_slack_and_snap_stays_finite():
+    """Heave the tow point down at 5 m/s for 4 s - faster than the 1200 N body sinks (3.3 m/s) - then
+    back up: the cable goes slack and into compression, then snaps taut. Every output stays finite,
+    the solver does not fail, and the snap load exceeds the static tension."""
+    sim = cable_core.Simulation(release_case())
+    static_top = sim.outputs()["tension_top"]
+    minimum, maximum = np.inf, 0.0
+    for vz in (-5.0, 5.0):
+        sim.set_inputs(ship_velocity=(0.0, 0.0, vz))
+        for _ in range(16):
+            sim.step(0.25)
+            o = sim.outputs()
+            assert all(np.isfinite(v) for v in o.values())
+            minimum, maximum = min(minimum, o["tension_min"]), max(maximum, o["tension_top"])
+    assert minimum < 0.05 * static_top          # it really went slack
+    assert maximum > static_top
+
+
+def test_divergence_is_reported_and_the_last_good_state_kept():
+    """RK4 with a step far above its stability limit (EA = 2e7, 10 m elements) must raise
+    SolverDivergence naming time, element and cause, and leave the simulation at a finite state."""
+    sim = cable_core.Simulation(release_case(**{"solver.integrator": "rk4", "solver.dt": 0.05}))
+    with pytest.raises(cable_core.SolverDivergence) as info:
+        sim.step(5.0)
+    err = info.value
+    assert 0.0 <= err.time < 5.0 and 0 <= err.element < 6 and err.cause
+    assert sim.time == pytest.approx(err.time)
+    assert np.all(np.isfinite(sim.state.q)) and np.all(np.isfinite(sim.state.v))
+
+
+def test_newton_failure_is_a_typed_error():
+    """An implicit solver allowed one Newton iteration at a tight tolerance cannot converge: the error
+    says so, and the run's partial result survives on the exception."""
+    sim = cable_core.Simulation(release_case(**{"solver.max_newton_iterations": 1, "solver.newton_tol": 1e-14,
+                                                "solver.output_interval": 0.5}))
+    with pytest.raises(cable_core.SolverDivergence, match="Newton") as info:
+        sim.run(5.0)
+    assert info.value.result.time[0] == 0.0
+
+
+# --------------------------------------------------------------------------- state
+def test_state_restore_is_bit_identical():
+    """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
+    saved state loaded into a fresh Simulation continues identically too."""
+    sc = release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]})
+    sim = cable_core.Simulation(sc)
+    sim.step(2.0)
+    sim.set_inputs(ship_velocity=(1.0, 0.2, 0.0))
+    blob = sim.get_state()
+
+    def continue_run(s):
+        rows = []
+        for _ in range(10):
+            s.step(0.5)
+            rows.append(s.outputs())
+        return rows, s.node_positions()
+
+    first, q1 = continue_run(sim)
+    sim.set_state(blob)
+    second, q2 = continue_run(sim)
+    fresh = cable_core.Simulation(sc)
+    fresh.set_state(blob)
+    third, q3 = continue_run(fresh)
+    assert first == second == third
+    assert np.array_equal(q1, q2) and np.array_equal(q1, q3)
+    assert first[-1]["n_nodes"] > 7                         # payout inserted nodes on the way
+
+
+@pytest.mark.parametrize("kwargs, field", [({"ship_velocity": (np.nan, 0, 0)}, "ship_velocity"),
+                                           ({"payout_rate": np.inf}, "payout_rate")])
+def test_bad_inputs_are_refused_by_name(kwargs, field):
+    sim = cable_core.Simulation(release_case())
+    with pytest.raises(ValueError, match=field):
+        sim.set_inputs(**kwargs)
+    with pytest.raises(ValueError, match="dt"):
+        sim.step(-1.0)
