@@ -140,7 +140,7 @@ class Simulation:
                 new_length = self.model.L.sum() + rate * h
                 if new_length < self.scenario.winch.min_length:
                     raise ReelInLimitError(t, new_length, self.scenario.winch.min_length)
-                self.state = change_length(self.model, self.state, rate * h, self.nominal_element)
+                self.state = change_length(self.model, self.state, rate * h, rate, self.nominal_element)
             for motion in (self.model.top_motion, self.model.bottom_motion):
                 if motion is not None:
                     motion.advance(t, h)
