@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections import deque
 
 import numpy as np
 import rclpy
@@ -19,7 +18,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -76,6 +76,8 @@ class CableNode(Node):
         self._v_cap = self.cfg.max_speed + self.cfg.max_yaw_rate * offset_norm
         self._has_body = self.sc.bottom.type == "body"
         self._reset_run_state()
+        self._last_now = -math.inf      # node-clock time of the last tick (s)
+        self._last_stamp = -math.inf    # stamp of the last published state (s), kept across resets
         self._overruns = 0
         self._dropped = 0.0
         self._rejected = 0
@@ -95,7 +97,11 @@ class CableNode(Node):
         }
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", PUB_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_timer(self.period, self._on_tick)
+        self._tick_timer = self.create_timer(self.period, self._on_tick)
+        # after a backward jump (restarted /clock) a ROS-time timer can wait for the old time: renew it
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=False),
+            post_callback=self._on_clock_jump)
         self.create_timer(1.0, self._on_diagnostics, clock=self._steady)
         if self.dt > self.period * (1 + 1e-9):
             self.get_logger().warning(f"physics step {self.dt:g} s is longer than the publish period "
@@ -123,12 +129,12 @@ class CableNode(Node):
         self._reel_in_blocked = False
         self._t0_ros = None
         self._t0_sim = None
-        self._last_now = -math.inf
-        self._last_stamp = -math.inf
 
     def _new_window(self):
-        return {"wall": self._steady.now().nanoseconds * 1e-9, "sim": 0.0, "ros": 0.0,
-                "compute": deque(), "overruns": 0, "dropped": 0.0}
+        """Statistics of one diagnostics window: steady start time, simulated and node-clock time
+        advanced (s), per-tick computation times (s), overruns, dropped time (s)."""
+        return {"wall": self._steady_now(), "sim": 0.0, "ros": 0.0, "compute": [], "overruns": 0,
+                "dropped": 0.0}
 
     def _steady_now(self) -> float:
         return self._steady.now().nanoseconds * 1e-9
@@ -212,9 +218,9 @@ class CableNode(Node):
         now = self.get_clock().now().nanoseconds * 1e-9
         if self._failure is not None or now <= 0.0:   # diverged (wait for reset) / no /clock yet
             return
-        if now < self._last_now:
+        if now < self._last_now:   # e.g. a restarted /clock: a new time line, stamps start over
             self.get_logger().warning("node clock jumped backwards: re-anchoring simulated time")
-            self._t0_ros = None
+            self._t0_ros, self._last_now, self._last_stamp = None, -math.inf, -math.inf
         if self._t0_ros is None:   # (re)start: tie the simulated time to the clock, publish the state
             self._t0_ros, self._t0_sim = now, self.sim.time
             self._publish()
@@ -247,6 +253,10 @@ class CableNode(Node):
         if elapsed > self.period:
             self._overruns += 1
             window["overruns"] += 1
+
+    def _on_clock_jump(self, jump):
+        self.destroy_timer(self._tick_timer)
+        self._tick_timer = self.create_timer(self.period, self._on_tick)
 
     def _substep(self) -> bool:
         """One physics step of self.dt; False (state kept) on solver divergence or reel-in limit."""

@@ -178,10 +178,21 @@ class Lockstep:
 
     def __init__(self, client, dt=0.05, t=100.0):
         self.client, self.dt, self.t = client, dt, t
+        self.since = 0          # index of the first cable/poses message of the current time line
 
     def latest_stamp(self):
-        poses = self.client.received["cable/poses"]
+        poses = self.client.received["cable/poses"][self.since:]
         return stamp_seconds(poses[-1][1].header) if poses else -math.inf
+
+    def restart(self, t):
+        """Restart the clock at t (behind the node's time): advance it until a new state comes."""
+        self.since, self.t = len(self.client.received["cable/poses"]), t
+        deadline = time.monotonic() + 20.0
+        while self.latest_stamp() == -math.inf:
+            assert time.monotonic() < deadline, "timed out waiting for a state on the restarted clock"
+            self.client.send_clock(self.t)
+            self.client.spin_for(0.05)
+            self.t = round(self.t + self.dt, 9)
 
     def _wait(self, done, what):
         start = time.monotonic()
@@ -305,3 +316,13 @@ def test_odometry_overrides_cmd_vel(simtime):
     tow, _ = tow_and_body(client.latest("cable/poses"))
     np.testing.assert_allclose(tow, TOW_POINT + (10.0, 0.0, 0.0), atol=0.06)   # within a step at 1 m/s
     assert wait_diagnostics(client, lambda v: True)["command_source"] == "odom"
+
+
+def test_restarted_clock_starts_a_new_time_line(simtime):
+    proc, client, lock = simtime
+    lock.restart(50.0)                              # behind the last stamp (about 130 s)
+    lock.run(1.0)
+    stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"][lock.since:]]
+    assert 50.0 <= stamps[0] < 51.0 and stamps[-1] == pytest.approx(lock.t, abs=1e-9)
+    assert len(stamps) >= 10 and np.all(np.diff(stamps) > 0)
+    assert "jumped backwards" in proc.output()
