@@ -77,6 +77,21 @@ class ElementQuadrature:
         self.phi, self.dphi, self.d2phi, self.d3phi = shape_functions(self.xi, self.L)
         ends = shape_functions(np.array([0.0, 1.0]), self.L)
         self.phi_ends, self.dphi_ends = ends[0], ends[1]          # (ne, 2, 4)
+        # weighted shape-function products of the Jacobians, (ne, ng, 16): w phi_j phi_m etc.
+        def products(a, b):
+            return (self.weights[:, :, None, None] * a[:, :, :, None] * b[:, :, None, :]).reshape(
+                *self.weights.shape, 16)
+        self.w_phi_phi = products(self.phi, self.phi)
+        self.w_dphi_dphi = products(self.dphi, self.dphi)
+        self.w_dphi_d2phi = products(self.dphi, self.d2phi)
+        self.w_phi_dphi = products(self.phi, self.dphi)
+        self.bending = products(self.dphi, self.d3phi).sum(axis=1)      # (ne, 16), constant
+
+
+def integrate_blocks(products: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """sum_g products[e, g, jm] K[e, g, a, b] -> (ne, 4, 4, 3, 3): a Jacobian block by quadrature."""
+    ne, ng = K.shape[:2]
+    return np.matmul(products.transpose(0, 2, 1), K.reshape(ne, ng, 9)).reshape(ne, 4, 4, 3, 3)
 
 
 @dataclass
@@ -132,7 +147,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     G = np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
     if not want_jacobian:
         return G, F
-    H_A = -np.einsum("eg,egj,egm,egab->ejmab", w, quad.phi, quad.phi, mass)
+    H_A = -integrate_blocks(quad.w_phi_phi, mass)
     if want_jacobian == "mass":
         return G, F, None, None, H_A
     eye = np.eye(3)
@@ -147,9 +162,9 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     a = np.einsum("eg,egj,egc->ejc", w, quad.dphi, st.t)                # L d(eps_i)/dX, (ne, 4, 3)
     EA_L = (EA / quad.L)[:, None, None, None, None]
     H_X = (-EA_L * a[:, :, None, :, None] * a[:, None, :, None, :]
-           - np.einsum("eg,egj,egm,egab->ejmab", w, quad.dphi, quad.dphi, K_pp)
-           - np.einsum("eg,egj,egm,egab->ejmab", w, quad.dphi, quad.d2phi, K_pq)
-           + EI * np.einsum("eg,egj,egm->ejm", w, quad.dphi, quad.d3phi)[..., None, None] * eye
-           + np.einsum("eg,egj,egm,egab->ejmab", w, quad.phi, quad.dphi, dq_dp))
-    H_V = -np.einsum("eg,egj,egm,egab->ejmab", w, quad.phi, quad.phi, dh_dv)
+           - integrate_blocks(quad.w_dphi_dphi, K_pp)
+           - integrate_blocks(quad.w_dphi_d2phi, K_pq)
+           + integrate_blocks(quad.w_phi_dphi, dq_dp))
+    H_X += EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
+    H_V = -integrate_blocks(quad.w_phi_phi, dh_dv)
     return G, F, H_X, H_V, H_A

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_banded
+from scipy.linalg import lapack
 
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
@@ -81,7 +81,7 @@ class CableModel:
         self.quad = ElementQuadrature(self.L, self.n_gauss)
         self.spline = CurvatureSystem(self.L, self.top_clamped, self.bottom_clamped)
         self.b = self.spline.boundary_rhs(self.top_tangent, self.bottom_tangent)
-        self._band_index = None
+        self._band_pattern = None
 
     @property
     def n_nodes(self) -> int:
@@ -189,61 +189,81 @@ class CableModel:
 
         H: element Jacobian (ne, 4, 4, 3, 3) in (r_a, r_b, M_a, M_b) groups; D: nodal blocks (N+1, 3, 3).
         """
-        n = self.n_nodes
-        diag = np.zeros((n, BLOCK, BLOCK))
-        up = np.zeros((n - 1, BLOCK, BLOCK))      # block (k, k+1)
-        low = np.zeros((n - 1, BLOCK, BLOCK))     # block (k+1, k)
-        node_of = (0, 1, 0, 1)
-        slot = (slice(0, 3), slice(0, 3), slice(3, 6), slice(3, 6))
-        for j in range(4):
-            for m in range(4):
-                target = {(0, 0): diag[:-1], (1, 1): diag[1:], (0, 1): up, (1, 0): low}[(node_of[j], node_of[m])]
-                target[:, slot[j], slot[m]] -= H[:, j, m]
-        diag[:, 0:3, 0:3] += D
-        I3 = np.eye(3)
-        s_lo, s_di, s_up = self.spline.S
-        c_lo, c_di, c_up = self.spline.C
-
-        def put(rows, cols, d, u, lo):
-            diag[:, rows, cols] += d[:, None, None] * I3
-            up[:, rows, cols] += u[:, None, None] * I3
-            low[:, rows, cols] += lo[:, None, None] * I3
-
-        r_, m_, mu_ = slice(0, 3), slice(3, 6), slice(6, 9)
-        put(r_, mu_, -c_di, -c_lo[1:], -c_up[:-1])       # - C^T mu
-        put(m_, mu_, s_di, s_up[:-1], s_lo[1:])          # + S mu
-        put(mu_, m_, s_di, s_up[:-1], s_lo[1:])          # + S dM
-        put(mu_, r_, -c_di, -c_up[:-1], -c_lo[1:])       # - C dq
-        b = np.zeros((n, BLOCK))
+        key = tuple(fixed)
+        if self._band_pattern is None or self._band_pattern.fixed != key:
+            self._band_pattern = BandedPattern(self.spline, self.n_nodes, key)
+        pattern = self._band_pattern
+        b = np.zeros((self.n_nodes, BLOCK))
         b[:, 0:3] = rhs
-        for k in fixed:
-            diag[k, r_, :] = 0.0
-            diag[k, r_, r_] = I3
-            if k < n - 1:
-                up[k, r_, :] = 0.0
-            if k > 0:
-                low[k - 1, r_, :] = 0.0
-            b[k, 0:3] = 0.0
-        ab = np.zeros((2 * HALF_BAND + 1, n * BLOCK))
-        rows, cols = self._band_indices()
-        ab[HALF_BAND + rows - cols, cols] = np.concatenate([diag.ravel(), up.ravel(), low.ravel()])
-        x = solve_banded((HALF_BAND, HALF_BAND), ab, b.ravel(), check_finite=False)
-        return x.reshape(n, BLOCK)[:, 0:3]
+        b[list(fixed), 0:3] = 0.0
+        _, _, x, info = lapack.dgbsv(HALF_BAND, HALF_BAND, pattern.matrix(H, D), b.ravel(),
+                                     overwrite_ab=True, overwrite_b=True)
+        if info != 0:
+            raise np.linalg.LinAlgError("singular Newton matrix")
+        return x.reshape(self.n_nodes, BLOCK)[:, 0:3]
 
-    def _band_indices(self):
-        """Global (row, col) of every entry of the diag, up and low block arrays, in ravel order."""
-        if self._band_index is None:
-            n = self.n_nodes
-            a = np.arange(BLOCK)
-            k = np.arange(n)[:, None, None]
-            kk = np.arange(n - 1)[:, None, None]
-            ai, bi = a[None, :, None], a[None, None, :]
-            rows = [np.broadcast_to(BLOCK * k + ai, (n, BLOCK, BLOCK)),
-                    np.broadcast_to(BLOCK * kk + ai, (n - 1, BLOCK, BLOCK)),
-                    np.broadcast_to(BLOCK * (kk + 1) + ai, (n - 1, BLOCK, BLOCK))]
-            cols = [np.broadcast_to(BLOCK * k + bi, (n, BLOCK, BLOCK)),
-                    np.broadcast_to(BLOCK * (kk + 1) + bi, (n - 1, BLOCK, BLOCK)),
-                    np.broadcast_to(BLOCK * kk + bi, (n - 1, BLOCK, BLOCK))]
-            self._band_index = (np.concatenate([x.ravel() for x in rows]),
-                                np.concatenate([x.ravel() for x in cols]))
-        return self._band_index
+
+def _tridiagonal_entries(op, transpose: bool):
+    """(k, l, value) arrays of the nonzeros A[k, l] of a tridiagonal (lo, di, up), or of A^T."""
+    lo, di, up = op
+    n = di.size
+    k = np.arange(n)
+    below = lo[1:] if not transpose else up[:-1]       # A[k, k-1] (or A^T)
+    above = up[:-1] if not transpose else lo[1:]       # A[k, k+1]
+    return (np.concatenate([k, k[1:], k[:-1]]), np.concatenate([k, k[1:] - 1, k[:-1] + 1]),
+            np.concatenate([di, below, above]))
+
+
+class BandedPattern:
+    """Where each entry of the augmented Newton matrix goes in LAPACK dgbsv band storage (HALF_BAND
+    extra rows of LU workspace on top), for one mesh and one set of fixed nodes (rows dq_k = 0): built
+    once, then every matrix is a single bincount."""
+
+    def __init__(self, spline, n: int, fixed: tuple):
+        self.fixed = fixed
+        nb = n * BLOCK
+        self.shape = (3 * HALF_BAND + 1, nb)
+        free_row = np.ones(nb, dtype=bool)
+        for k in fixed:
+            free_row[BLOCK * k:BLOCK * k + 3] = False
+
+        def flat(rows, cols):
+            return (2 * HALF_BAND + rows - cols) * nb + cols
+
+        c3 = np.arange(3)
+        # element blocks -H[e, j, m, a, b]
+        node_of, slot = np.array([0, 1, 0, 1]), np.array([0, 0, 3, 3])
+        e = np.arange(n - 1)[:, None, None, None, None]
+        j = np.arange(4)[None, :, None, None, None]
+        m = np.arange(4)[None, None, :, None, None]
+        a, b = c3[None, None, None, :, None], c3[None, None, None, None, :]
+        rows = np.broadcast_to(BLOCK * (e + node_of[j]) + slot[j] + a, (n - 1, 4, 4, 3, 3)).ravel()
+        cols = np.broadcast_to(BLOCK * (e + node_of[m]) + slot[m] + b, (n - 1, 4, 4, 3, 3)).ravel()
+        self.h_keep = free_row[rows]
+        index = [flat(rows, cols)[self.h_keep]]
+        # nodal blocks D[k, a, b] on the dq rows
+        k = np.arange(n)[:, None, None]
+        rows = np.broadcast_to(BLOCK * k + c3[None, :, None], (n, 3, 3)).ravel()
+        cols = np.broadcast_to(BLOCK * k + c3[None, None, :], (n, 3, 3)).ravel()
+        self.d_keep = free_row[rows]
+        index.append(flat(rows, cols)[self.d_keep])
+        # the constant eq.-31 couplings: -C^T mu and -C dq, S^T mu and S dM (times I3)
+        values = []
+        for row_slot, col_slot, op, sign, transpose in ((0, 6, spline.C, -1.0, True), (3, 6, spline.S, 1.0, True),
+                                                        (6, 3, spline.S, 1.0, False), (6, 0, spline.C, -1.0, False)):
+            kk, ll, vv = _tridiagonal_entries(op, transpose)
+            rows = (BLOCK * kk[:, None] + row_slot + c3).ravel()
+            cols = (BLOCK * ll[:, None] + col_slot + c3).ravel()
+            keep = free_row[rows]
+            index.append(flat(rows, cols)[keep])
+            values.append(np.repeat(sign * vv, 3)[keep])
+        fixed_rows = np.flatnonzero(~free_row)
+        index.append(flat(fixed_rows, fixed_rows))
+        values.append(np.ones(fixed_rows.size))
+        self.index = np.concatenate(index)
+        self.constant = np.concatenate(values)
+
+    def matrix(self, H: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """Band storage of the augmented matrix for element Jacobian H and nodal blocks D."""
+        values = np.concatenate([-H.ravel()[self.h_keep], D.ravel()[self.d_keep], self.constant])
+        return np.bincount(self.index, weights=values, minlength=self.shape[0] * self.shape[1]).reshape(self.shape)

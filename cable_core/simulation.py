@@ -132,7 +132,7 @@ class Simulation:
             self._internal_step(h, MAX_STEP_HALVINGS)
 
     def _internal_step(self, h: float, halvings_left: int) -> None:
-        saved = self.get_state()
+        saved = self._snapshot()
         t = self.time
         try:
             rate = 0.5 * (self.payout_rate(t) + self.payout_rate(t + h))
@@ -146,7 +146,7 @@ class Simulation:
                     motion.advance(t, h)
             self.state = self.integrator.step(self.model, self.state, t, h)
         except StepFailure as failure:
-            self.set_state(saved)
+            self._restore(saved)
             if halvings_left > 0:
                 self._internal_step(0.5 * h, halvings_left - 1)
                 self._internal_step(0.5 * h, halvings_left - 1)
@@ -154,7 +154,7 @@ class Simulation:
             element = min(failure.node, self.model.n_nodes - 2)
             raise SolverDivergence(t, max(element, 0), failure.cause) from None
         except ReelInLimitError:
-            self.set_state(saved)
+            self._restore(saved)
             raise
         self.time = t + h
         self.steps += 1
@@ -204,28 +204,24 @@ class Simulation:
         return _result(rows, snap_t, snaps)
 
     # ----------------------------------------------------------------- state
-    def get_state(self) -> bytes:
-        """Complete simulation state as bytes (numpy .npz, no pickle)."""
+    def _snapshot(self) -> dict:
+        """Copies of everything that determines the future, as named arrays."""
         m = self.model
         arrays = {
-            "q": self.state.q, "v": self.state.v, "acc": self.state.acc, "a": self.state.a,
-            "L": m.L, "time": np.array(self.time), "steps": np.array(self.steps),
+            "q": self.state.q.copy(), "v": self.state.v.copy(), "acc": self.state.acc.copy(),
+            "a": self.state.a.copy(), "L": m.L.copy(), "time": np.array(self.time),
+            "steps": np.array(self.steps),
             "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
         }
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
             if motion is not None:
-                arrays[f"{name}_base"] = motion.base
+                arrays[f"{name}_base"] = motion.base.copy()
                 arrays[f"{name}_base_time"] = np.array(motion.base_time)
                 arrays[f"{name}_commanded"] = (np.full(3, np.nan) if motion.commanded is None
-                                               else motion.commanded)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        return buf.getvalue()
+                                               else motion.commanded.copy())
+        return arrays
 
-    def set_state(self, blob: bytes) -> None:
-        """Restore a state produced by get_state (of a Simulation of the same scenario)."""
-        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
+    def _restore(self, d: dict) -> None:
         m = self.model
         if not np.array_equal(m.L, d["L"]):
             m.set_lengths(d["L"])
@@ -240,6 +236,17 @@ class Simulation:
                 motion.base_time = float(d[f"{name}_base_time"])
                 cmd = d[f"{name}_commanded"]
                 motion.commanded = None if np.isnan(cmd).any() else cmd.copy()
+
+    def get_state(self) -> bytes:
+        """Complete simulation state as bytes (numpy .npz, no pickle)."""
+        buf = io.BytesIO()
+        np.savez(buf, **self._snapshot())
+        return buf.getvalue()
+
+    def set_state(self, blob: bytes) -> None:
+        """Restore a state produced by get_state (of a Simulation of the same scenario)."""
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            self._restore({k: z[k] for k in z.files})
 
 
 def _result(rows, snap_t, snaps) -> Result:

@@ -17,7 +17,7 @@ S is symmetric; C_op is not once a pinned row is zeroed, so its transpose is app
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_banded
+from scipy.linalg import lapack
 
 # Shape-function derivative orders used by the element code: value, d/ds, d2/ds2, d3/ds3.
 N_DOF_GROUPS = 4  # r_a, r_b, M_a, M_b
@@ -85,15 +85,19 @@ class CurvatureSystem:
             up[-2] = 0.0
         self.S = (lo, di, up)
         self.C = (c_lo, c_di, c_up)
-        ab = np.zeros((3, n))
-        ab[0, 1:] = up[:-1]
-        ab[1] = di
-        ab[2, :-1] = lo[1:]
-        self._ab = ab
+        # LU factors of S, once per mesh (LAPACK dgttrf); every solve is then O(N) back-substitution.
+        # (scipy's dgttrs wrapper rejects n = 2, a single element: that 2x2 system is solved densely.)
+        self._dense = np.diag(di) + np.diag(lo[1:], -1) + np.diag(up[:-1], 1) if n == 2 else None
+        if self._dense is None:
+            *self._lu, info = lapack.dgttrf(lo[1:], di, up[:-1])
+            if info != 0:
+                raise np.linalg.LinAlgError("singular curvature system (eq. 31)")
 
     def solve_S(self, rhs: np.ndarray) -> np.ndarray:
         """S^-1 rhs for rhs of shape (N+1, k); S is symmetric so this is also S^-T rhs."""
-        return solve_banded((1, 1), self._ab, rhs, check_finite=False)
+        if self._dense is not None:
+            return np.linalg.solve(self._dense, rhs)
+        return lapack.dgttrs(*self._lu, rhs)[0]
 
     @staticmethod
     def _tri_apply(op, x, transpose=False):
