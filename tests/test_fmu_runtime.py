@@ -373,7 +373,9 @@ def test_diverging_solve_is_discarded_and_a_smaller_step_succeeds(fmu_dir):
     with pytest.raises(FMICallException) as err, np.errstate(all="ignore"):
         inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
     assert err.value.status == 2
-    assert any(status == 2 and "diverged" in msg for status, msg in inst.messages), inst.messages
+    # the core reports SolverDivergence, or its last internal step blows up to non-finite outputs
+    assert any(status == 2 and ("diverged" in msg or "non-finite outputs" in msg)
+               for status, msg in inst.messages), inst.messages
     assert inst.outputs() == before                          # back at t = 0, not at t = 0.5
     for _ in range(5):
         inst.step(0.001)
