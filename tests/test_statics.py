@@ -105,33 +105,42 @@ RHO, D, CDN, CDT, EA_TOW = 1025.0, 0.020, 1.5, 0.03, 2e7
 BODY_W, CDA, L_TOW = 1200.0, 0.21, 120.0
 
 
-def towed_case(U, elements, EI=20.0):
+def towed_case(U, elements, EI=20.0, body=None, environment=None, with_current=False):
     return scenario(cable={"length": L_TOW, "diameter": D, "mass_per_length": 1.0, "EA": EA_TOW, "EI": EI,
                            "cd_normal": CDN, "cd_tangential": CDT, "elements": elements},
                     top={"type": "prescribed", "position": [0, 0, 0]},
                     bottom={"type": "body"},
-                    body={"mass": 200.0, "wet_weight": BODY_W, "cda": CDA},
-                    environment={"water_density": RHO},
-                    initial={"ship_velocity": [U, 0, 0]})
+                    body=body or {"mass": 200.0, "wet_weight": BODY_W, "cda": CDA},
+                    environment={"water_density": RHO, **(environment or {})},
+                    initial={"ship_velocity": [U, 0, 0], "with_current": with_current})
 
 
-def steady_tow_ode(U, w):
+def steady_tow_ode(U, w, current=lambda z: 0.0, body_drag=lambda v: 0.5 * RHO * CDA * abs(v) * v):
     """Independent reference: the 2-D steady cable equations dF/ds = -q, dr/ds = t (1 + T/EA)
     integrated along the unstretched arc length from the body (s = L) to the ship (s = 0), with the
-    same Morison drag on the relative flow (-U, 0) and no bending. Returns (depth, layback, T_top)."""
-    def rhs(s, y):
-        F = y[2:]
-        T = np.hypot(*F)
-        t = F / T
-        vrel = np.array([-U, 0.0])
-        vt = (vrel @ t) * t
-        vn = vrel - vt
-        h = 0.5 * RHO * D * (CDN * np.hypot(*vn) * vn + CDT * np.hypot(*vt) * vt)
-        q = h + np.array([0.0, -w])
-        return np.concatenate([t * (1 + T / EA_TOW), -q])
-    F_L = np.array([-0.5 * RHO * CDA * U * U, -BODY_W])      # body weight + drag, carried by the cable
-    sol = solve_ivp(rhs, (L_TOW, 0.0), np.concatenate([[0.0, 0.0], F_L]), rtol=1e-11, atol=1e-10)
-    x0, z0, Fx0, Fz0 = sol.y[:, -1]
+    same Morison drag on the relative flow (current(z) - U, 0) and no bending; the body's drag is
+    body_drag(relative flow speed). The body depth is found by shooting (the current depends on
+    depth). Returns (depth, layback, T_top)."""
+    def integrate(depth):
+        def rhs(s, y):
+            F = y[2:]
+            T = np.hypot(*F)
+            t = F / T
+            vrel = np.array([current(y[1] - depth) - U, 0.0])
+            vt = (vrel @ t) * t
+            vn = vrel - vt
+            h = 0.5 * RHO * D * (CDN * np.hypot(*vn) * vn + CDT * np.hypot(*vt) * vt)
+            return np.concatenate([t * (1 + T / EA_TOW), -(h + np.array([0.0, -w]))])
+        # the body's weight and drag, carried by the cable
+        F_L = np.array([body_drag(current(-depth) - U), -BODY_W])
+        return solve_ivp(rhs, (L_TOW, 0.0), np.concatenate([[0.0, 0.0], F_L]), rtol=1e-11, atol=1e-10).y[:, -1]
+    depth = 60.0
+    for _ in range(60):                          # fixed point: the body sits `depth` below the ship
+        new = integrate(depth)[1]
+        if abs(new - depth) < 1e-10:
+            break
+        depth = new
+    x0, z0, Fx0, Fz0 = integrate(depth)
     return z0, abs(x0), np.hypot(Fx0, Fz0)
 
 
@@ -142,6 +151,22 @@ def test_steady_tow_matches_integrated_cable_equations(U):
     sqrt(EI/T) ~ 4 mm, so the ODE without bending is the same physics)."""
     sc = towed_case(U, 12, EI=0.02)
     depth, layback, tension = steady_tow_ode(U, wet_weight_per_length(sc))
+    o = cable_core.solve_static(sc).outputs
+    assert o["body_depth"] == pytest.approx(depth, rel=2e-3)
+    assert o["layback"] == pytest.approx(layback, rel=2e-3)
+    assert o["tension_top"] == pytest.approx(tension, rel=2e-3)
+
+
+def test_sheared_current_and_constant_body_drag():
+    """A depth-dependent current (1 m/s at the surface, 0 below 80 m, table-interpolated) against a
+    slow tow, and a body with a constant 300 N drag force instead of a quadratic one: the static
+    solution against the same independent ODE with u(z) and the constant body drag, 0.2 %."""
+    profile = [[-200.0, 0, 0, 0], [-80.0, 0, 0, 0], [0.0, -1.0, 0, 0]]
+    sc = towed_case(0.5, 12, EI=0.02, environment={"current_profile": profile}, with_current=True,
+                    body={"mass": 200.0, "wet_weight": BODY_W, "drag_model": "constant", "drag_force": 300.0})
+    u = lambda z: float(np.interp(z, [-80.0, 0.0], [0.0, -1.0]))
+    depth, layback, tension = steady_tow_ode(0.5, wet_weight_per_length(sc), current=u,
+                                             body_drag=lambda v: 300.0 * np.sign(v))
     o = cable_core.solve_static(sc).outputs
     assert o["body_depth"] == pytest.approx(depth, rel=2e-3)
     assert o["layback"] == pytest.approx(layback, rel=2e-3)
