@@ -87,21 +87,27 @@ def mooring(periods):
 
 
 def all_cases(quick=False):
-    """The benchmark cases: name -> case dict (shorter runs with quick=True)."""
+    """The benchmark cases: name -> case dict (shorter runs with quick=True).
+
+    ``ours_reference`` is the (elements, dt) of our core's converged reference run (implicit), shared by
+    both of our integrators since they discretise the same spatial model.
+    """
     t_tow = 200.0 if quick else 400.0
+    ref_tow = (20, 0.02) if quick else (40, 0.02)
     cases = {
         "towed 1.543 m/s": {"scenario": towed(1.543, t_tow), "metrics": ("tension_top", "body_depth"),
-                            "window": (t_tow - 10.0, t_tow)},
+                            "window": (t_tow - 10.0, t_tow), "ours_reference": ref_tow},
         "towed 3.086 m/s": {"scenario": towed(3.086, t_tow), "metrics": ("tension_top", "body_depth"),
-                            "window": (t_tow - 10.0, t_tow)},
+                            "window": (t_tow - 10.0, t_tow), "ours_reference": ref_tow},
         "flume 3 kn": {"scenario": flume(12.0), "metrics": ("tension_top", "body_depth"),
-                       "window": (11.0, 12.0)},
+                       "window": (11.0, 12.0), "ours_reference": (20, 0.005) if quick else (40, 0.002)},
     }
     periods = 3 if quick else 5
     m = mooring(periods)
     p = float(m["top"].get("oscillation_period", 10.0))
     cases["mooring fairlead"] = {"scenario": m, "metrics": ("tension_top_max", "tension_top_min"),
-                                 "window": ((periods - 2) * p, periods * p)}
+                                 "window": ((periods - 2) * p, periods * p),
+                                 "ours_reference": (20, 0.01) if quick else (40, 0.005)}
     return cases
 
 

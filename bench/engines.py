@@ -9,6 +9,7 @@ import math
 import os
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -32,7 +33,7 @@ def dt_ladder(engine, scenario, n):
     """Candidate step sizes (s), largest first. Explicit codes: fractions of the axial wave crossing time
     of one segment (their stability limit); the implicit integrator: fixed steps."""
     if engine == "ours-implicit":
-        return [0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002]
+        return [1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01]
     tau = axial_wave_time(scenario, n)
     fractions = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12) if engine == "moordyn" else \
         (2.0, 1.4, 1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08)
@@ -54,7 +55,9 @@ def _run_ours(scenario, n, dt, integrator, duration):
     t1 = time.perf_counter()
     diverged = False
     try:
-        res = sim.run()
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = sim.run()
         times, out = res.time, res.outputs
     except (cable_core.CableSimError, FloatingPointError, np.linalg.LinAlgError) as e:
         diverged = f"{type(e).__name__}: {e}"[:120]

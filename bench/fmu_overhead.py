@@ -5,7 +5,8 @@ simulated time with the same communication step h two ways:
   core: Simulation.set_inputs(...); step(h); outputs()            (what the FMU does inside)
   fmu:  fmpy FMU2Slave setReal(inputs); doStep(h); getReal(outputs)  (what a master does)
 and prints the wall time per step of each and the difference (the FMU's overhead per do_step).
-Usage: python bench/fmu_overhead.py [--scenario FILE] [--time 60] [--h 0.1]
+Each is run --repeat times, interleaved, and the fastest run of each kept.
+Usage: python bench/fmu_overhead.py [--scenario FILE] [--time 60] [--h 0.1] [--repeat 3]
 """
 import argparse
 import os
@@ -38,7 +39,8 @@ def time_fmu(fmu_path, sim_time, h, velocity):
     from fmpy.fmi2 import FMU2Slave
     md = read_model_description(fmu_path)
     refs = {v.name: v.valueReference for v in md.modelVariables}
-    outputs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+    real_out = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    outputs = [v.valueReference for v in real_out]
     unzip = extract(fmu_path)
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName="bench")
@@ -57,7 +59,7 @@ def time_fmu(fmu_path, sim_time, h, velocity):
             values = fmu.getReal(outputs)
             t += h
         per_step = (time.perf_counter() - t0) / n
-        last = dict(zip([v.name for v in md.modelVariables if v.causality == "output"], values))
+        last = dict(zip([v.name for v in real_out], values))
         fmu.terminate()
     finally:
         fmu.freeInstance()
@@ -70,6 +72,7 @@ def main(argv=None):
     ap.add_argument("--scenario", default=os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"))
     ap.add_argument("--time", type=float, default=60.0, help="simulated seconds (default 60)")
     ap.add_argument("--h", type=float, default=0.1, help="communication step, s (default 0.1)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each, best kept (default 3)")
     args = ap.parse_args(argv)
     if not os.path.isdir(os.path.join(ROOT, "fmu")):
         print("fmu/ does not exist: nothing to measure")
@@ -83,14 +86,17 @@ def main(argv=None):
         t0 = time.perf_counter()
         fmu_path = str(build_fmu(args.scenario, tmp))
         build_wall = time.perf_counter() - t0
-        core_step, core_out = time_core(args.scenario, args.time, args.h, velocity)
-        fmu_step, fmu_out = time_fmu(fmu_path, args.time, args.h, velocity)
+        core_step = fmu_step = float("inf")
+        for _ in range(args.repeat):        # interleaved, best of each: the cores are shared
+            c, core_out = time_core(args.scenario, args.time, args.h, velocity)
+            f, fmu_out = time_fmu(fmu_path, args.time, args.h, velocity)
+            core_step, fmu_step = min(core_step, c), min(fmu_step, f)
     print(f"scenario {os.path.basename(args.scenario)}, {args.time:g} s simulated, h = {args.h:g} s, "
           f"ship velocity {velocity} m/s (FMU build {build_wall:.1f} s)")
     print("| path | ms per step | s per sim s |")
     print("|---|---|---|")
     print(f"| bare core (set_inputs + step + outputs) | {1e3 * core_step:.3f} | {core_step / args.h:.4f} |")
-    print(f"| FMU via fmpy (setReal + doStep + getReal) | {1e3 * fmu_step:.3f} | {fmu_step / args.h:.4f} |")
+    print(f"| FMU via fmpy (setReal + doStep + getReal of all Real outputs) | {1e3 * fmu_step:.3f} | {fmu_step / args.h:.4f} |")
     print(f"| overhead per do_step | {1e3 * (fmu_step - core_step):.3f} | "
           f"{(fmu_step - core_step) / args.h:.4f} |")
     print(f"check: tension_top core {core_out['tension_top']:.6g} N, FMU {fmu_out['cable.tension_top']:.6g} N")

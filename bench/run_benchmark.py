@@ -30,30 +30,33 @@ import cases as cases_mod  # noqa: E402
 import engines  # noqa: E402
 
 TOL = 0.01
-ELEMENTS = (5, 7, 10, 14, 20, 28, 40, 56, 80)
+ELEMENTS = (2, 3, 4, 5, 7, 10, 14, 20, 28, 40, 56, 80)
 SCALING_ELEMENTS = (10, 20, 40, 80)
 
 
-def reference_settings(engine, scenario, quick):
-    """(n, dt) of the converged reference run of `engine`."""
-    n = 40 if quick else 80
-    if engine == "ours-implicit":
-        return n, 0.005 if quick else 0.002
-    frac = 0.35 if engine == "moordyn" else 0.7
-    return n, frac * engines.axial_wave_time(scenario, n)
+def reference_settings(engine, case, quick):
+    """(engine, n, dt) of the converged reference run `engine` is measured against: MoorDyn's own fine
+    run; for both of our integrators one implicit run of our model (case["ours_reference"])."""
+    if engine == "moordyn":
+        n = 40 if quick else 80
+        return "moordyn", n, 0.35 * engines.axial_wave_time(case["scenario"], n)
+    n, dt = case["ours_reference"]
+    return "ours-implicit", n, dt
 
 
 def run_checked(engine, scenario, n, dt, screen, budget):
-    """Run after a short screening run; returns (result or None, note). Skips runs whose estimated
-    full cost exceeds `budget` seconds."""
+    """Run after a short screening run (`screen` s, at most 300 steps); returns (result or None, note).
+    Skips runs whose estimated full cost exceeds `budget` seconds."""
     duration = float(scenario["solver"]["duration"])
+    screen = min(screen, 300 * dt)
     if screen < duration:
         s = engines.run(engine, scenario, n, dt, duration=screen)
         if s["diverged"]:
             return None, f"diverged: {s['diverged']}"
         est = s["wall"] / screen * duration
         if est > budget:
-            return None, f"skipped (estimated {est:.0f} s > budget {budget:.0f} s)"
+            return None, (f"skipped (estimated {est:.0f} s > budget {budget:.0f} s, "
+                          f"{est / duration:.3g} s/s)")
     r = engines.run(engine, scenario, n, dt)
     if r["diverged"]:
         return None, f"diverged: {r['diverged']}"
@@ -77,8 +80,9 @@ def search(engine, case, ref, screen, budget, log):
             r, note = run_checked(engine, sc, n, dt, screen, budget)
             if r is None:
                 log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: {note}")
-                if note.startswith("skipped"):
-                    break
+                if note.startswith("skipped"):   # finer meshes and smaller steps only cost more
+                    rows.append({"n": n, "dt": dt, "skipped": note})
+                    return None, rows
                 continue
             fig = figures(case, r)
             err = cases_mod.rel_errors(fig, ref, metrics)
@@ -104,12 +108,14 @@ def search(engine, case, ref, screen, budget, log):
 
 
 def scaling(engine, scenario, sim_time, log):
-    """Seconds per simulated second vs element count on `scenario` (fixed, stable settings)."""
+    """Seconds per simulated second vs element count on `scenario` from its start (implicit dt 0.05 s,
+    explicit codes half their stability-limited ladder top; at most 2000 steps or `sim_time` s)."""
     out = {}
     for n in SCALING_ELEMENTS:
         dt = 0.05 if engine == "ours-implicit" else engines.dt_ladder(engine, scenario, n)[2]
-        r = engines.run(engine, scenario, n, dt, duration=sim_time)
-        out[n] = None if r["diverged"] else r["wall"] / sim_time
+        t_run = min(sim_time, 2000 * dt)     # at most 2000 steps: the explicit steps are tiny
+        r = engines.run(engine, scenario, n, dt, duration=t_run)
+        out[n] = None if r["diverged"] else r["wall"] / t_run
         log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: "
             f"{'diverged' if out[n] is None else f'{out[n]:.4f} s/s'}")
     return out
@@ -152,7 +158,7 @@ def main(argv=None):
     wanted = [p.strip() for p in args.cases.split(",") if p.strip()]
     selected = {k: v for k, v in all_cases.items() if any(k.startswith(p) for p in wanted)}
     eng = [e.strip() for e in args.engines.split(",") if e.strip()]
-    budget = 60.0 if args.quick else 150.0
+    budget = 25.0 if args.quick else 60.0
     report = {"machine": machine(), "quick": args.quick, "tolerance": TOL, "cases": {}}
     t_start = time.perf_counter()
     for name, case in selected.items():
@@ -162,25 +168,31 @@ def main(argv=None):
         log(f"\n== {name}: {duration:g} s simulated, metrics {', '.join(case['metrics'])} "
             f"over t = {case['window'][0]:g}-{case['window'][1]:g} s")
         entry = {"duration": duration, "metrics": case["metrics"], "engines": {}}
+        computed = {}
         for e in eng:
-            n_ref, dt_ref = reference_settings(e, sc, args.quick)
-            r = engines.run(e, sc, n_ref, dt_ref)
-            if r["diverged"]:
-                log(f"  {e}: reference n={n_ref} dt={dt_ref:.3g} diverged: {r['diverged']}")
-                entry["engines"][e] = {"reference": None, "note": r["diverged"]}
+            ref_engine, n_ref, dt_ref = reference_settings(e, case, args.quick)
+            if (ref_engine, n_ref, dt_ref) not in computed:
+                r = engines.run(ref_engine, sc, n_ref, dt_ref)
+                if r["diverged"]:
+                    log(f"  reference {ref_engine} n={n_ref} dt={dt_ref:.3g} diverged: {r['diverged']}")
+                    computed[(ref_engine, n_ref, dt_ref)] = None
+                else:
+                    computed[(ref_engine, n_ref, dt_ref)] = figures(case, r)
+                    log(f"  reference {ref_engine} n={n_ref} dt={dt_ref:.3g}: "
+                        + ", ".join(f"{m} {computed[(ref_engine, n_ref, dt_ref)][m]:.5g}"
+                                    for m in case["metrics"]) + f" ({r['wall']:.1f} s wall)")
+            ref = computed[(ref_engine, n_ref, dt_ref)]
+            if ref is None:
+                entry["engines"][e] = {"reference": None}
                 continue
-            ref = figures(case, r)
-            log(f"  {e}: reference n={n_ref} dt={dt_ref:.3g}: "
-                + ", ".join(f"{m} {ref[m]:.5g}" for m in case["metrics"])
-                + f" ({r['wall']:.1f} s wall)")
             best, rows = search(e, case, ref, screen, budget, log)
-            entry["engines"][e] = {"reference": {"n": n_ref, "dt": dt_ref, "figures": ref},
-                                   "best": best, "rows": rows}
+            entry["engines"][e] = {"reference": {"engine": ref_engine, "n": n_ref, "dt": dt_ref,
+                                                 "figures": ref}, "best": best, "rows": rows}
         refs = {e: v["reference"]["figures"] for e, v in entry["engines"].items() if v.get("reference")}
-        if "moordyn" in refs:
+        ours = [refs[e] for e in refs if e != "moordyn"]
+        if "moordyn" in refs and ours:
             entry["converged_difference"] = {
-                e: cases_mod.rel_errors(refs[e], refs["moordyn"], case["metrics"])
-                for e in refs if e != "moordyn"}
+                "ours": cases_mod.rel_errors(ours[0], refs["moordyn"], case["metrics"])}
         report["cases"][name] = entry
     towed = [k for k in selected if k.startswith("towed")]
     if towed:
@@ -203,7 +215,10 @@ def print_tables(report):
         for e, v in entry["engines"].items():
             b = v.get("best")
             if not b:
-                print(f"| {name} | {e} | – | – | no setting met 1 % | – | – | – |")
+                skipped = [r for r in v.get("rows", []) if "skipped" in r]
+                why = (f"first not diverging in screening: n={skipped[0]['n']} dt={skipped[0]['dt']:.3g}, "
+                       + skipped[0]["skipped"].split(", ", 1)[-1].rstrip(")")) if skipped else "–"
+                print(f"| {name} | {e} | – | – | none within budget | {why} | – | – |")
                 continue
             ratio = f"{b['s_per_s'] / md['s_per_s']:.2f}" if md and e != "moordyn" else ""
             print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
@@ -217,7 +232,7 @@ def print_tables(report):
     print("\nconverged answers, ours vs MoorDyn (relative difference per metric):")
     for name, entry in report["cases"].items():
         for e, d in entry.get("converged_difference", {}).items():
-            print(f"  {name:18s} {e:14s} " + ", ".join(f"{m} {100 * d[m]:.2f} %"
+            print(f"  {name:18s} " + ", ".join(f"{m} {100 * d[m]:.2f} %"
                                                         for m in entry["metrics"]))
 
 
