@@ -127,3 +127,10 @@ class ShipState:
         self.p, self.q = p_new, q_new
         self.p_error = self.p_error * keep
         self.rot_error = self.rot_error * keep
+
+
+def ship_wrench(force_world, ship_quat, tow_offset) -> tuple[np.ndarray, np.ndarray]:
+    """Force of the cable on the ship expressed in the ship frame (N), and its torque about the
+    ship-frame origin (N m) for a tow point at ``tow_offset`` (m, ship frame)."""
+    force = quat_to_matrix(np.asarray(ship_quat, dtype=float)).T @ np.asarray(force_world, dtype=float)
+    return force, np.cross(np.asarray(tow_offset, dtype=float), force)

@@ -6,8 +6,9 @@ Default case: the paper's towed cable at its full 120 m (scenarios/paper_release
 cable.length=120, cable.elements=24, i.e. the scenario's 5 m elements), towed at 1.543 m/s, physics
 step 0.02 s, publish rate 50 Hz. Two measurements:
 
-A. in this process: the node's own per-period work (one physics sub-step, then building and
-   publishing every message), timed piece by piece over ``seconds`` of simulated time;
+A. in this process: the node's own per-period work (one physics sub-step, reading tangents and
+   outputs from the core, building and publishing every message), timed piece by piece over
+   ``seconds`` of simulated time;
 B. the node as a separate process in real time, driven by cmd_vel at 50 Hz from a client that
    also subscribes to every output; its /diagnostics report the period load and overruns.
 
@@ -39,7 +40,7 @@ def _row(name: str, samples) -> str:
 
 
 def in_process(overrides: list[str], seconds: float, domain_id: int) -> None:
-    """Measurement A: time _substep and _publish of a CableNode without spinning it."""
+    """Measurement A: time the pieces of a CableNode's tick without spinning it."""
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -50,21 +51,26 @@ def in_process(overrides: list[str], seconds: float, domain_id: int) -> None:
                                               Parameter("publish_rate", value=RATE)])
         node._t0_ros, node._t0_sim = 0.0, node.sim.time
         node.ship.linear = np.array([SPEED, 0.0, 0.0])
-        step, publish = [], []
-        for _ in range(int(round(seconds * RATE))):
+        step, read, send = [], [], []
+        sim = node.sim
+        for k in range(int(round(seconds * RATE))):
             t0 = time.perf_counter()
             node._substep()
             t1 = time.perf_counter()
-            node._publish()
-            publish.append(time.perf_counter() - t1)
+            state = sim.node_positions(), sim.node_tangents(), sim.outputs()
+            t2 = time.perf_counter()
+            node._send(k / RATE, *state)
+            send.append(time.perf_counter() - t2)
+            read.append(t2 - t1)
             step.append(t1 - t0)
-        total = np.add(step, publish)
+        total = np.add(np.add(step, read), send)
         print(f"A. in-process, {len(step)} periods, {node.sim.outputs()['n_nodes']:.0f} nodes, "
               f"physics step {node.dt:g} s (ms; share = mean / {1e3 / RATE:g} ms period)")
         print("| part                       |    mean |  median |     p95 |     max | share   |")
         print("|---|---|---|---|---|---|")
         print(_row("physics sub-step", step))
-        print(_row("outputs + messages + publish", publish))
+        print(_row("tangents + outputs (core)", read))
+        print(_row("build + publish messages", send))
         print(_row("whole period", total))
         node.destroy_node()
     finally:

@@ -1,4 +1,9 @@
-"""Construction of the node's outgoing ROS messages from simulation arrays (SI, world frame ENU)."""
+"""The node's outgoing ROS messages, built from simulation arrays (SI, world frame ENU).
+
+``StateMessages`` keeps one instance of each state message and updates it in place every tick
+(rclpy serializes a message when it is published, so reuse is safe); that is about four times
+cheaper than building new Pose/Point objects.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +11,10 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, WrenchStamped
-from std_msgs.msg import ColorRGBA, Header
+from std_msgs.msg import ColorRGBA, Float64, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .kinematics import quats_along
+from .kinematics import quats_along, ship_wrench
 
 
 def stamp_of(seconds: float) -> Time:
@@ -18,58 +23,82 @@ def stamp_of(seconds: float) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _pose(position, quat) -> Pose:
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
-    pose.orientation.w, pose.orientation.x, pose.orientation.y, pose.orientation.z = (float(v) for v in quat)
-    return pose
+def _set_pose(pose: Pose, position, quat) -> None:
+    p, o = pose.position, pose.orientation
+    p.x, p.y, p.z = position
+    o.w, o.x, o.y, o.z = quat
 
 
-def pose_array(header: Header, positions: np.ndarray, tangents: np.ndarray) -> PoseArray:
-    """Node poses, top (tow point) first; orientation turns the x axis onto the local tangent."""
-    quats = quats_along(tangents)
-    return PoseArray(header=header, poses=[_pose(p, q) for p, q in zip(positions, quats)])
+class StateMessages:
+    """The messages of one published state.
 
-
-def pose_stamped(header: Header, position, quat) -> PoseStamped:
-    """PoseStamped of one position (m) and (w, x, y, z) quaternion."""
-    return PoseStamped(header=header, pose=_pose(position, quat))
-
-
-def body_pose(header: Header, positions: np.ndarray, tangents: np.ndarray) -> PoseStamped:
-    """Pose of the bottom end (towed body), x axis along the cable's last tangent."""
-    return pose_stamped(header, positions[-1], quats_along(tangents[-1:])[0])
-
-
-def tension_wrench(header: Header, force_world, rotation: np.ndarray, offset) -> WrenchStamped:
-    """Force of the cable on the ship (N) in the ship frame, torque (N m) about the ship-frame origin.
-
-    ``rotation`` is the ship-to-world matrix, ``offset`` the tow point in the ship frame (m).
+    ``poses`` (PoseArray: tow point first, body last, x axis along the local tangent),
+    ``tension`` (WrenchStamped in the ship frame), ``body`` and ``ship`` (PoseStamped),
+    ``depth`` (Float64, m) and ``markers`` (MarkerArray: ns 'cable', id 0 LINE_STRIP,
+    id 1 SPHERE at the body if body_size is given).
     """
-    f_ship = rotation.T @ np.asarray(force_world, dtype=float)
-    torque = np.cross(np.asarray(offset, dtype=float), f_ship)
-    msg = WrenchStamped(header=header)
-    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in f_ship)
-    msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(v) for v in torque)
-    return msg
 
+    def __init__(self, world_frame: str, ship_frame: str, line_width: float, body_size: float | None):
+        self.poses = PoseArray(header=Header(frame_id=world_frame))
+        self.tension = WrenchStamped(header=Header(frame_id=ship_frame))
+        self.body = PoseStamped(header=Header(frame_id=world_frame))
+        self.ship = PoseStamped(header=Header(frame_id=world_frame))
+        self.depth = Float64()
+        self._line = Marker(header=Header(frame_id=world_frame), ns="cable", id=0, type=Marker.LINE_STRIP,
+                            action=Marker.ADD)
+        self._line.pose.orientation.w = 1.0
+        self._line.scale.x = float(line_width)
+        self._line.color = ColorRGBA(r=1.0, g=0.8, b=0.1, a=1.0)
+        self._body_marker = None
+        markers = [self._line]
+        if body_size is not None:
+            self._body_marker = Marker(header=Header(frame_id=world_frame), ns="cable", id=1,
+                                       type=Marker.SPHERE, action=Marker.ADD)
+            self._body_marker.pose.orientation.w = 1.0
+            self._body_marker.scale.x = self._body_marker.scale.y = self._body_marker.scale.z = float(body_size)
+            self._body_marker.color = ColorRGBA(r=0.9, g=0.2, b=0.2, a=1.0)
+            markers.append(self._body_marker)
+        self.markers = MarkerArray(markers=markers)
+        self._headers = [m.header for m in (self.poses, self.tension, self.body, self.ship, *markers)]
+        self._pose_list: list[Pose] = []
+        self._points: list[Point] = []
 
-def markers(header: Header, positions: np.ndarray, line_width: float,
-            body_size: float | None) -> MarkerArray:
-    """RViz line strip of the cable (ns 'cable', id 0) and, if body_size is set, a body sphere (id 1)."""
-    line = Marker(header=header, ns="cable", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
-    line.pose.orientation.w = 1.0
-    line.scale.x = float(line_width)
-    line.color = ColorRGBA(r=1.0, g=0.8, b=0.1, a=1.0)
-    line.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in positions]
-    out = [line]
-    if body_size is not None:
-        body = Marker(header=header, ns="cable", id=1, type=Marker.SPHERE, action=Marker.ADD)
-        body.pose = _pose(positions[-1], (1.0, 0.0, 0.0, 0.0))
-        body.scale.x = body.scale.y = body.scale.z = float(body_size)
-        body.color = ColorRGBA(r=0.9, g=0.2, b=0.2, a=1.0)
-        out.append(body)
-    return MarkerArray(markers=out)
+    def all(self) -> dict:
+        """{name: message} of every state message (names as in node.py's publisher table)."""
+        return {"poses": self.poses, "tension": self.tension, "body_pose": self.body,
+                "body_depth": self.depth, "ship_pose": self.ship, "markers": self.markers}
+
+    def update(self, stamp: float, positions: np.ndarray, tangents: np.ndarray, force_world,
+               ship_position, ship_quat, tow_offset) -> None:
+        """Fill every message for the state at ``stamp`` (s on the node clock).
+
+        positions, tangents: (n, 3) nodes, top first (m; any length); force_world: force of the cable
+        on the ship (N, world); ship_position (m), ship_quat (w, x, y, z): ship pose; tow_offset: tow
+        point in the ship frame (m).
+        """
+        t = stamp_of(stamp)
+        for header in self._headers:
+            header.stamp = t
+        n = len(positions)
+        if len(self._pose_list) != n:
+            self._pose_list = [Pose() for _ in range(n)]
+            self._points = [Point() for _ in range(n)]
+        xyz, quats = positions.tolist(), quats_along(tangents).tolist()
+        for pose, point, p, q in zip(self._pose_list, self._points, xyz, quats):
+            _set_pose(pose, p, q)
+            point.x, point.y, point.z = p
+        self.poses.poses = self._pose_list
+        self._line.points = self._points
+        _set_pose(self.body.pose, xyz[-1], quats[-1])
+        if self._body_marker is not None:
+            p = self._body_marker.pose.position
+            p.x, p.y, p.z = xyz[-1]
+        self.depth.data = -xyz[-1][2]
+        _set_pose(self.ship.pose, np.asarray(ship_position, float).tolist(), np.asarray(ship_quat, float).tolist())
+        force, torque = ship_wrench(force_world, ship_quat, tow_offset)
+        w = self.tension.wrench
+        w.force.x, w.force.y, w.force.z = force.tolist()
+        w.torque.x, w.torque.y, w.torque.z = torque.tolist()
 
 
 def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
@@ -79,4 +108,3 @@ def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
         return f"{v:.6g}" if isinstance(v, float) else str(v)
     return DiagnosticStatus(level=level, name=name, hardware_id=hardware_id, message=message,
                             values=[KeyValue(key=k, value=text(v)) for k, v in values.items()])
-

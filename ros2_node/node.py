@@ -31,7 +31,7 @@ import cable_core
 
 from . import messages
 from .config import SPECS, ConfigError, validate
-from .kinematics import ShipState, quat_to_matrix
+from .kinematics import ShipState
 
 NODE_NAME = "cable_sim"
 SUB_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -74,7 +74,9 @@ class CableNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         offset_norm = float(np.linalg.norm(self.cfg.tow_point_offset))
         self._v_cap = self.cfg.max_speed + self.cfg.max_yaw_rate * offset_norm
-        self._has_body = self.sc.bottom.type == "body"
+        self._msgs = messages.StateMessages(
+            self.cfg.world_frame, self.cfg.ship_frame, self.cfg.marker_line_width,
+            self.cfg.body_marker_size if self.sc.bottom.type == "body" else None)
         self._reset_run_state()
         self._last_now = -math.inf      # node-clock time of the last tick (s)
         self._last_stamp = -math.inf    # stamp of the last published state (s), kept across resets
@@ -283,24 +285,19 @@ class CableNode(Node):
         return True
 
     def _publish(self):
+        """Publish the current state once, stamped with its time on the node clock."""
         stamp = self._t0_ros + (self.sim.time - self._t0_sim)
         if stamp <= self._last_stamp:
             return
         self._last_stamp = stamp
-        world = Header(stamp=messages.stamp_of(stamp), frame_id=self.cfg.world_frame)
-        ship = Header(stamp=world.stamp, frame_id=self.cfg.ship_frame)
-        positions, tangents = self.sim.node_positions(), self.sim.node_tangents()
-        out = self.sim.outputs()
+        self._send(stamp, self.sim.node_positions(), self.sim.node_tangents(), self.sim.outputs())
+
+    def _send(self, stamp: float, positions: np.ndarray, tangents: np.ndarray, out: dict):
+        """Fill and publish every state message from the simulation's arrays and outputs."""
         force = (out["force_top_x"], out["force_top_y"], out["force_top_z"])
-        pub = self._pub
-        pub["poses"].publish(messages.pose_array(world, positions, tangents))
-        pub["tension"].publish(messages.tension_wrench(ship, force, quat_to_matrix(self.ship.q),
-                                                       self.cfg.tow_point_offset))
-        pub["body_pose"].publish(messages.body_pose(world, positions, tangents))
-        pub["body_depth"].publish(Float64(data=float(out["body_depth"])))
-        pub["ship_pose"].publish(messages.pose_stamped(world, self.ship.p, self.ship.q))
-        pub["markers"].publish(messages.markers(world, positions, self.cfg.marker_line_width,
-                                                self.cfg.body_marker_size if self._has_body else None))
+        self._msgs.update(stamp, positions, tangents, force, self.ship.p, self.ship.q, self.cfg.tow_point_offset)
+        for name, msg in self._msgs.all().items():
+            self._pub[name].publish(msg)
 
     # ---------------------------------------------------------------- services and diagnostics
     def _on_reset(self, request, response):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ros2_node.config import DEFAULT_SCENARIO, ConfigError, validate
-from ros2_node.kinematics import ShipState, quat_from_yaw, quat_to_matrix, quats_along, yaw_of
+from ros2_node.kinematics import (ShipState, quat_from_yaw, quat_to_matrix, quats_along, ship_wrench,
+                                  yaw_of)
 
 
 def test_defaults_and_integer_numbers_accepted():
@@ -86,18 +87,30 @@ def test_pose_orientation_points_along_tangent():
 
 
 def test_tension_wrench_in_ship_frame():
-    pytest.importorskip("rclpy")
-    from std_msgs.msg import Header
-
-    from ros2_node.messages import tension_wrench
-    rotation = quat_to_matrix(quat_from_yaw(math.pi / 2))   # ship heading north
-    # cable pulls south (astern) and down: in the ship frame that is -x and -z
-    msg = tension_wrench(Header(frame_id="base_link"), (0.0, -300.0, -400.0), rotation, (-10.0, 0.0, 0.0))
-    force, torque = msg.wrench.force, msg.wrench.torque
-    np.testing.assert_allclose([force.x, force.y, force.z], [-300.0, 0.0, -400.0], atol=1e-9)
+    # ship heading north; the cable pulls south (astern) and down: in the ship frame -x and -z
+    force, torque = ship_wrench((0.0, -300.0, -400.0), quat_from_yaw(math.pi / 2), (-10.0, 0.0, 0.0))
+    np.testing.assert_allclose(force, [-300.0, 0.0, -400.0], atol=1e-9)
     # (-10, 0, 0) x (-300, 0, -400) = (0, -4000, 0): the pull down at the stern pitches the bow up
-    np.testing.assert_allclose([torque.x, torque.y, torque.z], [0.0, -4000.0, 0.0], atol=1e-9)
-    assert msg.header.frame_id == "base_link"
+    np.testing.assert_allclose(torque, [0.0, -4000.0, 0.0], atol=1e-9)
+
+
+def test_state_messages_follow_the_node_count():
+    pytest.importorskip("rclpy")
+    from ros2_node.messages import StateMessages
+    msgs = StateMessages("sea", "vessel", 0.1, 1.0)
+    for n in (4, 6):                                   # payout adds nodes: lists grow
+        positions = np.column_stack([np.zeros(n), np.zeros(n), -np.arange(n, dtype=float)])
+        tangents = np.tile([0.0, 0.0, -1.0], (n, 1))
+        msgs.update(12.5, positions, tangents, (0.0, 0.0, -100.0), (1.0, 2.0, 0.0),
+                    quat_from_yaw(0.0), (-5.0, 0.0, 0.0))
+        assert len(msgs.poses.poses) == len(msgs.markers.markers[0].points) == n
+        assert msgs.poses.poses[-1].position.z == -(n - 1) and msgs.depth.data == n - 1
+        assert msgs.markers.markers[1].pose.position.z == -(n - 1)
+    assert msgs.poses.header.frame_id == "sea" and msgs.tension.header.frame_id == "vessel"
+    assert (msgs.poses.header.stamp.sec, msgs.poses.header.stamp.nanosec) == (12, 500_000_000)
+    assert msgs.tension.header.stamp == msgs.markers.markers[0].header.stamp == msgs.poses.header.stamp
+    assert (msgs.ship.pose.position.x, msgs.ship.pose.position.y) == (1.0, 2.0)
+    assert msgs.tension.wrench.force.z == -100.0
 
 
 def test_example_params_file_is_valid():
