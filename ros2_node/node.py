@@ -46,18 +46,18 @@ def build_scenario(cfg):
     initial.ship_velocity and top.oscillation_amplitude by zero (the ship starts at rest and its
     motion comes from the topics only); top.type must be "prescribed".
     """
+    overrides = list(cfg.scenario_overrides)
+    given = cable_core.load_scenario(cfg.scenario, overrides=overrides)
+    if given.top.type != "prescribed":
+        raise ConfigError("scenario", f"top.type must be 'prescribed' (the ship's tow point), "
+                                      f"got {given.top.type!r} in {cfg.scenario}")
     x, y, yaw = cfg.initial_ship_pose
     top = [float(v) for v in ShipState(x, y, yaw, cfg.tow_point_offset).tow_point()]
-    overrides = list(cfg.scenario_overrides)
     if cfg.physics_dt > 0:
         overrides.append(f"solver.dt={cfg.physics_dt!r}")
     overrides += [f"top.position=[{top[0]!r}, {top[1]!r}, {top[2]!r}]",
                   "initial.ship_velocity=[0.0, 0.0, 0.0]", "top.oscillation_amplitude=[0.0, 0.0, 0.0]"]
-    sc = cable_core.load_scenario(cfg.scenario, overrides=overrides)
-    if sc.top.type != "prescribed":
-        raise ConfigError("scenario", f"top.type must be 'prescribed' (the ship's tow point), "
-                                      f"got {sc.top.type!r} in {cfg.scenario}")
-    return sc
+    return cable_core.load_scenario(cfg.scenario, overrides=overrides)
 
 
 class CableNode(Node):

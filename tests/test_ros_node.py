@@ -282,14 +282,17 @@ def test_payout_lengthens_cable_and_adds_poses(simtime):
 
 # ------------------------------------------------------------------ failures
 def test_bad_parameters_exit_with_a_clear_message(tmp_path):
-    cases = {"publish_rate": {"publish_rate": -5.0},
-             "cable.lenght": {"scenario_overrides": ["cable.lenght=3"]},
-             "timeout_action": {"timeout_action": "panic"}}
-    procs = {words: NodeProcess(tmp_path / words, DOMAIN, params, ns="/bad")
-             for words, params in cases.items()}
-    for words, proc in procs.items():
+    cases = {"rate": ({"publish_rate": -5.0}, "publish_rate"),
+             "key": ({"scenario_overrides": ["cable.lenght=3"]}, "cable.lenght"),
+             "action": ({"timeout_action": "panic"}, "timeout_action"),
+             "fixed_top": ({"scenario": str(DEFAULT_SCENARIO.parent / "paper_flume.toml")},
+                           "top.type must be 'prescribed'")}
+    procs = {name: NodeProcess(tmp_path / name, DOMAIN, params, ns="/bad")
+             for name, (params, _) in cases.items()}
+    for name, proc in procs.items():
         proc.proc.wait(60)
         assert proc.stop() == 2
+        words = cases[name][1]
         assert words in proc.output() and "Traceback" not in proc.output(), proc.output()
 
 
