@@ -306,7 +306,24 @@ def test_divergence_is_reported_and_node_stays_resettable(tmp_path):
         assert "diverged" in proc.output()
         assert client.reset().success
         assert proc.proc.poll() is None
-        assert proc.stop() == 0
+        assert proc.stop(signal.SIGINT) == 0
+        assert "Traceback" not in proc.output()
+
+
+def test_falling_behind_is_reported_and_bounded(tmp_path):
+    # 0.2 ms physics steps: 100 sub-steps per 20 ms tick, far more than one core can do in real time
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 0.5}
+    with running(tmp_path, "/slow", params) as (proc, client):
+        values = wait_diagnostics(client, lambda v: v["level"] == 1 and float(v["dropped_time_s"]) > 0,
+                                  timeout=10.0, what="diagnostics WARN with dropped time")
+        assert "keep up" in values["message"] and int(values["overruns"]) > 0
+        assert float(values["clock_tracking"]) < 0.9
+        assert "backlog dropped" in proc.output()
+        # the backlog stays bounded: the latest state's stamp trails the clock by about max_lag at most
+        msg = client.latest("cable/poses")
+        stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"]]
+        assert np.all(np.diff(stamps) > 0)
+        assert time.time() - stamp_seconds(msg.header) < 0.5 + 0.5
 
 
 def test_odometry_overrides_cmd_vel(simtime):
