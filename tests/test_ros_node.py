@@ -33,7 +33,12 @@ TOW_POINT = np.array([5.0, 0.0, 0.0])   # initial_ship_pose [10, 0, 0] with tow_
 
 @pytest.fixture(scope="module", autouse=True)
 def local_dds(tmp_path_factory):
+    """This process's ROS clients stay on this machine too; the variables are restored afterwards."""
+    saved = dict(os.environ)
     isolate_environment(DOMAIN, tmp_path_factory.mktemp("ros_log"))
+    yield
+    os.environ.clear()
+    os.environ.update(saved)
 
 
 @contextmanager
