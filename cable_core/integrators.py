@@ -49,10 +49,16 @@ def prescribed_kinematics(model, t: float):
     return out
 
 
-def _check_finite(state: DynamicState) -> None:
-    bad = ~np.all(np.isfinite(state.q) & np.isfinite(state.v), axis=1)
+def check_step(model, old_q: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
+    """Reject a step whose result is not a cable state: non-finite values, or a node that moved
+    farther than the longest element in one step (an explicit blow-up that is still finite)."""
+    bad = ~np.all(np.isfinite(q) & np.isfinite(v), axis=1)
     if bad.any():
         raise StepFailure("non-finite positions or velocities", int(np.argmax(bad)))
+    moved = np.linalg.norm(q - old_q, axis=1)
+    if moved.max() > model.L.max():
+        raise StepFailure(f"a node moved {moved.max():.3g} m in one step, more than an element length "
+                          f"({model.L.max():.3g} m): the step is unstable", int(np.argmax(moved)))
 
 
 def accelerations(model, q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
@@ -92,7 +98,7 @@ class RK4:
         v = s.v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
         for node, pos, vel in prescribed_kinematics(model, t + h):
             q[node], v[node] = pos, vel
-        _check_finite(DynamicState(q, v, q, q))
+        check_step(model, s.q, q, v)
         acc = accelerations(model, q, v, t + h)      # at the new state: the end reactions need it
         return DynamicState(q, v, acc, acc.copy())
 
@@ -159,6 +165,5 @@ class GeneralizedAlpha:
         for node, pos, vel in kin:
             a_new[node] = acc[node]
             q[node], v[node] = pos, vel
-        new = DynamicState(q, v, acc, a_new)
-        _check_finite(new)
-        return new
+        check_step(model, s.q, q, v)
+        return DynamicState(q, v, acc, a_new)

@@ -144,7 +144,8 @@ class Simulation:
             for motion in (self.model.top_motion, self.model.bottom_motion):
                 if motion is not None:
                     motion.advance(t, h)
-            self.state = self.integrator.step(self.model, self.state, t, h)
+            with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
+                self.state = self.integrator.step(self.model, self.state, t, h)
         except StepFailure as failure:
             self._restore(saved)
             if halvings_left > 0:

@@ -224,8 +224,6 @@ def test_divergence_exits_3_and_keeps_partial_results(tmp_path):
     assert column(header, data, "time")[-1] < 5.0
 
 
-@pytest.mark.xfail(reason="core accepts blown-up but finite states (|r| ~ 1e84 m) as 'last good'; "
-                          "outputs then contain NaN", strict=False)
 def test_divergence_leaves_only_finite_outputs(tmp_path):
     out = tmp_path / "o"
     cable_sim("run", RELEASE, "--set", "solver.integrator=rk4", "--set", "solver.dt=0.5",
