@@ -2,13 +2,13 @@
 after Buckham et al. 2004), with towed bodies, payout / reel-in, statics and two integrators.
 
 Public API (see docs/architecture.md): load_scenario, Scenario, Simulation, Result, solve_static,
-StaticSolution, OUTPUT_UNITS and the errors CableSimError, ScenarioError, SolverDivergence,
-ReelInLimitError.
+StaticSolution, OUTPUT_UNITS and the errors CableSimError, ScenarioError, InputError,
+SolverDivergence, ReelInLimitError.
 """
-from .errors import CableSimError, ReelInLimitError, ScenarioError, SolverDivergence
+from .errors import CableSimError, InputError, ReelInLimitError, ScenarioError, SolverDivergence
 from .scenario import Scenario, load_scenario
 from .simulation import OUTPUT_UNITS, Result, Simulation
 from .static import StaticSolution, solve_static
 
-__all__ = ["CableSimError", "ReelInLimitError", "ScenarioError", "SolverDivergence", "Scenario",
+__all__ = ["CableSimError", "InputError", "ReelInLimitError", "ScenarioError", "SolverDivergence", "Scenario",
            "load_scenario", "OUTPUT_UNITS", "Result", "Simulation", "StaticSolution", "solve_static"]

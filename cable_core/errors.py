@@ -16,6 +16,14 @@ class ScenarioError(CableSimError, ValueError):
         super().__init__(f"{key}: {message}")
 
 
+class InputError(CableSimError, ValueError):
+    """A run-time input (``Simulation.set_inputs``, ``Simulation.step``) is invalid; ``field`` names it."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
 class SolverDivergence(CableSimError, RuntimeError):
     """A solve failed: non-finite state, Newton failure, or a blown-up step.
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ends import interp_rows
-from .errors import ReelInLimitError, SolverDivergence
+from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
 from .payout import change_length
@@ -101,14 +101,14 @@ class Simulation:
         if ship_velocity is not None:
             v = np.asarray(ship_velocity, dtype=float).reshape(3)
             if not np.all(np.isfinite(v)):
-                raise ValueError(f"ship_velocity must be finite, got {tuple(v)}")
+                raise InputError("ship_velocity", f"must be finite (m/s), got {tuple(v)}")
             if self.model.top_motion is None or not self.model.top_motion.prescribed:
-                raise ValueError("ship_velocity: the scenario's top end is not 'prescribed'")
+                raise InputError("ship_velocity", "the scenario's top end is not 'prescribed'")
             self.model.top_motion.set_velocity(v)
         if payout_rate is not None:
             p = float(payout_rate)
             if not math.isfinite(p):
-                raise ValueError(f"payout_rate must be finite, got {p}")
+                raise InputError("payout_rate", f"must be finite (m/s), got {p}")
             self._payout_command = p
 
     def payout_rate(self, t: float) -> float:
@@ -125,7 +125,7 @@ class Simulation:
         after the last successful internal step.
         """
         if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be a positive finite number of seconds, got {dt}")
+            raise InputError("dt", f"must be a positive finite number of seconds, got {dt}")
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
         for _ in range(n):

@@ -250,7 +250,7 @@ def test_state_restore_is_bit_identical():
                                            ({"payout_rate": np.inf}, "payout_rate")])
 def test_bad_inputs_are_refused_by_name(kwargs, field):
     sim = cable_core.Simulation(release_case())
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(cable_core.InputError, match=field):
         sim.set_inputs(**kwargs)
-    with pytest.raises(ValueError, match="dt"):
+    with pytest.raises(cable_core.InputError, match="dt"):
         sim.step(-1.0)
