@@ -2,8 +2,8 @@
 
 Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "ours-implicit" and "ours-rk4" (cable_core with
 solver.integrator "implicit" / "rk4"). Every result dict has time (s), tension_top (N), body_depth (m or
-None), wall (s, time stepping only), init_wall (s, set-up incl. the static initial condition) and
-diverged (False or a short reason). Also the step-size ladders each engine is searched over.
+None), wall and cpu (s of wall clock and of process time, time stepping only), init_wall (s, set-up
+incl. the static initial condition) and diverged (False or a short reason). Also the step-size ladders each engine is searched over.
 """
 import math
 import os
@@ -52,7 +52,7 @@ def _run_ours(scenario, n, dt, integrator, duration):
         return {"diverged": f"init: {type(e).__name__}: {e}"[:120], "wall": 0.0,
                 "init_wall": time.perf_counter() - t0}
     init_wall = time.perf_counter() - t0
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     diverged = False
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
@@ -62,14 +62,14 @@ def _run_ours(scenario, n, dt, integrator, duration):
     except (cable_core.CableSimError, FloatingPointError, np.linalg.LinAlgError) as e:
         diverged = f"{type(e).__name__}: {e}"[:120]
         times, out = np.array([0.0]), {"tension_top": np.array([np.nan]), "body_depth": np.array([np.nan])}
-    wall = time.perf_counter() - t1
+    wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     tt = np.asarray(out["tension_top"], float)
     if not diverged and not np.all(np.isfinite(tt)):
         diverged = "non-finite tension"
     has_body = scenario["bottom"]["type"] == "body"
     return {"time": np.asarray(times, float), "tension_top": tt,
             "body_depth": np.asarray(out["body_depth"], float) if has_body else None,
-            "wall": wall, "init_wall": init_wall, "diverged": diverged,
+            "wall": wall, "cpu": cpu, "init_wall": init_wall, "diverged": diverged,
             "duration": float(times[-1]) if len(times) else 0.0}
 
 

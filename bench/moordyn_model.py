@@ -111,8 +111,8 @@ def deck(scenario, segments, dt, scheme=DEFAULT_SCHEME, zeta=DEFAULT_ZETA):
 def run(scenario, segments, dt, scheme=DEFAULT_SCHEME, zeta=DEFAULT_ZETA, duration=None,
         coupling_dt=None):
     """Run the scenario in MoorDyn; returns a dict with time (s), tension_top (N), body_depth (m or None),
-    wall (s, time-stepping only, excluding MoorDyn's initial-condition solve), init_wall (s), and
-    diverged (False or the error text)."""
+    wall and cpu (s, time stepping only, excluding MoorDyn's initial-condition solve; cpu = process
+    time), init_wall (s), and diverged (False or the error text)."""
     duration = float(duration or scenario["solver"]["duration"])
     out_dt = float(scenario["solver"].get("output_interval", 0.1))
     dtc = float(coupling_dt or out_dt)
@@ -162,7 +162,7 @@ def run(scenario, segments, dt, scheme=DEFAULT_SCHEME, zeta=DEFAULT_ZETA, durati
         diverged = False
         t = 0.0
         xa = top_motion(scenario, 0.0)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         try:
             with _quiet():
                 for k in range(nsteps):
@@ -182,12 +182,12 @@ def run(scenario, segments, dt, scheme=DEFAULT_SCHEME, zeta=DEFAULT_ZETA, durati
                         raise RuntimeError("non-finite tension")
         except RuntimeError as e:
             diverged = str(e) or "MoorDyn error"
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
         with _quiet():
             moordyn.Close(sys_)
     m = min(len(times), len(tens))
     return {"time": np.array(times[:m]), "tension_top": np.array(tens[:m]),
             "tension_top_node": np.array(node[:m]),
-            "body_depth": np.array(depth[:m]) if has_body else None, "wall": wall,
+            "body_depth": np.array(depth[:m]) if has_body else None, "wall": wall, "cpu": cpu,
             "init_wall": init_wall, "diverged": diverged, "segments": segments, "dt": dt,
             "scheme": scheme, "duration": t}

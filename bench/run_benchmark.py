@@ -21,7 +21,10 @@ import platform
 import sys
 import time
 
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")     # one core for both codes
+
+import numpy as np  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -87,7 +90,8 @@ def search(engine, case, ref, screen, budget, log):
             fig = figures(case, r)
             err = cases_mod.rel_errors(fig, ref, metrics)
             row = {"n": n, "dt": dt, "wall": r["wall"], "s_per_s": r["wall"] / duration,
-                   "init_wall": r["init_wall"], "err": err, "figures": fig}
+                   "cpu_per_s": r["cpu"] / duration, "init_wall": r["init_wall"], "err": err,
+                   "figures": fig}
             rows.append(row)
             log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
                 f"{row['s_per_s']:.4f} s/s")
@@ -101,23 +105,26 @@ def search(engine, case, ref, screen, budget, log):
         if passed:
             # re-time the winner once more and keep the faster timing (other processes share the cores)
             r2 = engines.run(engine, sc, n, passed["dt"])
-            if not r2["diverged"] and r2["wall"] < passed["wall"]:
-                passed["wall"], passed["s_per_s"] = r2["wall"], r2["wall"] / duration
+            if not r2["diverged"]:
+                if r2["wall"] < passed["wall"]:
+                    passed["wall"], passed["s_per_s"] = r2["wall"], r2["wall"] / duration
+                passed["cpu_per_s"] = min(passed["cpu_per_s"], r2["cpu"] / duration)
             return passed, rows
     return None, rows
 
 
 def scaling(engine, scenario, sim_time, log):
-    """Seconds per simulated second vs element count on `scenario` from its start (implicit dt 0.05 s,
-    explicit codes half their stability-limited ladder top; at most 2000 steps or `sim_time` s)."""
+    """CPU seconds per simulated second vs element count on `scenario` from its start (implicit dt 0.05 s,
+    explicit codes half their stability-limited ladder top; at most 2000 steps (RK4: 500) or
+    `sim_time` s)."""
     out = {}
     for n in SCALING_ELEMENTS:
         dt = 0.05 if engine == "ours-implicit" else engines.dt_ladder(engine, scenario, n)[2]
-        t_run = min(sim_time, 2000 * dt)     # at most 2000 steps: the explicit steps are tiny
+        t_run = min(sim_time, (500 if engine == "ours-rk4" else 2000) * dt)   # explicit steps are tiny
         r = engines.run(engine, scenario, n, dt, duration=t_run)
-        out[n] = None if r["diverged"] else r["wall"] / t_run
-        log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: "
-            f"{'diverged' if out[n] is None else f'{out[n]:.4f} s/s'}")
+        out[n] = None if r["diverged"] else r["cpu"] / t_run
+        note = "diverged" if out[n] is None else f"{out[n]:.4f} CPU s/s, {r['wall'] / t_run:.4f} wall s/s"
+        log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: {note}")
     return out
 
 
@@ -208,8 +215,9 @@ def main(argv=None):
 
 def print_tables(report):
     """Markdown tables of the cheapest 1 % settings, the ratio, the scaling and the cross-check."""
-    print("\n| case | code | elements | dt (s) | error reached | s per sim s | x real time | ours/MoorDyn |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| case | code | elements | dt (s) | error reached | wall s per sim s | CPU s per sim s "
+          "| x real time (wall) | ours/MoorDyn (wall, CPU) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, entry in report["cases"].items():
         md = (entry["engines"].get("moordyn") or {}).get("best")
         for e, v in entry["engines"].items():
@@ -218,13 +226,14 @@ def print_tables(report):
                 skipped = [r for r in v.get("rows", []) if "skipped" in r]
                 why = (f"first not diverging in screening: n={skipped[0]['n']} dt={skipped[0]['dt']:.3g}, "
                        + skipped[0]["skipped"].split(", ", 1)[-1].rstrip(")")) if skipped else "–"
-                print(f"| {name} | {e} | – | – | none within budget | {why} | – | – |")
+                print(f"| {name} | {e} | – | – | none within budget | {why} | – | – | – |")
                 continue
-            ratio = f"{b['s_per_s'] / md['s_per_s']:.2f}" if md and e != "moordyn" else ""
+            ratio = (f"{b['s_per_s'] / md['s_per_s']:.2f}, {b['cpu_per_s'] / md['cpu_per_s']:.2f}"
+                     if md and e != "moordyn" else "")
             print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
-                  f"{b['s_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {ratio} |")
+                  f"{b['s_per_s']:.4f} | {b['cpu_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {ratio} |")
     if report.get("scaling"):
-        print("\n| code | " + " | ".join(f"n={n}" for n in SCALING_ELEMENTS) + " |  (s per sim s)")
+        print("\n| code | " + " | ".join(f"n={n}" for n in SCALING_ELEMENTS) + " |  (CPU s per sim s)")
         print("|---|" + "---|" * len(SCALING_ELEMENTS))
         for e, row in report["scaling"].items():
             print(f"| {e} | " + " | ".join("div" if row[n] is None else f"{row[n]:.4f}"
