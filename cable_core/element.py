@@ -1,7 +1,7 @@
 """Galerkin element forces of the spline cable element and their Jacobians (eqs. 19, 21-27, corrected).
 
 Strong form (eq. 14 with the paper's typos fixed, see docs/model.md):
-    F' + q = m r_tt,      F = -EI r''' + lambda t + Q (r' x r''),
+    F' + q = 0,      F = -EI r''' + lambda t + Q (r' x r''),
     lambda = T - EI k^2,  k^2 = r'' . r'',  t = r'/|r'|,
 where s is the unstretched arc length and Q = GJ tau the (uniform, eq. 12) torque. As in eq. 27
 ("T_i is the elastic force in the element") the tension is one value per element,
@@ -76,7 +76,7 @@ class ElementQuadrature:
         self.weights = 0.5 * w[None, :] * self.L[:, None]        # ds weights, (ne, ng), m
         self.phi, self.dphi, self.d2phi, self.d3phi = shape_functions(self.xi, self.L)
         ends = shape_functions(np.array([0.0, 1.0]), self.L)
-        self.phi_ends, self.dphi_ends = ends[0], ends[1]          # (ne, 2, 4)
+        self.dphi_ends = ends[1]                                   # d/ds at xi = 0, 1: (ne, 2, 4)
         # weighted shape-function products of the Jacobians, (ne, ng, 16): w phi_j phi_m etc.
         def products(a, b):
             return (self.weights[:, :, None, None] * a[:, :, :, None] * b[:, :, None, :]).reshape(
@@ -121,7 +121,8 @@ def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementS
 
 def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc: np.ndarray,
                    props: CableProperties, current_velocity: np.ndarray, torque: float, want_jacobian: bool):
-    """Generalized element forces G (ne, 4, 3) of eq. 19 (N), and optionally dG/dX, dG/dV, dG/dA.
+    """Generalized element forces G (ne, 4, 3) of eq. 19 (N) and the Jacobians (dG/dX, dG/dV, dG/dA),
+    each None unless asked for.
 
     V, Acc: element velocity / acceleration DOFs (ne, 4, 3) (nodal values and curvature rates);
     current_velocity: water velocity at the Gauss points (ne, ng, 3); torque: Q = GJ tau (N m).
@@ -146,10 +147,10 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     w = quad.weights
     G = np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
     if not want_jacobian:
-        return G, F
+        return G, None, None, None
     H_A = -integrate_blocks(quad.w_phi_phi, mass)
     if want_jacobian == "mass":
-        return G, F, None, None, H_A
+        return G, None, None, H_A
     eye = np.eye(3)
     ttT = st.t[..., :, None] * st.t[..., None, :]
     inv_l = (1.0 / st.stretch)[..., None, None]
@@ -167,4 +168,4 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
            + integrate_blocks(quad.w_phi_dphi, dq_dp))
     H_X += EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
     H_V = -integrate_blocks(quad.w_phi_phi, dh_dv)
-    return G, F, H_X, H_V, H_A
+    return G, H_X, H_V, H_A

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .hydro import _quadratic
+from .hydro import quadratic
 
 # Relative speed (m/s) below which the constant-force body drag is smoothed out (keeps it differentiable).
 CONSTANT_DRAG_FADE = 0.05
@@ -88,7 +88,7 @@ class TowedBody:
     def force(self, v_rel: np.ndarray):
         """Total external force on the body (N) and its derivative with respect to the body velocity."""
         if self.model == "quadratic":
-            q, J = _quadratic(v_rel)
+            q, J = quadratic(v_rel)
             drag, d_dv = self.half_rho_cda * q, -self.half_rho_cda * J
         elif self.model == "constant":
             speed = np.sqrt(v_rel @ v_rel + CONSTANT_DRAG_FADE**2)

@@ -17,7 +17,7 @@ import numpy as np
 SPEED_EPS = 1e-6
 
 
-def _quadratic(w: np.ndarray):
+def quadratic(w: np.ndarray):
     """|w| w and its Jacobian |w| I + w w^T / |w| for vectors w (..., 3), smoothed at |w| -> 0."""
     speed = np.sqrt(np.einsum("...c,...c->...", w, w) + SPEED_EPS**2)
     value = speed[..., None] * w
@@ -35,8 +35,8 @@ def morison_drag(v_rel: np.ndarray, t: np.ndarray, half_rho_d: float, cd_n: floa
     vt_mag = np.einsum("...c,...c->...", v_rel, t)
     v_t = vt_mag[..., None] * t
     v_n = v_rel - v_t
-    qn, Jn = _quadratic(v_n)
-    qt, Jt = _quadratic(v_t)
+    qn, Jn = quadratic(v_n)
+    qt, Jt = quadratic(v_t)
     h = half_rho_d * (cd_n * qn + cd_t * qt)
     if not want_jacobian:
         return h

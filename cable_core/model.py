@@ -37,7 +37,6 @@ HALF_BAND = 2 * BLOCK - 1
 class Evaluation:
     """Everything computed from one state (q, v)."""
     f: np.ndarray            # generalized nodal forces incl. inertia (N+1, 3), N
-    M: np.ndarray            # nodal curvatures (N+1, 3), 1/m
     tension: np.ndarray      # element tensions T_i (ne,), N
     tangents: np.ndarray     # nodal unit tangents (N+1, 3)
     torque: float            # Q = GJ tau, N m
@@ -112,17 +111,15 @@ class CableModel:
         """Generalized nodal forces (N) at positions q (m), velocities v (m/s), accelerations acc
         (m/s^2), time t (s), and optionally the Jacobian pieces."""
         p = self.props
-        M = self.curvatures(q)
-        X = gather_element_dofs(q, M)
+        X = gather_element_dofs(q, self.curvatures(q))
         V = gather_element_dofs(v, self.spline.rates(v))
         Acc = gather_element_dofs(acc, self.spline.rates(acc))
         st = element_state(self.quad, X, p.EA)
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
         u = self.current.velocity(st.r[..., 2])
-        out = element_forces(self.quad, st, V, Acc, p, u, Q, want_jacobian)
-        G = out[0]
+        G, H_X, H_V, H_A = element_forces(self.quad, st, V, Acc, p, u, Q, want_jacobian)
         f = self.spline.generalized_nodal(*scatter_element_forces(G))
-        # nodal tangents and end tensions from the spline at the element ends
+        # nodal tangents from the spline's slope at the element ends
         p_ends = np.einsum("ekj,ejc->ekc", self.quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
         tangents = p_nodes / np.linalg.norm(p_nodes, axis=1)[:, None]
@@ -137,11 +134,8 @@ class CableModel:
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv
             nodal_da[-1] -= self.body.mass * np.eye(3)
-        ev = Evaluation(f=f, M=M, tension=st.tension, tangents=tangents, torque=Q,
-                        end_forces=end_forces, nodal_dv=nodal_dv, nodal_da=nodal_da)
-        if want_jacobian:
-            ev.H_X, ev.H_V, ev.H_A = out[2], out[3], out[4]
-        return ev
+        return Evaluation(f=f, tension=st.tension, tangents=tangents, torque=Q, end_forces=end_forces,
+                          nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
     def centreline(self, q: np.ndarray, points_per_element: int = 8) -> np.ndarray:
         """Points (m) along the spline centreline of eq. 16, node 0 first: points_per_element per

@@ -19,10 +19,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-# Shape-function derivative orders used by the element code: value, d/ds, d2/ds2, d3/ds3.
-N_DOF_GROUPS = 4  # r_a, r_b, M_a, M_b
-
-
 def shape_functions(xi: np.ndarray, L: np.ndarray):
     """Shape functions of eq. 16 and their s-derivatives at local points xi for elements of length L.
 
