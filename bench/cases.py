@@ -4,6 +4,8 @@ Each case is a dict with:
   scenario   the scenario dict for ``cable_core.load_scenario`` (our core) and for the MoorDyn deck writer
   metrics    names of the figures compared for the 1 % criterion (see ``measure``)
   window     (t0, t1) s, the time window the metrics are taken from
+  history    (times, names): the second criterion, the whole time history sampled at `times` (s),
+             error = max |x - x_ref| / max |x_ref| over those times (1 % of the peak value)
 The same physical inputs go to MoorDyn (bench/moordyn_model.py translates the dict, including the
 tangential-drag convention: ours is on d, MoorDyn's CdAx on pi*d).
 """
@@ -94,20 +96,25 @@ def all_cases(quick=False):
     """
     t_tow = 200.0 if quick else 400.0
     ref_tow = (20, 0.02) if quick else (40, 0.02)
+    both = ("tension_top", "body_depth")
     cases = {
-        "towed 1.543 m/s": {"scenario": towed(1.543, t_tow), "metrics": ("tension_top", "body_depth"),
-                            "window": (t_tow - 10.0, t_tow), "ours_reference": ref_tow},
-        "towed 3.086 m/s": {"scenario": towed(3.086, t_tow), "metrics": ("tension_top", "body_depth"),
-                            "window": (t_tow - 10.0, t_tow), "ours_reference": ref_tow},
-        "flume 3 kn": {"scenario": flume(12.0), "metrics": ("tension_top", "body_depth"),
-                       "window": (11.0, 12.0), "ours_reference": (20, 0.005) if quick else (40, 0.002)},
+        "towed 1.543 m/s": {"scenario": towed(1.543, t_tow), "metrics": both,
+                            "window": (t_tow - 10.0, t_tow), "ours_reference": ref_tow,
+                            "history": (np.arange(5.0, t_tow + 1e-9, 5.0), both)},
+        "towed 3.086 m/s": {"scenario": towed(3.086, t_tow), "metrics": both,
+                            "window": (t_tow - 10.0, t_tow), "ours_reference": ref_tow,
+                            "history": (np.arange(5.0, t_tow + 1e-9, 5.0), both)},
+        "flume 3 kn": {"scenario": flume(12.0), "metrics": both, "window": (11.0, 12.0),
+                       "ours_reference": (20, 0.005) if quick else (40, 0.002),
+                       "history": (np.arange(1.0, 12.0 + 1e-9, 1.0), both)},
     }
     periods = 3 if quick else 5
     m = mooring(periods)
     p = float(m["top"].get("oscillation_period", 10.0))
     cases["mooring fairlead"] = {"scenario": m, "metrics": ("tension_top_max", "tension_top_min"),
                                  "window": ((periods - 2) * p, periods * p),
-                                 "ours_reference": (20, 0.01) if quick else (40, 0.005)}
+                                 "ours_reference": (20, 0.01) if quick else (40, 0.005),
+                                 "history": (np.arange(1.0, periods * p + 1e-9, 1.0), ("tension_top",))}
     return cases
 
 
@@ -136,6 +143,19 @@ def measure(t, tension_top, body_depth, window):
     if body_depth is not None:
         out["body_depth"] = float(np.mean(np.asarray(body_depth)[sel]))
     return out
+
+
+def sample_history(t, series, times):
+    """`series` (name -> array over t) linearly interpolated at `times` (s)."""
+    return {k: np.interp(times, t, v) for k, v in series.items() if v is not None}
+
+
+def history_errors(values, reference, metrics):
+    """max |v - ref| / max |ref| over the sampled times, per metric, and their maximum ('max')."""
+    errs = {m: float(np.max(np.abs(values[m] - reference[m])) / np.max(np.abs(reference[m])))
+            for m in metrics}
+    errs["max"] = max(errs.values())
+    return errs
 
 
 def rel_errors(values, reference, metrics):

@@ -4,8 +4,10 @@ For every case (bench/cases.py) and code:
   1. a converged reference run of that code (fine mesh, small step);
   2. a scan of element counts upward; at each count the largest step of the code's ladder that stays
      finite, then smaller steps while the step still changes the answer; the first count whose
-     figures of merit (top tension and body depth; mooring: top-tension extremes) are within 1 % of the
-     reference is that code's cheapest setting;
+     figures of merit are within 1 % of the reference is that code's cheapest setting, for two
+     criteria: "settled" (top tension and body depth at the end of the run; mooring: top-tension
+     extremes over the last two periods) and "history" (the whole time history of the same outputs
+     within 1 % of its peak value, bench/cases.py);
   3. wall-clock seconds per simulated second of that setting (time stepping only), the ratio
      ours / MoorDyn, and the accuracy reached.
 Then the cost vs element count (10, 20, 40, 80) on the towed case, and the difference between the two
@@ -33,6 +35,7 @@ import cases as cases_mod  # noqa: E402
 import engines  # noqa: E402
 
 TOL = 0.01
+CRITERIA = ("settled", "history")
 ELEMENTS = (2, 3, 4, 5, 7, 10, 14, 20, 28, 40, 56, 80)
 SCALING_ELEMENTS = (10, 20, 40, 80)
 
@@ -67,39 +70,51 @@ def run_checked(engine, scenario, n, dt, screen, budget):
 
 
 def figures(case, r):
-    """The case's figures of merit from a run result."""
-    return cases_mod.measure(r["time"], r["tension_top"], r["body_depth"], case["window"])
+    """The case's figures of merit from a run result: settled values and the sampled history."""
+    times, _ = case["history"]
+    return {"settled": cases_mod.measure(r["time"], r["tension_top"], r["body_depth"], case["window"]),
+            "history": cases_mod.sample_history(r["time"], {"tension_top": r["tension_top"],
+                                                            "body_depth": r["body_depth"]}, times)}
 
 
-def search(engine, case, ref, screen, budget, log):
-    """Cheapest (n, dt) meeting TOL against `ref`; returns (best row or None, all rows)."""
-    sc, metrics = case["scenario"], case["metrics"]
+def errors(case, criterion, fig, ref):
+    """Relative errors of figures `fig` against `ref` under `criterion` ("settled" or "history")."""
+    if criterion == "settled":
+        return cases_mod.rel_errors(fig["settled"], ref["settled"], case["metrics"])
+    return cases_mod.history_errors(fig["history"], ref["history"], case["history"][1])
+
+
+def search(engine, case, ref, criterion, cache, screen, budget, log):
+    """Cheapest (n, dt) meeting TOL against `ref` under `criterion`; returns (best row or None, rows).
+    `cache` maps (n, dt) to earlier (result, note) of this engine and case."""
+    sc = case["scenario"]
     duration = float(sc["solver"]["duration"])
     rows = []
     for n in ELEMENTS:
         passed = None
         previous = None
         for dt in engines.dt_ladder(engine, sc, n):
-            r, note = run_checked(engine, sc, n, dt, screen, budget)
+            if (n, dt) not in cache:
+                cache[(n, dt)] = run_checked(engine, sc, n, dt, screen, budget)
+            r, note = cache[(n, dt)]
             if r is None:
-                log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: {note}")
+                log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={dt:.3g}: {note}")
                 if note.startswith("skipped"):   # finer meshes and smaller steps only cost more
                     rows.append({"n": n, "dt": dt, "skipped": note})
                     return None, rows
                 continue
             fig = figures(case, r)
-            err = cases_mod.rel_errors(fig, ref, metrics)
+            err = errors(case, criterion, fig, ref)
             row = {"n": n, "dt": dt, "wall": r["wall"], "s_per_s": r["wall"] / duration,
-                   "cpu_per_s": r["cpu"] / duration, "init_wall": r["init_wall"], "err": err,
-                   "figures": fig}
+                   "cpu_per_s": r["cpu"] / duration, "init_wall": r["init_wall"], "err": err}
             rows.append(row)
-            log(f"    {engine:14s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
-                f"{row['s_per_s']:.4f} s/s")
+            log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
+                f"{row['cpu_per_s']:.4f} CPU s/s")
             if err["max"] <= TOL:
                 passed = row
                 break
             # smaller steps only while the step still moves the answer
-            if previous is not None and cases_mod.rel_errors(fig, previous, metrics)["max"] < 0.2 * TOL:
+            if previous is not None and errors(case, criterion, fig, previous)["max"] < 0.2 * TOL:
                 break
             previous = fig
         if passed:
@@ -178,28 +193,31 @@ def main(argv=None):
         computed = {}
         for e in eng:
             ref_engine, n_ref, dt_ref = reference_settings(e, case, args.quick)
-            if (ref_engine, n_ref, dt_ref) not in computed:
+            key = (ref_engine, n_ref, dt_ref)
+            if key not in computed:
                 r = engines.run(ref_engine, sc, n_ref, dt_ref)
-                if r["diverged"]:
-                    log(f"  reference {ref_engine} n={n_ref} dt={dt_ref:.3g} diverged: {r['diverged']}")
-                    computed[(ref_engine, n_ref, dt_ref)] = None
-                else:
-                    computed[(ref_engine, n_ref, dt_ref)] = figures(case, r)
-                    log(f"  reference {ref_engine} n={n_ref} dt={dt_ref:.3g}: "
-                        + ", ".join(f"{m} {computed[(ref_engine, n_ref, dt_ref)][m]:.5g}"
-                                    for m in case["metrics"]) + f" ({r['wall']:.1f} s wall)")
-            ref = computed[(ref_engine, n_ref, dt_ref)]
+                computed[key] = None if r["diverged"] else figures(case, r)
+                log(f"  reference {ref_engine} n={n_ref} dt={dt_ref:.3g}: "
+                    + (f"diverged: {r['diverged']}" if r["diverged"] else
+                       ", ".join(f"{m} {computed[key]['settled'][m]:.5g}" for m in case["metrics"])
+                       + f" ({r['wall']:.1f} s wall)"))
+            ref = computed[key]
+            entry["engines"][e] = {"reference": None if ref is None else
+                                   {"engine": ref_engine, "n": n_ref, "dt": dt_ref,
+                                    "figures": ref["settled"]}}
             if ref is None:
-                entry["engines"][e] = {"reference": None}
                 continue
-            best, rows = search(e, case, ref, screen, budget, log)
-            entry["engines"][e] = {"reference": {"engine": ref_engine, "n": n_ref, "dt": dt_ref,
-                                                 "figures": ref}, "best": best, "rows": rows}
-        refs = {e: v["reference"]["figures"] for e, v in entry["engines"].items() if v.get("reference")}
-        ours = [refs[e] for e in refs if e != "moordyn"]
-        if "moordyn" in refs and ours:
+            cache = {}
+            for criterion in CRITERIA:
+                best, rows = search(e, case, ref, criterion, cache, screen, budget, log)
+                entry["engines"][e][criterion] = {"best": best, "rows": rows}
+        refs = {k[0]: v for k, v in computed.items() if v is not None}
+        if "moordyn" in refs and "ours-implicit" in refs:
             entry["converged_difference"] = {
-                "ours": cases_mod.rel_errors(ours[0], refs["moordyn"], case["metrics"])}
+                "settled": cases_mod.rel_errors(refs["ours-implicit"]["settled"], refs["moordyn"]["settled"],
+                                                case["metrics"]),
+                "history": cases_mod.history_errors(refs["ours-implicit"]["history"],
+                                                    refs["moordyn"]["history"], case["history"][1])}
         report["cases"][name] = entry
     towed = [k for k in selected if k.startswith("towed")]
     if towed:
@@ -215,34 +233,41 @@ def main(argv=None):
 
 def print_tables(report):
     """Markdown tables of the cheapest 1 % settings, the ratio, the scaling and the cross-check."""
-    print("\n| case | code | elements | dt (s) | error reached | wall s per sim s | CPU s per sim s "
-          "| x real time (wall) | ours/MoorDyn (wall, CPU) |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for name, entry in report["cases"].items():
-        md = (entry["engines"].get("moordyn") or {}).get("best")
-        for e, v in entry["engines"].items():
-            b = v.get("best")
-            if not b:
-                skipped = [r for r in v.get("rows", []) if "skipped" in r]
-                why = (f"first not diverging in screening: n={skipped[0]['n']} dt={skipped[0]['dt']:.3g}, "
-                       + skipped[0]["skipped"].split(", ", 1)[-1].rstrip(")")) if skipped else "–"
-                print(f"| {name} | {e} | – | – | none within budget | {why} | – | – | – |")
-                continue
-            ratio = (f"{b['s_per_s'] / md['s_per_s']:.2f}, {b['cpu_per_s'] / md['cpu_per_s']:.2f}"
-                     if md and e != "moordyn" else "")
-            print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
-                  f"{b['s_per_s']:.4f} | {b['cpu_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {ratio} |")
+    for criterion in CRITERIA:
+        print(f"\n### criterion: {criterion}\n")
+        print("| case | code | elements | dt (s) | error reached | wall s per sim s | CPU s per sim s "
+              "| x real time (wall) | ours/MoorDyn (wall, CPU) |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for name, entry in report["cases"].items():
+            md = (entry["engines"].get("moordyn") or {}).get(criterion, {}).get("best")
+            for e, v in entry["engines"].items():
+                res = v.get(criterion) or {}
+                b = res.get("best")
+                if not b:
+                    skipped = [r for r in res.get("rows", []) if "skipped" in r]
+                    why = (f"screening passed at n={skipped[0]['n']} dt={skipped[0]['dt']:.3g}, "
+                           + skipped[0]["skipped"].split(", ", 1)[-1].rstrip(")")) if skipped else "–"
+                    print(f"| {name} | {e} | – | – | none within budget | {why} | – | – | – |")
+                    continue
+                ratio = (f"{b['s_per_s'] / md['s_per_s']:.2f}, {b['cpu_per_s'] / md['cpu_per_s']:.2f}"
+                         if md and e != "moordyn" else "")
+                print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
+                      f"{b['s_per_s']:.4f} | {b['cpu_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {ratio} |")
     if report.get("scaling"):
         print("\n| code | " + " | ".join(f"n={n}" for n in SCALING_ELEMENTS) + " |  (CPU s per sim s)")
         print("|---|" + "---|" * len(SCALING_ELEMENTS))
         for e, row in report["scaling"].items():
             print(f"| {e} | " + " | ".join("div" if row[n] is None else f"{row[n]:.4f}"
                                            for n in SCALING_ELEMENTS) + " |")
-    print("\nconverged answers, ours vs MoorDyn (relative difference per metric):")
+    print("\nconverged answers, ours vs MoorDyn (settled: relative difference; history: max difference "
+          "over the run / peak):")
     for name, entry in report["cases"].items():
-        for e, d in entry.get("converged_difference", {}).items():
-            print(f"  {name:18s} " + ", ".join(f"{m} {100 * d[m]:.2f} %"
-                                                        for m in entry["metrics"]))
+        d = entry.get("converged_difference")
+        if d:
+            print(f"  {name:18s} settled " + ", ".join(f"{m} {100 * d['settled'][m]:.2f} %"
+                                                        for m in entry["metrics"])
+                  + "; history " + ", ".join(f"{m} {100 * v:.2f} %" for m, v in d["history"].items()
+                                             if m != "max"))
 
 
 if __name__ == "__main__":
