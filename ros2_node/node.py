@@ -18,11 +18,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.clock import Clock, ClockType, JumpThreshold
-from rclpy.duration import Duration
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -99,11 +99,13 @@ class CableNode(Node):
         }
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", PUB_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._tick_timer = self.create_timer(self.period, self._on_tick)
-        # after a backward jump (restarted /clock) a ROS-time timer can wait for the old time: renew it
-        self._jump_handle = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=False),
-            post_callback=self._on_clock_jump)
+        if self.get_parameter("use_sim_time").value:
+            # ticks follow the /clock messages themselves (a ROS-time timer was seen to stall on a
+            # stepped /clock); the node clock follows the same messages
+            self._next_tick = -math.inf
+            self.create_subscription(ClockMsg, "/clock", self._on_clock, SUB_QOS)
+        else:
+            self.create_timer(self.period, self._on_tick)
         self.create_timer(1.0, self._on_diagnostics, clock=self._steady)
         if self.dt > self.period * (1 + 1e-9):
             self.get_logger().warning(f"physics step {self.dt:g} s is longer than the publish period "
@@ -216,8 +218,17 @@ class CableNode(Node):
             self._payout = 0.0
 
     # ---------------------------------------------------------------- real-time loop
-    def _on_tick(self):
-        now = self.get_clock().now().nanoseconds * 1e-9
+    def _on_clock(self, msg: ClockMsg):
+        """Under use_sim_time: tick once the clock has advanced a period (or jumped backwards)."""
+        now = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        if now >= self._next_tick - 1e-9 or now < self._last_now:
+            self._next_tick = now + self.period
+            self._on_tick(now)
+
+    def _on_tick(self, now: float | None = None):
+        """Control tick at node-clock time ``now`` (s; default: read the clock)."""
+        if now is None:
+            now = self.get_clock().now().nanoseconds * 1e-9
         if self._failure is not None or now <= 0.0:   # diverged (wait for reset) / no /clock yet
             return
         if now < self._last_now:   # e.g. a restarted /clock: a new time line, stamps start over
@@ -255,10 +266,6 @@ class CableNode(Node):
         if elapsed > self.period:
             self._overruns += 1
             window["overruns"] += 1
-
-    def _on_clock_jump(self, jump):
-        self.destroy_timer(self._tick_timer)
-        self._tick_timer = self.create_timer(self.period, self._on_tick)
 
     def _substep(self) -> bool:
         """One physics step of self.dt; False (state kept) on solver divergence or reel-in limit."""

@@ -204,7 +204,7 @@ class Lockstep:
         resent = start
         while not done():                            # /clock is best effort: re-send while waiting
             now = time.monotonic()
-            assert now - start < 20.0, f"timed out waiting for {what}"
+            assert now - start < 20.0, f"timed out waiting for {what} (latest state {self.latest_stamp():.3f} s)"
             if now - resent > 0.2:
                 self.client.send_clock(self.t)
                 resent = now
@@ -341,6 +341,22 @@ def test_odometry_overrides_cmd_vel(simtime):
     tow, _ = tow_and_body(client.latest("cable/poses"))
     np.testing.assert_allclose(tow, TOW_POINT + (10.0, 0.0, 0.0), atol=0.06)   # within a step at 1 m/s
     assert wait_diagnostics(client, lambda v: True)["command_source"] == "odom"
+
+
+def test_reel_in_stops_at_the_minimum_length(simtime):
+    proc, client, lock = simtime
+    assert client.reset().success
+    lock.run(0.5)
+    lock.run(12.0, payout=-3.0)                     # would be 36 m of reel-in: stops at 1.5 m
+    values = wait_diagnostics(client, lambda v: v["level"] == 1, what="diagnostics WARN")
+    assert "reel-in stopped" in values["message"]
+    min_length = 0.05 * LENGTH                      # the scenario default winch.min_length
+    assert min_length <= float(values["cable_length_m"]) < min_length + 0.5
+    assert lock.latest_stamp() == pytest.approx(lock.t, abs=1e-9)   # still advancing
+    lock.run(1.0, payout=1.0)                       # paying out again lifts the block
+    values = wait_diagnostics(client, lambda v: v["level"] == 0, what="diagnostics OK")
+    assert float(values["cable_length_m"]) > min_length + 0.9
+    assert "reel-in stopped" in proc.output()
 
 
 def test_restarted_clock_starts_a_new_time_line(simtime):
