@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .hydro import added_mass_blocks, morison_drag
+from .hydro import EYE3, added_mass_blocks, morison_drag
 from .spline import evaluate_element, shape_functions
 
 
@@ -75,6 +75,7 @@ class ElementQuadrature:
         self.L = np.asarray(L, dtype=float).copy()
         self.weights = 0.5 * w[None, :] * self.L[:, None]        # ds weights, (ne, ng), m
         self.phi, self.dphi, self.d2phi, self.d3phi = shape_functions(self.xi, self.L)
+        self.all_shapes = np.concatenate([self.phi, self.dphi, self.d2phi, self.d3phi], axis=1)  # (ne, 4 ng, 4)
         ends = shape_functions(np.array([0.0, 1.0]), self.L)
         self.dphi_ends = ends[1]                                   # d/ds at xi = 0, 1: (ne, 2, 4)
         # weighted shape-function products of the Jacobians, (ne, ng, 16): w phi_j phi_m etc.
@@ -109,10 +110,7 @@ class ElementState:
 
 def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementState:
     """Evaluate the spline of element DOFs X (ne, 4, 3) at the Gauss points."""
-    r = evaluate_element(X, quad.phi)
-    p = evaluate_element(X, quad.dphi)
-    rpp = evaluate_element(X, quad.d2phi)
-    r3 = evaluate_element(X, quad.d3phi)
+    r, p, rpp, r3 = np.split(evaluate_element(X, quad.all_shapes), 4, axis=1)   # one matmul for all four
     stretch = np.linalg.norm(p, axis=-1)
     t = p / stretch[..., None]
     strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
@@ -135,14 +133,13 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     F = lam[..., None] * st.t - EI * st.r3                                # eq. 14 / 19
     if torque != 0.0:
         F = F + torque * np.cross(st.p, st.rpp)
-    v = evaluate_element(V, quad.phi)
+    v, acc = np.split(evaluate_element(np.concatenate([V, Acc], axis=2), quad.phi), 2, axis=2)
     v_rel = current_velocity - v
     drag = morison_drag(v_rel, st.t, props.half_rho_d, props.cd_n, props.cd_t, want_jacobian is True)
     if want_jacobian is True:
         drag, dh_dv, dh_dt = drag
     mass = added_mass_blocks(st.t, props.ca_n * props.rho_area, props.ca_t * props.rho_area)
-    mass = mass + props.mass_per_length * np.eye(3)                       # (ne, ng, 3, 3), kg/m
-    acc = evaluate_element(Acc, quad.phi)
+    mass = mass + props.mass_per_length * EYE3                            # (ne, ng, 3, 3), kg/m
     q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
     w = quad.weights
     G = np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
@@ -151,7 +148,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     H_A = -integrate_blocks(quad.w_phi_phi, mass)
     if want_jacobian == "mass":
         return G, None, None, H_A
-    eye = np.eye(3)
+    eye = EYE3
     ttT = st.t[..., :, None] * st.t[..., None, :]
     inv_l = (1.0 / st.stretch)[..., None, None]
     K_pp = (lam[..., None, None] * inv_l) * (eye - ttT)                   # d(lambda t)/dr' at fixed T_i

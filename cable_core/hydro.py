@@ -15,13 +15,14 @@ import numpy as np
 
 # Regularisation of |w| near zero (m/s): keeps the drag Jacobian finite at zero relative velocity.
 SPEED_EPS = 1e-6
+EYE3 = np.eye(3)
 
 
 def quadratic(w: np.ndarray):
     """|w| w and its Jacobian |w| I + w w^T / |w| for vectors w (..., 3), smoothed at |w| -> 0."""
     speed = np.sqrt(np.einsum("...c,...c->...", w, w) + SPEED_EPS**2)
     value = speed[..., None] * w
-    jac = speed[..., None, None] * np.eye(3) + w[..., :, None] * w[..., None, :] / speed[..., None, None]
+    jac = speed[..., None, None] * EYE3 + w[..., :, None] * w[..., None, :] / speed[..., None, None]
     return value, jac
 
 
@@ -41,10 +42,10 @@ def morison_drag(v_rel: np.ndarray, t: np.ndarray, half_rho_d: float, cd_n: floa
     if not want_jacobian:
         return h
     ttT = t[..., :, None] * t[..., None, :]
-    P_n = np.eye(3) - ttT
+    P_n = EYE3 - ttT
     dh_dv = half_rho_d * (cd_n * Jn @ P_n + cd_t * Jt @ ttT)
     # d v_t / d t = t v^T + (v.t) I ;  d v_n / d t = - d v_t / d t
-    dvt_dt = t[..., :, None] * v_rel[..., None, :] + vt_mag[..., None, None] * np.eye(3)
+    dvt_dt = t[..., :, None] * v_rel[..., None, :] + vt_mag[..., None, None] * EYE3
     dh_dt = half_rho_d * (cd_t * Jt - cd_n * Jn) @ dvt_dt
     return h, dh_dv, dh_dt
 
@@ -73,4 +74,4 @@ class CurrentField:
 def added_mass_blocks(t: np.ndarray, m_n: float, m_t: float) -> np.ndarray:
     """Added-mass 3x3 blocks m_n (I - t t^T) + m_t t t^T (kg/m) for unit tangents t (..., 3)."""
     ttT = t[..., :, None] * t[..., None, :]
-    return m_n * (np.eye(3) - ttT) + m_t * ttT
+    return m_n * (EYE3 - ttT) + m_t * ttT

@@ -24,7 +24,7 @@ from scipy.linalg import lapack
 
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
-from .hydro import CurrentField, added_mass_blocks
+from .hydro import EYE3, CurrentField, added_mass_blocks
 from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces,
                      shape_functions)
 from .torsion import torque
@@ -133,7 +133,7 @@ class CableModel:
             fb, dfb_dv = self.body.force(u_body - v[-1])
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv
-            nodal_da[-1] -= self.body.mass * np.eye(3)
+            nodal_da[-1] -= self.body.mass * EYE3
         return Evaluation(f=f, tension=st.tension, tangents=tangents, torque=Q, end_forces=end_forces,
                           nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
@@ -156,7 +156,7 @@ class CableModel:
         st = element_state(self.quad, X, self.props.EA)
         vs = evaluate_element(V, self.quad.phi)
         p = self.props
-        m = added_mass_blocks(st.t, p.ca_n * p.rho_area, p.ca_t * p.rho_area) + p.mass_per_length * np.eye(3)
+        m = added_mass_blocks(st.t, p.ca_n * p.rho_area, p.ca_t * p.rho_area) + p.mass_per_length * EYE3
         ke = 0.5 * np.sum(self.quad.weights * np.einsum("ega,egab,egb->eg", vs, m, vs))
         if self.body is not None:
             ke += 0.5 * self.body.mass * float(v[-1] @ v[-1])

@@ -143,7 +143,7 @@ class CurvatureSystem:
 
 def evaluate_element(X: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Interpolate element DOFs X (ne, 4, 3) with shape-function values phi (ne, ng, 4) -> (ne, ng, 3)."""
-    return np.einsum("egj,ejc->egc", phi, X)
+    return np.matmul(phi, X)
 
 
 def gather_element_dofs(r: np.ndarray, M: np.ndarray) -> np.ndarray:
