@@ -119,7 +119,8 @@ class Simulation:
 
     # ----------------------------------------------------------------- stepping
     def step(self, dt: float) -> None:
-        """Advance by dt seconds in equal internal steps no longer than solver.dt.
+        """Advance by dt seconds in equal internal steps no longer than solver.dt. Time accumulates the
+        internal steps, so one step(2.0) and ten step(0.2) with solver.dt = 0.1 are bit-identical.
 
         Raises SolverDivergence / ReelInLimitError; the simulation then stays at the state reached
         after the last successful internal step.
@@ -128,10 +129,8 @@ class Simulation:
             raise InputError("dt", f"must be a positive finite number of seconds, got {dt}")
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
-        target = self.time + dt
         for _ in range(n):
             self._internal_step(h, MAX_STEP_HALVINGS)
-        self.time = target          # no round-off drift from summing the sub-steps
 
     def _internal_step(self, h: float, halvings_left: int) -> None:
         saved = self._snapshot()
@@ -193,9 +192,8 @@ class Simulation:
         rows = [self.outputs()]
         snaps, snap_t = [self.node_positions()], [self.time]
         try:
-            t0 = self.time
             for i in range(1, n_out + 1):
-                self.step(t0 + i * dt_out - self.time)
+                self.step(dt_out)
                 rows.append(self.outputs())
                 if i % snap_every == 0 or i == n_out:
                     snaps.append(self.node_positions())
