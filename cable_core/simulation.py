@@ -30,9 +30,10 @@ OUTPUT_UNITS = {
 MAX_STEP_HALVINGS = 4
 
 
-def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate) -> dict:
-    """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t."""
-    ev = model.evaluate(q, v, acc, t)
+def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, ev=None) -> dict:
+    """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t; ``ev`` is
+    the model's evaluation of that state if already at hand."""
+    ev = ev or model.evaluate(q, v, acc, t)
     # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
     # on the end node, i.e. the end reaction of the weak form (eq. 19)
     force_top, force_bottom = ev.end_forces
@@ -81,6 +82,8 @@ class Simulation:
         self._payout_command: float | None = None
         self.time = float(sc.solver.t_start)
         self.steps = 0
+        self._cache_key = None          # (state, element lengths) of the cached model evaluation
+        self._cached = None
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
             v_free = np.array(sc.initial.ship_velocity, dtype=float)
@@ -167,7 +170,7 @@ class Simulation:
         top = self.model.top_motion
         ship_v = top.velocity(self.time) if top is not None else self.state.v[0]
         return compute_outputs(self.model, self.state.q, self.state.v, self.state.acc, self.time,
-                               ship_v, self.payout_rate(self.time))
+                               ship_v, self.payout_rate(self.time), self._evaluation())
 
     def node_positions(self) -> np.ndarray:
         """Node positions (N+1, 3) in m, node 0 = top."""
@@ -175,7 +178,16 @@ class Simulation:
 
     def node_tangents(self) -> np.ndarray:
         """Unit tangents (N+1, 3) of the centreline at the nodes, pointing from top to bottom."""
-        return self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time).tangents
+        return self._evaluation().tangents.copy()
+
+    def _evaluation(self):
+        """The model evaluated at the current state, computed once per state (outputs and tangents
+        are both asked for after every step by the ROS node and the FMU)."""
+        key = (self.state, self.model.L)
+        if self._cache_key is None or any(a is not b for a, b in zip(key, self._cache_key)):
+            self._cache_key = key
+            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time)
+        return self._cached
 
     def run(self, duration: float | None = None, progress=None) -> Result:
         """Run for ``duration`` s (default solver.duration), recording outputs every
