@@ -14,8 +14,11 @@ cable the ripple has a linear part, and the element tensions swung by +-5 kN aro
 (docs/model.md).
 The inertia enters q as -(m I + m_a) r_tt with r_tt the spline through the nodal accelerations
 (consistent mass, eq. 25), m the mass per length and m_a the added-mass matrix of hydro.py.
-The -EI r''' part of F gives the bending term EI r''' phi_j' of eq. 22, the lambda t part eq. 23, the
-torque part eq. 24, and q phi_j eq. 26. Integrals use ng-point Gauss-Legendre quadrature.
+The -EI r''' part of F, integrated by parts once more, gives the bending term of eq. 22 in its energy
+form -integral(EI r'' . phi_j'') ds: equal to integral(EI r''' phi_j') ds where the end moment vanishes
+strongly, and the form that makes the zero end moment a natural condition at not-a-knot ends
+(spline.py). The lambda t part gives eq. 23, the torque part eq. 24, and q phi_j eq. 26. Integrals use
+ng-point Gauss-Legendre quadrature.
 """
 from __future__ import annotations
 
@@ -86,7 +89,7 @@ class ElementQuadrature:
         self.w_dphi_dphi = products(self.dphi, self.dphi)
         self.w_dphi_d2phi = products(self.dphi, self.d2phi)
         self.w_phi_dphi = products(self.phi, self.dphi)
-        self.bending = products(self.dphi, self.d3phi).sum(axis=1)      # (ne, 16), constant
+        self.bending = products(self.d2phi, self.d2phi).sum(axis=1)     # (ne, 16), constant
 
 
 def integrate_blocks(products: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -130,7 +133,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     EA, EI = props.EA, props.EI
     k2 = np.einsum("egc,egc->eg", st.rpp, st.rpp)
     lam = st.tension[:, None] - EI * k2                                   # eq. 27 corrected
-    F = lam[..., None] * st.t - EI * st.r3                                # eq. 14 / 19
+    F = lam[..., None] * st.t                                             # eq. 14 / 19 (no bending)
     if torque != 0.0:
         F = F + torque * np.cross(st.p, st.rpp)
     v, acc = np.split(evaluate_element(np.concatenate([V, Acc], axis=2), quad.phi), 2, axis=2)
@@ -142,7 +145,8 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     mass = mass + props.mass_per_length * EYE3                            # (ne, ng, 3, 3), kg/m
     q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
     w = quad.weights
-    G = np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
+    G = (np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
+         - EI * np.einsum("eg,egj,egc->ejc", w, quad.d2phi, st.rpp))                  # eq. 22
     if not want_jacobian:
         return G, None, None, None
     H_A = -integrate_blocks(quad.w_phi_phi, mass)
@@ -163,6 +167,6 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
            - integrate_blocks(quad.w_dphi_dphi, K_pp)
            - integrate_blocks(quad.w_dphi_d2phi, K_pq)
            + integrate_blocks(quad.w_phi_dphi, dq_dp))
-    H_X += EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
+    H_X -= EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
     H_V = -integrate_blocks(quad.w_phi_phi, dh_dv)
     return G, H_X, H_V, H_A

@@ -13,7 +13,7 @@ as the equivalent banded augmented system in (dq, dM, mu) per node:
     D dq - H_rr dq - H_rM dM - C^T mu = rhs
            - H_Mr dq - H_MM dM + S  mu = 0
            - C    dq + S    dM         = 0
-which has 9 unknowns per node and half-bandwidth 17, O(N) to factor.
+which has 9 unknowns per node and half-bandwidth 17 (24 next to a not-a-knot end), O(N) to factor.
 """
 from __future__ import annotations
 
@@ -30,7 +30,6 @@ from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, sca
 from .torsion import torque
 
 BLOCK = 9        # unknowns per node in the augmented Newton system: dq, dM, mu
-HALF_BAND = 2 * BLOCK - 1
 
 
 @dataclass
@@ -190,41 +189,27 @@ class CableModel:
         b = np.zeros((self.n_nodes, BLOCK))
         b[:, 0:3] = rhs
         b[list(fixed), 0:3] = 0.0
-        _, _, x, info = lapack.dgbsv(HALF_BAND, HALF_BAND, pattern.matrix(H, D), b.ravel(),
+        _, _, x, info = lapack.dgbsv(pattern.kl, pattern.ku, pattern.matrix(H, D), b.ravel(),
                                      overwrite_ab=True, overwrite_b=True)
         if info != 0:
             raise np.linalg.LinAlgError("singular Newton matrix")
         return x.reshape(self.n_nodes, BLOCK)[:, 0:3]
 
 
-def _tridiagonal_entries(op, transpose: bool):
-    """(k, l, value) arrays of the nonzeros A[k, l] of a tridiagonal (lo, di, up), or of A^T."""
-    lo, di, up = op
-    n = di.size
-    k = np.arange(n)
-    below = lo[1:] if not transpose else up[:-1]       # A[k, k-1] (or A^T)
-    above = up[:-1] if not transpose else lo[1:]       # A[k, k+1]
-    return (np.concatenate([k, k[1:], k[:-1]]), np.concatenate([k, k[1:] - 1, k[:-1] + 1]),
-            np.concatenate([di, below, above]))
-
-
 class BandedPattern:
-    """Where each entry of the augmented Newton matrix goes in LAPACK dgbsv band storage (HALF_BAND
-    extra rows of LU workspace on top), for one mesh and one set of fixed nodes (rows dq_k = 0): built
-    once, then every matrix is a single bincount."""
+    """Where each entry of the augmented Newton matrix goes in LAPACK dgbsv band storage (kl extra
+    rows of LU workspace on top), for one mesh and one set of fixed nodes (rows dq_k = 0): built once,
+    then every matrix is a single bincount. The band is the pattern's own: half-width 17 in the
+    interior, 24 next to a not-a-knot end (where C reaches two nodes)."""
 
     def __init__(self, spline, n: int, fixed: tuple):
         self.fixed = fixed
         nb = n * BLOCK
-        self.shape = (3 * HALF_BAND + 1, nb)
         free_row = np.ones(nb, dtype=bool)
         for k in fixed:
             free_row[BLOCK * k:BLOCK * k + 3] = False
-
-        def flat(rows, cols):
-            return (2 * HALF_BAND + rows - cols) * nb + cols
-
         c3 = np.arange(3)
+        places, values = [], []        # (rows, cols) of each group; values of the constant groups
         # element blocks -H[e, j, m, a, b]
         node_of, slot = np.array([0, 1, 0, 1]), np.array([0, 0, 3, 3])
         e = np.arange(n - 1)[:, None, None, None, None]
@@ -234,27 +219,31 @@ class BandedPattern:
         rows = np.broadcast_to(BLOCK * (e + node_of[j]) + slot[j] + a, (n - 1, 4, 4, 3, 3)).ravel()
         cols = np.broadcast_to(BLOCK * (e + node_of[m]) + slot[m] + b, (n - 1, 4, 4, 3, 3)).ravel()
         self.h_keep = free_row[rows]
-        index = [flat(rows, cols)[self.h_keep]]
+        places.append((rows[self.h_keep], cols[self.h_keep]))
         # nodal blocks D[k, a, b] on the dq rows
         k = np.arange(n)[:, None, None]
         rows = np.broadcast_to(BLOCK * k + c3[None, :, None], (n, 3, 3)).ravel()
         cols = np.broadcast_to(BLOCK * k + c3[None, None, :], (n, 3, 3)).ravel()
         self.d_keep = free_row[rows]
-        index.append(flat(rows, cols)[self.d_keep])
+        places.append((rows[self.d_keep], cols[self.d_keep]))
         # the constant eq.-31 couplings: -C^T mu and -C dq, S^T mu and S dM (times I3)
-        values = []
         for row_slot, col_slot, op, sign, transpose in ((0, 6, spline.C, -1.0, True), (3, 6, spline.S, 1.0, True),
                                                         (6, 3, spline.S, 1.0, False), (6, 0, spline.C, -1.0, False)):
-            kk, ll, vv = _tridiagonal_entries(op, transpose)
+            kk, ll, vv = op.entries(transpose)
             rows = (BLOCK * kk[:, None] + row_slot + c3).ravel()
             cols = (BLOCK * ll[:, None] + col_slot + c3).ravel()
-            keep = free_row[rows]
-            index.append(flat(rows, cols)[keep])
+            keep = free_row[rows] & (np.repeat(vv, 3) != 0.0)
+            places.append((rows[keep], cols[keep]))
             values.append(np.repeat(sign * vv, 3)[keep])
         fixed_rows = np.flatnonzero(~free_row)
-        index.append(flat(fixed_rows, fixed_rows))
+        places.append((fixed_rows, fixed_rows))
         values.append(np.ones(fixed_rows.size))
-        self.index = np.concatenate(index)
+        rows = np.concatenate([r for r, _ in places])
+        cols = np.concatenate([c for _, c in places])
+        self.kl = int(max(0, (rows - cols).max()))
+        self.ku = int(max(0, (cols - rows).max()))
+        self.shape = (2 * self.kl + self.ku + 1, nb)
+        self.index = (self.kl + self.ku + rows - cols) * nb + cols
         self.constant = np.concatenate(values)
 
     def matrix(self, H: np.ndarray, D: np.ndarray) -> np.ndarray:

@@ -9,15 +9,19 @@ M = r'' (Press et al. 1992, eq. 3.3.3):
 
 The nodal curvatures follow from the positions through the continuity of r' at the interior nodes
 (eq. 31), S M = C_op r + b, a tridiagonal system solved per component in O(N). End conditions:
-  * pinned / free end: zero bending moment, M = 0 (the row is replaced by the identity);
   * clamped end: prescribed unit tangent r'_end (the first / last row of eq. 31, with the paper's
-    last-row typo corrected: L_N/6 multiplies M_{N-1} and L_N/3 multiplies M_N).
-S is symmetric; C_op is not once a pinned row is zeroed, so its transpose is applied explicitly.
+    last-row typo corrected: L_N/6 multiplies M_{N-1} and L_N/3 multiplies M_N);
+  * pinned / free end: not-a-knot (r''' continuous at the node next to the end), which leaves the
+    end curvature free; the zero end moment then holds weakly, through the bending energy in the
+    weak form (element.py). A strong M = 0 would force a straight end element on a cable with
+    little EI and cost an order of accuracy. With fewer than three elements: M = 0.
+The not-a-knot row is combined with its neighbour so that S stays tridiagonal.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import lapack
+
 
 def shape_functions(xi: np.ndarray, L: np.ndarray):
     """Shape functions of eq. 16 and their s-derivatives at local points xi for elements of length L.
@@ -37,12 +41,45 @@ def shape_functions(xi: np.ndarray, L: np.ndarray):
     return phi, dphi, d2phi, d3phi
 
 
-class CurvatureSystem:
-    """The tridiagonal system S M = C_op r + b of eq. 31 for given element lengths and end types.
+class Banded:
+    """A square banded operator: ``diagonals[d][k]`` is the entry (k, k + d)."""
 
-    L: (N,) element lengths (m); top_clamped / bottom_clamped select the end rows.
-    Tridiagonal operators are stored as (lower, diag, upper) arrays of the full size N+1 with
-    lower[0] and upper[-1] unused.
+    def __init__(self, n: int, offsets):
+        self.n = n
+        self.diagonals = {d: np.zeros(n) for d in offsets}
+
+    def __setitem__(self, kd, value):
+        k, d = kd
+        self.diagonals[d][k] = value
+
+    def entries(self, transpose: bool = False):
+        """(rows, cols, values) of the nonzero pattern (of the transpose if asked)."""
+        rows, cols, vals = [], [], []
+        for d, diag in self.diagonals.items():
+            k = np.arange(max(0, -d), min(self.n, self.n - d))
+            rows.append(k)
+            cols.append(k + d)
+            vals.append(diag[k])
+        rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        return (cols, rows, vals) if transpose else (rows, cols, vals)
+
+    def apply(self, x: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """A x (or A^T x) for nodal vectors x (n, 3)."""
+        y = np.zeros_like(x)
+        for d, diag in self.diagonals.items():
+            k = np.arange(max(0, -d), min(self.n, self.n - d))
+            if transpose:
+                y[k + d] += diag[k, None] * x[k]
+            else:
+                y[k] += diag[k, None] * x[k + d]
+        return y
+
+
+class CurvatureSystem:
+    """The system S M = C_op r + b of eq. 31 for given element lengths and end types.
+
+    L: (N,) element lengths (m); top_clamped / bottom_clamped select the end rows. S is tridiagonal
+    (not symmetric with not-a-knot ends); C_op reaches two nodes from an end with not-a-knot ends.
     """
 
     def __init__(self, L: np.ndarray, top_clamped: bool, bottom_clamped: bool):
@@ -51,37 +88,36 @@ class CurvatureSystem:
         self.L = L
         self.top_clamped = top_clamped
         self.bottom_clamped = bottom_clamped
-        lo = np.zeros(n)
-        di = np.zeros(n)
-        up = np.zeros(n)
-        # interior rows k = 1..N-1 (eq. 31)
-        di[1:-1] = (L[:-1] + L[1:]) / 3.0
-        lo[1:-1] = L[:-1] / 6.0
-        up[1:-1] = L[1:] / 6.0
-        c_lo = np.zeros(n)
-        c_di = np.zeros(n)
-        c_up = np.zeros(n)
-        c_lo[1:-1] = 1.0 / L[:-1]
-        c_up[1:-1] = 1.0 / L[1:]
-        c_di[1:-1] = -(1.0 / L[:-1] + 1.0 / L[1:])
-        if top_clamped:   # L1/3 M0 + L1/6 M1 = (r1 - r0)/L1 - r'_0
-            di[0], up[0] = L[0] / 3.0, L[0] / 6.0
-            c_di[0], c_up[0] = -1.0 / L[0], 1.0 / L[0]
-        else:             # pinned: M0 = 0
-            di[0] = 1.0
-        if bottom_clamped:  # L_N/6 M_{N-1} + L_N/3 M_N = r'_N - (r_N - r_{N-1})/L_N
-            lo[-1], di[-1] = L[-1] / 6.0, L[-1] / 3.0
-            c_lo[-1], c_di[-1] = 1.0 / L[-1], -1.0 / L[-1]
+        S = Banded(n, (-1, 0, 1))
+        C = Banded(n, (-2, -1, 0, 1, 2))
+        for k in range(1, n - 1):      # interior rows (eq. 31)
+            S[k, -1], S[k, 0], S[k, 1] = L[k - 1] / 6.0, (L[k - 1] + L[k]) / 3.0, L[k] / 6.0
+            C[k, -1], C[k, 0], C[k, 1] = 1.0 / L[k - 1], -(1.0 / L[k - 1] + 1.0 / L[k]), 1.0 / L[k]
+        not_a_knot = n >= 4            # needs three elements; fewer: zero-moment (natural) ends
+        if top_clamped:                # L1/3 M0 + L1/6 M1 = (r1 - r0)/L1 - r'_0
+            S[0, 0], S[0, 1] = L[0] / 3.0, L[0] / 6.0
+            C[0, 0], C[0, 1] = -1.0 / L[0], 1.0 / L[0]
+        elif not_a_knot:               # third derivative continuous at node 1; row 1 eliminates M2
+            l1, l2 = L[0], L[1]
+            S[0, 0], S[0, 1] = (l1**2 - l2**2) / l2, (l1 + l2) * (l2 + 2.0 * l1) / l2
+            c = 6.0 * l1 / l2
+            C[0, 0], C[0, 1], C[0, 2] = c / l1, -c * (1.0 / l1 + 1.0 / l2), c / l2
+        else:                          # M0 = 0
+            S[0, 0] = 1.0
+        if bottom_clamped:             # L_N/6 M_{N-1} + L_N/3 M_N = r'_N - (r_N - r_{N-1})/L_N (corrected)
+            S[n - 1, -1], S[n - 1, 0] = L[-1] / 6.0, L[-1] / 3.0
+            C[n - 1, -1], C[n - 1, 0] = 1.0 / L[-1], -1.0 / L[-1]
+        elif not_a_knot:               # mirror image of the top row
+            l1, l2 = L[-1], L[-2]
+            S[n - 1, 0], S[n - 1, -1] = (l1**2 - l2**2) / l2, (l1 + l2) * (l2 + 2.0 * l1) / l2
+            c = 6.0 * l1 / l2
+            C[n - 1, 0], C[n - 1, -1], C[n - 1, -2] = c / l1, -c * (1.0 / l1 + 1.0 / l2), c / l2
         else:
-            di[-1] = 1.0
-        # A pinned end's M is zero, so its column in the neighbouring row is dropped: S stays symmetric.
-        if not top_clamped:
-            lo[1] = 0.0
-        if not bottom_clamped:
-            up[-2] = 0.0
-        self.S = (lo, di, up)
-        self.C = (c_lo, c_di, c_up)
-        # LU factors of S, once per mesh (LAPACK dgttrf); every solve is then O(N) back-substitution.
+            S[n - 1, 0] = 1.0
+        self.S, self.C = S, C
+        lo, di, up = S.diagonals[-1], S.diagonals[0], S.diagonals[1]
+        # LU factors of S, once per mesh (LAPACK dgttrf, partial pivoting: the not-a-knot row of a
+        # uniform mesh has a zero diagonal); every solve is then O(N) back-substitution.
         # (scipy's dgttrs wrapper rejects n = 2, a single element: that 2x2 system is solved densely.)
         self._dense = np.diag(di) + np.diag(lo[1:], -1) + np.diag(up[:-1], 1) if n == 2 else None
         if self._dense is None:
@@ -89,31 +125,19 @@ class CurvatureSystem:
             if info != 0:
                 raise np.linalg.LinAlgError("singular curvature system (eq. 31)")
 
-    def solve_S(self, rhs: np.ndarray) -> np.ndarray:
-        """S^-1 rhs for rhs of shape (N+1, k); S is symmetric so this is also S^-T rhs."""
+    def solve_S(self, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """S^-1 rhs (or S^-T rhs) for rhs of shape (N+1, k)."""
         if self._dense is not None:
-            return np.linalg.solve(self._dense, rhs)
-        return lapack.dgttrs(*self._lu, rhs)[0]
-
-    @staticmethod
-    def _tri_apply(op, x, transpose=False):
-        lo, di, up = op
-        y = di[:, None] * x
-        if transpose:
-            y[1:] += up[:-1, None] * x[:-1]
-            y[:-1] += lo[1:, None] * x[1:]
-        else:
-            y[1:] += lo[1:, None] * x[:-1]
-            y[:-1] += up[:-1, None] * x[1:]
-        return y
+            return np.linalg.solve(self._dense.T if transpose else self._dense, rhs)
+        return lapack.dgttrs(*self._lu, rhs, trans="T" if transpose else "N")[0]
 
     def apply_C(self, x: np.ndarray) -> np.ndarray:
         """C_op x for nodal vectors x (N+1, 3)."""
-        return self._tri_apply(self.C, x)
+        return self.C.apply(x)
 
     def apply_CT(self, x: np.ndarray) -> np.ndarray:
         """C_op^T x for nodal vectors x (N+1, 3)."""
-        return self._tri_apply(self.C, x, transpose=True)
+        return self.C.apply(x, transpose=True)
 
     def boundary_rhs(self, top_tangent, bottom_tangent) -> np.ndarray:
         """The b vector of eq. 31: -r'_0 in the first row, +r'_N in the last (clamped ends only)."""
@@ -138,7 +162,7 @@ class CurvatureSystem:
 
         This is the chain rule through eq. 31 (virtual work with dM = S^-1 C dr).
         """
-        return G_r + self.apply_CT(self.solve_S(G_M))
+        return G_r + self.apply_CT(self.solve_S(G_M, transpose=True))
 
 
 def evaluate_element(X: np.ndarray, phi: np.ndarray) -> np.ndarray:

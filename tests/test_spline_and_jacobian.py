@@ -14,42 +14,49 @@ def _spline_points(r, L, clamped, t0, tN, xi):
     M = sys_.curvatures(r, sys_.boundary_rhs(t0, tN))
     X = gather_element_dofs(r, M)
     phi = shape_functions(xi, L)
-    return np.einsum("egj,ejc->egc", phi[0], X), np.einsum("egj,ejc->egc", phi[1], X), M
+    return [np.einsum("egj,ejc->egc", f, X) for f in (phi[0], phi[1], phi[3])] + [M]
 
 
 @pytest.mark.parametrize("clamped", [False, True])
 def test_spline_matches_scipy_cubic_spline(clamped):
-    """Eq. 31 with natural / clamped ends is the classical interpolating cubic spline: compare positions
-    and slopes at interior points with scipy's independent implementation (to round-off)."""
+    """Eq. 31 with not-a-knot (free / pinned) or clamped ends is the classical interpolating cubic
+    spline: compare positions and slopes at interior points with scipy's independent implementation
+    (to round-off), on a non-uniform mesh."""
     rng = np.random.default_rng(0)
     L = rng.uniform(0.5, 2.0, 7)
     s = np.concatenate([[0.0], np.cumsum(L)])
     r = np.stack([np.sin(s), np.cos(0.7 * s), 0.1 * s**2], axis=1)
     t0, tN = np.array([0.3, -0.2, 0.9]), np.array([-0.5, 0.1, 0.4])
-    bc = ((1, t0), (1, tN)) if clamped else "natural"
+    bc = ((1, t0), (1, tN)) if clamped else "not-a-knot"
     ref = CubicSpline(s, r, bc_type=bc)
     xi = np.array([0.1, 0.37, 0.8])
-    pos, slope, _ = _spline_points(r, L, clamped, t0, tN, xi)
+    pos, slope, _, _ = _spline_points(r, L, clamped, t0, tN, xi)
     s_eval = s[:-1, None] + xi[None, :] * L[:, None]
     np.testing.assert_allclose(pos, ref(s_eval), atol=1e-12)
     np.testing.assert_allclose(slope, ref(s_eval, 1), atol=1e-11)
 
 
 def test_curvature_continuity_and_end_conditions():
-    """r' is continuous at every interior node; natural ends have r'' = 0; clamped ends have the
-    prescribed tangent (eq. 31's first and last rows, including the corrected last row)."""
+    """The slope is continuous at every interior node; clamped ends have the prescribed tangent
+    (eq. 31's first and last rows, including the corrected last row); free ends are not-a-knot (the
+    third derivative is continuous at the second and the last-but-one node, the end curvature is
+    left free); a single element has zero-curvature free ends."""
     rng = np.random.default_rng(1)
     L = rng.uniform(0.5, 2.0, 5)
     r = rng.normal(size=(6, 3))
     t0, tN = np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0])
     for clamped in (False, True):
-        _, slope, M = _spline_points(r, L, clamped, t0, tN, np.array([0.0, 1.0]))
+        _, slope, third, M = _spline_points(r, L, clamped, t0, tN, np.array([0.0, 1.0]))
         np.testing.assert_allclose(slope[1:, 0], slope[:-1, 1], atol=1e-12)
         if clamped:
             np.testing.assert_allclose(slope[0, 0], t0, atol=1e-12)
             np.testing.assert_allclose(slope[-1, 1], tN, atol=1e-12)
         else:
-            np.testing.assert_allclose(M[[0, -1]], 0.0, atol=1e-14)
+            np.testing.assert_allclose(third[0, 0], third[1, 0], atol=1e-11)
+            np.testing.assert_allclose(third[-1, 0], third[-2, 0], atol=1e-11)
+            assert np.abs(M[[0, -1]]).min() > 1e-3
+    single = CurvatureSystem(np.array([2.0]), False, False)
+    np.testing.assert_allclose(single.curvatures(r[:2], single.boundary_rhs(t0, tN)), 0.0, atol=1e-14)
 
 
 def _jacobian_case(GJ=0.0, ca=0.0):

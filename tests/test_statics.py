@@ -46,17 +46,16 @@ def _node_errors(n, ref):
 
 
 def test_elastic_catenary_end_tensions_and_shape(catenary_reference):
-    """8 elements (12.5 m): end tensions within 0.05 % of the analytic elastic catenary (measured
-    1.5e-4, 1.6e-4). Node positions at their unstretched arc lengths: within 0.1 % of the length
-    at 8 elements and 0.02 % at 16 (measured 6 cm and 1 cm; the largest errors sit next to the ends,
-    where the moment-free spline end r'' = 0 meets a cable with EI = 0, see docs/model.md)."""
+    """8 elements (12.5 m): end tensions within 0.02 % of the analytic elastic catenary (measured
+    7e-5, 8e-5). Node positions at their unstretched arc lengths: within 0.05 % of the length at
+    8 elements and 0.01 % at 16 (measured 2.6 cm and 3.4 mm)."""
     ref = catenary_reference
     st, err8 = _node_errors(8, ref)
-    assert st.outputs["tension_top"] == pytest.approx(ref["TA"], rel=5e-4)
-    assert st.outputs["tension_bottom"] == pytest.approx(ref["TB"], rel=5e-4)
-    assert err8.max() < 1e-3 * LENGTH
+    assert st.outputs["tension_top"] == pytest.approx(ref["TA"], rel=2e-4)
+    assert st.outputs["tension_bottom"] == pytest.approx(ref["TB"], rel=2e-4)
+    assert err8.max() < 5e-4 * LENGTH
     _, err16 = _node_errors(16, ref)
-    assert err16.max() < 2e-4 * LENGTH
+    assert err16.max() < 1e-4 * LENGTH
     # sag: the lowest point of the discrete centreline vs the analytic catenary's, within 0.1 % L
     z_min = ref["curve"](np.linspace(0.0, LENGTH, 20001))[1].min()
     model = CableModel(catenary_case(8))
@@ -64,20 +63,17 @@ def test_elastic_catenary_end_tensions_and_shape(catenary_reference):
 
 
 def test_catenary_converges_fast_at_coarse_meshes(catenary_reference):
-    """Error in the top tension and in the node positions vs element count (8, 16, 32): monotone,
-    the tension close to third order (measured 3.3, 3.05), the positions at least second order
-    (measured 2.4, 2.2), and the tension within 0.5 % already with 4 elements (measured 0.3 %)."""
+    """Errors vs element count: the top tension at 4, 8, 16 elements falls at least third order
+    (measured 6.1, 5.7; by 32 elements it is at 4e-7, the level of the discretised end reaction),
+    the node positions at 8, 16, 32 elements close to third order (measured 2.9, 3.2), and the
+    tension is within 0.5 % already with 4 elements (measured 0.47 %)."""
     ref = catenary_reference
-    counts = [8, 16, 32]
-    t_err, x_err = [], []
-    for n in counts:
-        st, e = _node_errors(n, ref)
-        t_err.append(abs(st.outputs["tension_top"] / ref["TA"] - 1))
-        x_err.append(e.max())
+    t_err = [abs(_node_errors(n, ref)[0].outputs["tension_top"] / ref["TA"] - 1) for n in (4, 8, 16)]
+    x_err = [_node_errors(n, ref)[1].max() for n in (8, 16, 32)]
     t_order = np.log2(np.array(t_err[:-1]) / np.array(t_err[1:]))
     x_order = np.log2(np.array(x_err[:-1]) / np.array(x_err[1:]))
-    assert t_order.min() > 2.8, t_order
-    assert x_order.min() > 2.0, x_order
+    assert t_order.min() > 3.0, t_order
+    assert x_order.min() > 2.5, x_order
     coarse = cable_core.solve_static(catenary_case(4)).outputs["tension_top"]
     assert coarse == pytest.approx(ref["TA"], rel=5e-3)
 
@@ -147,14 +143,14 @@ def steady_tow_ode(U, w, current=lambda z: 0.0, body_drag=lambda v: 0.5 * RHO * 
 @pytest.mark.parametrize("U", [1.543, 3.086])
 def test_steady_tow_matches_integrated_cable_equations(U):
     """Static solve with a steady tow vs the independent ODE integration, 12 elements (10 m): depth,
-    layback and top tension within 0.2 % (measured at most 0.11 %). EI = 0.02 (bending length
+    layback and top tension within 0.05 % (measured at most 0.011 %). EI = 0.02 (bending length
     sqrt(EI/T) ~ 4 mm, so the ODE without bending is the same physics)."""
     sc = towed_case(U, 12, EI=0.02)
     depth, layback, tension = steady_tow_ode(U, wet_weight_per_length(sc))
     o = cable_core.solve_static(sc).outputs
-    assert o["body_depth"] == pytest.approx(depth, rel=2e-3)
-    assert o["layback"] == pytest.approx(layback, rel=2e-3)
-    assert o["tension_top"] == pytest.approx(tension, rel=2e-3)
+    assert o["body_depth"] == pytest.approx(depth, rel=5e-4)
+    assert o["layback"] == pytest.approx(layback, rel=5e-4)
+    assert o["tension_top"] == pytest.approx(tension, rel=5e-4)
 
 
 def test_sheared_current_and_constant_body_drag():
@@ -175,15 +171,15 @@ def test_sheared_current_and_constant_body_drag():
 
 def test_towed_convergence_with_element_count():
     """Top-tension error vs the ODE reference at 1.543 m/s falls at least 3x per halving of the
-    elements (6, 12, 24, 48; measured 5.6e-4, 4.8e-5, 6.5e-6, 9.5e-7) and the body depth is within
-    0.3 % with 6 elements (20 m long; measured 0.1 %)."""
+    elements (6, 12, 24, 48; measured 1.9e-4, 9.2e-6, 1.6e-7, 5e-10) and the body depth is within
+    0.03 % with 6 elements (20 m long; measured 0.009 %)."""
     U = 1.543
     sc0 = towed_case(U, 6, EI=0.02)
     depth, _, tension = steady_tow_ode(U, wet_weight_per_length(sc0))
     outs = [cable_core.solve_static(towed_case(U, n, EI=0.02)).outputs for n in (6, 12, 24, 48)]
     err = [abs(o["tension_top"] / tension - 1) for o in outs]
     assert all(b < a / 3 for a, b in zip(err, err[1:])), err
-    assert outs[0]["body_depth"] == pytest.approx(depth, rel=3e-3)
+    assert outs[0]["body_depth"] == pytest.approx(depth, rel=3e-4)
 
 
 # --------------------------------------------------------------------------- torsion
