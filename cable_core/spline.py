@@ -20,6 +20,7 @@ The not-a-knot row is combined with its neighbour so that S stays tridiagonal.
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 from scipy.linalg import lapack
 
 
@@ -63,16 +64,10 @@ class Banded:
         rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
         return (cols, rows, vals) if transpose else (rows, cols, vals)
 
-    def apply(self, x: np.ndarray, transpose: bool = False) -> np.ndarray:
-        """A x (or A^T x) for nodal vectors x (n, 3)."""
-        y = np.zeros_like(x)
-        for d, diag in self.diagonals.items():
-            k = np.arange(max(0, -d), min(self.n, self.n - d))
-            if transpose:
-                y[k + d] += diag[k, None] * x[k]
-            else:
-                y[k] += diag[k, None] * x[k + d]
-        return y
+    def to_csr(self, transpose: bool = False) -> sparse.csr_array:
+        """The operator (or its transpose) as a sparse matrix, for fast products."""
+        rows, cols, vals = self.entries(transpose)
+        return sparse.csr_array((vals, (rows, cols)), shape=(self.n, self.n))
 
 
 class CurvatureSystem:
@@ -115,6 +110,7 @@ class CurvatureSystem:
         else:
             S[n - 1, 0] = 1.0
         self.S, self.C = S, C
+        self._C, self._CT = C.to_csr(), C.to_csr(transpose=True)
         lo, di, up = S.diagonals[-1], S.diagonals[0], S.diagonals[1]
         # LU factors of S, once per mesh (LAPACK dgttrf, partial pivoting: the not-a-knot row of a
         # uniform mesh has a zero diagonal); every solve is then O(N) back-substitution.
@@ -133,11 +129,11 @@ class CurvatureSystem:
 
     def apply_C(self, x: np.ndarray) -> np.ndarray:
         """C_op x for nodal vectors x (N+1, 3)."""
-        return self.C.apply(x)
+        return self._C @ x
 
     def apply_CT(self, x: np.ndarray) -> np.ndarray:
         """C_op^T x for nodal vectors x (N+1, 3)."""
-        return self.C.apply(x, transpose=True)
+        return self._CT @ x
 
     def boundary_rhs(self, top_tangent, bottom_tangent) -> np.ndarray:
         """The b vector of eq. 31: -r'_0 in the first row, +r'_N in the last (clamped ends only)."""
