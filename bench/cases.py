@@ -114,7 +114,10 @@ def all_cases(quick=False):
     cases["mooring fairlead"] = {"scenario": m, "metrics": ("tension_top_max", "tension_top_min"),
                                  "window": ((periods - 2) * p, periods * p),
                                  "ours_reference": (20, 0.01) if quick else (40, 0.005),
-                                 "history": (np.arange(1.0, periods * p + 1e-9, 1.0), ("tension_top",))}
+                                 # the impulsive start rings the line axially (our core has no
+                                 # structural damping): compare the history after it, as the extremes
+                                 "history": (np.arange((periods - 2) * p, periods * p + 1e-9, 0.5),
+                                             ("tension_top",))}
     return cases
 
 

@@ -14,7 +14,8 @@ Then the cost vs element count (10, 20, 40, 80) on the towed case, and the diffe
 codes' converged answers (an independent check of the physics).
 
 Prints tables and writes results/bench/benchmark.json. Nothing is asserted.
-Usage: python bench/run_benchmark.py [--quick] [--cases towed,flume,mooring] [--engines ...]
+Usage: python bench/run_benchmark.py [--quick] [--cases towed,flume,mooring] [--engines ...] [--out F]
+       python bench/run_benchmark.py --tables A.json B.json     (print the tables of saved runs)
 """
 import argparse
 import json
@@ -174,7 +175,20 @@ def main(argv=None):
                     help="comma list of case-name prefixes (default: all)")
     ap.add_argument("--engines", default=",".join(engines.ENGINES))
     ap.add_argument("--out", default=os.path.join(engines.ROOT, "results", "bench", "benchmark.json"))
+    ap.add_argument("--tables", nargs="+", metavar="JSON",
+                    help="only print the tables of earlier result files (later files' cases win)")
     args = ap.parse_args(argv)
+    if args.tables:
+        merged = {"cases": {}}
+        for path in args.tables:
+            with open(path) as f:
+                rep = json.load(f)
+            merged["cases"].update(rep["cases"])
+            merged["scaling"] = rep.get("scaling") or merged.get("scaling")
+        if merged["scaling"]:
+            merged["scaling"] = {e: {int(n): v for n, v in row.items()} for e, row in merged["scaling"].items()}
+        print_tables(merged)
+        return
     log = lambda s: print(s, flush=True)  # noqa: E731
     all_cases = cases_mod.all_cases(args.quick)
     wanted = [p.strip() for p in args.cases.split(",") if p.strip()]
@@ -209,7 +223,9 @@ def main(argv=None):
                 continue
             cache = {}
             for criterion in CRITERIA:
-                best, rows = search(e, case, ref, criterion, cache, screen, budget, log)
+                # RK4 is far off the pace (see docs/performance.md): half the budget keeps the run short
+                b = budget / 2 if e == "ours-rk4" else budget
+                best, rows = search(e, case, ref, criterion, cache, screen, b, log)
                 entry["engines"][e][criterion] = {"best": best, "rows": rows}
         refs = {k[0]: v for k, v in computed.items() if v is not None}
         if "moordyn" in refs and "ours-implicit" in refs:
