@@ -4,7 +4,8 @@ Builds CableTow.fmu (fmu.build.build_fmu) from a scenario, then advances the sam
 simulated time with the same communication step h two ways:
   core: Simulation.set_inputs(...); step(h); outputs()            (what the FMU does inside)
   fmu:  fmpy FMU2Slave setReal(inputs); doStep(h); getReal(outputs)  (what a master does)
-and prints the wall time per step of each and the difference (the FMU's overhead per do_step).
+and prints the CPU (process) time per step of each and the difference (the FMU's overhead per do_step);
+process time, because the machine is shared.
 Each is run --repeat times, interleaved, and the fastest run of each kept.
 Usage: python bench/fmu_overhead.py [--scenario FILE] [--time 60] [--h 0.1] [--repeat 3]
 """
@@ -21,20 +22,21 @@ sys.path.insert(0, ROOT)
 
 
 def time_core(scenario, sim_time, h, velocity):
-    """Wall seconds per communication step of the bare core."""
+    """CPU seconds per communication step of the bare core."""
     import cable_core
     sim = cable_core.Simulation(cable_core.load_scenario(scenario))
     n = int(round(sim_time / h))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(n):
         sim.set_inputs(ship_velocity=velocity, payout_rate=0.0)
         sim.step(h)
         sim.outputs()
-    return (time.perf_counter() - t0) / n, sim.outputs()
+    return (time.process_time() - t0) / n, sim.outputs()
 
 
 def time_fmu(fmu_path, sim_time, h, velocity):
-    """Wall seconds per do_step of the FMU in fmpy (inputs set and all outputs read every step)."""
+    """CPU seconds per do_step of the FMU in fmpy (inputs set and all outputs read every step; the
+    pythonfmu FMU runs inside this process, so process time covers it)."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     md = read_model_description(fmu_path)
@@ -52,13 +54,13 @@ def time_fmu(fmu_path, sim_time, h, velocity):
         vin = [refs[f"ship.velocity_{c}"] for c in "xyz"]
         n = int(round(sim_time / h))
         t = 0.0
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(n):
             fmu.setReal(vin, list(velocity))
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             values = fmu.getReal(outputs)
             t += h
-        per_step = (time.perf_counter() - t0) / n
+        per_step = (time.process_time() - t0) / n
         last = dict(zip([v.name for v in real_out], values))
         fmu.terminate()
     finally:
@@ -93,7 +95,7 @@ def main(argv=None):
             core_step, fmu_step = min(core_step, c), min(fmu_step, f)
     print(f"scenario {os.path.basename(args.scenario)}, {args.time:g} s simulated, h = {args.h:g} s, "
           f"ship velocity {velocity} m/s (FMU build {build_wall:.1f} s)")
-    print("| path | ms per step | s per sim s |")
+    print("| path | CPU ms per step | CPU s per sim s |")
     print("|---|---|---|")
     print(f"| bare core (set_inputs + step + outputs) | {1e3 * core_step:.3f} | {core_step / args.h:.4f} |")
     print(f"| FMU via fmpy (setReal + doStep + getReal of all Real outputs) | {1e3 * fmu_step:.3f} | {fmu_step / args.h:.4f} |")
