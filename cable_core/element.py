@@ -113,7 +113,9 @@ class ElementState:
 
 def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementState:
     """Evaluate the spline of element DOFs X (ne, 4, 3) at the Gauss points."""
-    r, p, rpp, r3 = np.split(evaluate_element(X, quad.all_shapes), 4, axis=1)   # one matmul for all four
+    Y = evaluate_element(X, quad.all_shapes)                  # one matmul for all four derivatives
+    ng = quad.xi.size
+    r, p, rpp, r3 = Y[:, :ng], Y[:, ng:2 * ng], Y[:, 2 * ng:3 * ng], Y[:, 3 * ng:]
     stretch = np.linalg.norm(p, axis=-1)
     t = p / stretch[..., None]
     strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
@@ -136,7 +138,8 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     F = lam[..., None] * st.t                                             # eq. 14 / 19 (no bending)
     if torque != 0.0:
         F = F + torque * np.cross(st.p, st.rpp)
-    v, acc = np.split(evaluate_element(np.concatenate([V, Acc], axis=2), quad.phi), 2, axis=2)
+    va = evaluate_element(np.concatenate([V, Acc], axis=2), quad.phi)
+    v, acc = va[..., :3], va[..., 3:]
     v_rel = current_velocity - v
     drag = morison_drag(v_rel, st.t, props.half_rho_d, props.cd_n, props.cd_t, want_jacobian is True)
     if want_jacobian is True:

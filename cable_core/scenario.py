@@ -234,7 +234,8 @@ class Solver:
     duration: float = _key("float", "s", "default run length", 10.0, lo=0.0, lo_open=True, hi=1e7)
     rho_inf: float = _key("float", "-", "generalized-alpha spectral radius at infinite frequency", 0.7,
                           lo=0.0, hi=1.0)
-    newton_tol: float = _key("float", "-", "Newton convergence tolerance (relative)", 1e-8, lo=1e-14,
+    newton_tol: float = _key("float", "-", "Newton convergence tolerance: the largest node correction of the last "
+                             "iteration, relative to the cable length", 1e-6, lo=1e-14,
                              hi=1e-2)
     max_newton_iterations: int = _key("int", "-", "Newton iterations per step before divergence is reported",
                                       20, lo=1, hi=200)

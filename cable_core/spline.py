@@ -24,6 +24,10 @@ from scipy import sparse
 from scipy.linalg import lapack
 
 
+# Node count up to which C_op is applied as a dense matrix rather than a sparse one.
+DENSE_LIMIT = 64
+
+
 def shape_functions(xi: np.ndarray, L: np.ndarray):
     """Shape functions of eq. 16 and their s-derivatives at local points xi for elements of length L.
 
@@ -111,6 +115,8 @@ class CurvatureSystem:
             S[n - 1, 0] = 1.0
         self.S, self.C = S, C
         self._C, self._CT = C.to_csr(), C.to_csr(transpose=True)
+        if n <= DENSE_LIMIT:           # small meshes: a dense product has far less call overhead
+            self._C, self._CT = self._C.toarray(), self._CT.toarray()
         lo, di, up = S.diagonals[-1], S.diagonals[0], S.diagonals[1]
         # LU factors of S, once per mesh (LAPACK dgttrf, partial pivoting: the not-a-knot row of a
         # uniform mesh has a zero diagonal); every solve is then O(N) back-substitution.
@@ -168,7 +174,9 @@ def evaluate_element(X: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 def gather_element_dofs(r: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Element DOF array (ne, 4, 3) = (r_a, r_b, M_a, M_b) from nodal r, M (N+1, 3)."""
-    return np.stack([r[:-1], r[1:], M[:-1], M[1:]], axis=1)
+    X = np.empty((r.shape[0] - 1, 4, 3))
+    X[:, 0], X[:, 1], X[:, 2], X[:, 3] = r[:-1], r[1:], M[:-1], M[1:]
+    return X
 
 
 def scatter_element_forces(G: np.ndarray):
