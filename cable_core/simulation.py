@@ -136,7 +136,7 @@ class Simulation:
             self._internal_step(h, MAX_STEP_HALVINGS)
 
     def _internal_step(self, h: float, halvings_left: int) -> None:
-        saved = self._snapshot()
+        saved = self.checkpoint()
         t = self.time
         try:
             rate = 0.5 * (self.payout_rate(t) + self.payout_rate(t + h))
@@ -151,7 +151,7 @@ class Simulation:
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
                 self.state = self.integrator.step(self.model, self.state, t, h)
         except StepFailure as failure:
-            self._restore(saved)
+            self.rollback(saved)
             if halvings_left > 0:
                 self._internal_step(0.5 * h, halvings_left - 1)
                 self._internal_step(0.5 * h, halvings_left - 1)
@@ -159,7 +159,7 @@ class Simulation:
             element = min(failure.node, self.model.n_nodes - 2)
             raise SolverDivergence(t, max(element, 0), failure.cause) from None
         except ReelInLimitError:
-            self._restore(saved)
+            self.rollback(saved)
             raise
         self.time = t + h
         self.steps += 1
@@ -218,8 +218,9 @@ class Simulation:
         return _result(rows, snap_t, snaps)
 
     # ----------------------------------------------------------------- state
-    def _snapshot(self) -> dict:
-        """Copies of everything that determines the future, as named arrays."""
+    def checkpoint(self) -> dict:
+        """In-memory copy of everything that determines the future (named arrays), cheaper than
+        get_state(); give it to rollback() to return to this state."""
         m = self.model
         arrays = {
             "q": self.state.q.copy(), "v": self.state.v.copy(), "acc": self.state.acc.copy(),
@@ -235,7 +236,8 @@ class Simulation:
                                                else motion.commanded.copy())
         return arrays
 
-    def _restore(self, d: dict) -> None:
+    def rollback(self, d: dict) -> None:
+        """Return to a state taken by checkpoint() (or decoded from get_state())."""
         m = self.model
         if not np.array_equal(m.L, d["L"]):
             m.set_lengths(d["L"])
@@ -254,13 +256,13 @@ class Simulation:
     def get_state(self) -> bytes:
         """Complete simulation state as bytes (numpy .npz, no pickle)."""
         buf = io.BytesIO()
-        np.savez(buf, **self._snapshot())
+        np.savez(buf, **self.checkpoint())
         return buf.getvalue()
 
     def set_state(self, blob: bytes) -> None:
         """Restore a state produced by get_state (of a Simulation of the same scenario)."""
         with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            self._restore({k: z[k] for k in z.files})
+            self.rollback({k: z[k] for k in z.files})
 
 
 def _result(rows, snap_t, snaps) -> Result:

@@ -359,7 +359,7 @@ class CableTow(Fmi2Slave):
             return self._discard(current_time, step_size,
                                  f"the scenario's top end is {self._sim.scenario.top.type!r}, not 'prescribed': "
                                  f"the ship velocity inputs must stay 0, got {velocity}")
-        before = self._sim.get_state()
+        before = self._sim.checkpoint()
         try:
             self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
                                  payout_rate=self._inputs["winch.payout_rate"])
@@ -369,7 +369,7 @@ class CableTow(Fmi2Slave):
             if bad:
                 raise ArithmeticError(f"non-finite outputs {bad}")
         except (CableSimError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            self._sim.set_state(before)
+            self._sim.rollback(before)
             return self._discard(current_time, step_size, str(exc))
         self._out = out
         self._t_ns += step_ns

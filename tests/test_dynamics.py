@@ -221,7 +221,8 @@ def test_newton_failure_is_a_typed_error():
 # --------------------------------------------------------------------------- state
 def test_state_restore_is_bit_identical():
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
-    saved state loaded into a fresh Simulation continues identically too."""
+    saved state loaded into a fresh Simulation continues identically too, and so does a rollback to
+    an in-memory checkpoint."""
     sc = release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]})
     sim = cable_core.Simulation(sc)
     sim.step(2.0)
@@ -241,8 +242,13 @@ def test_state_restore_is_bit_identical():
     fresh = cable_core.Simulation(sc)
     fresh.set_state(blob)
     third, q3 = continue_run(fresh)
-    assert first == second == third
-    assert np.array_equal(q1, q2) and np.array_equal(q1, q3)
+    fresh.set_state(blob)
+    checkpoint = fresh.checkpoint()           # the in-memory variant used for retry-on-failure
+    continue_run(fresh)
+    fresh.rollback(checkpoint)
+    fourth, q4 = continue_run(fresh)
+    assert first == second == third == fourth
+    assert np.array_equal(q1, q2) and np.array_equal(q1, q3) and np.array_equal(q1, q4)
     assert first[-1]["n_nodes"] > 7                         # payout inserted nodes on the way
 
 
