@@ -79,6 +79,9 @@ class ElementQuadrature:
         self.weights = 0.5 * w[None, :] * self.L[:, None]        # ds weights, (ne, ng), m
         self.phi, self.dphi, self.d2phi, self.d3phi = shape_functions(self.xi, self.L)
         self.all_shapes = np.concatenate([self.phi, self.dphi, self.d2phi, self.d3phi], axis=1)  # (ne, 4 ng, 4)
+        # quadrature-weighted, transposed shape functions (ne, 4, ng): G_j = sum_g w phi_j(g) q(g)
+        self.w_phi_T, self.w_dphi_T, self.w_d2phi_T = (
+            (self.weights[:, :, None] * f).transpose(0, 2, 1) for f in (self.phi, self.dphi, self.d2phi))
         ends = shape_functions(np.array([0.0, 1.0]), self.L)
         self.dphi_ends = ends[1]                                   # d/ds at xi = 0, 1: (ne, 2, 4)
         # weighted shape-function products of the Jacobians, (ne, ng, 16): w phi_j phi_m etc.
@@ -116,7 +119,7 @@ def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementS
     Y = evaluate_element(X, quad.all_shapes)                  # one matmul for all four derivatives
     ng = quad.xi.size
     r, p, rpp, r3 = Y[:, :ng], Y[:, ng:2 * ng], Y[:, 2 * ng:3 * ng], Y[:, 3 * ng:]
-    stretch = np.linalg.norm(p, axis=-1)
+    stretch = np.sqrt(np.einsum("egc,egc->eg", p, p))
     t = p / stretch[..., None]
     strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
     return ElementState(r, p, rpp, r3, stretch, t, strain, EA * strain)
@@ -148,8 +151,8 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     mass = mass + props.mass_per_length * EYE3                            # (ne, ng, 3, 3), kg/m
     q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
     w = quad.weights
-    G = (np.einsum("eg,egj,egc->ejc", w, quad.phi, q) - np.einsum("eg,egj,egc->ejc", w, quad.dphi, F)
-         - EI * np.einsum("eg,egj,egc->ejc", w, quad.d2phi, st.rpp))                  # eq. 22
+    G = (np.matmul(quad.w_phi_T, q) - np.matmul(quad.w_dphi_T, F)
+         - EI * np.matmul(quad.w_d2phi_T, st.rpp))                                    # eq. 22
     if not want_jacobian:
         return G, None, None, None
     H_A = -integrate_blocks(quad.w_phi_phi, mass)

@@ -18,10 +18,13 @@ SPEED_EPS = 1e-6
 EYE3 = np.eye(3)
 
 
-def quadratic(w: np.ndarray):
-    """|w| w and its Jacobian |w| I + w w^T / |w| for vectors w (..., 3), smoothed at |w| -> 0."""
+def quadratic(w: np.ndarray, want_jacobian: bool = True):
+    """|w| w and (unless not wanted: None) its Jacobian |w| I + w w^T / |w| for vectors w (..., 3),
+    smoothed at |w| -> 0."""
     speed = np.sqrt(np.einsum("...c,...c->...", w, w) + SPEED_EPS**2)
     value = speed[..., None] * w
+    if not want_jacobian:
+        return value, None
     jac = speed[..., None, None] * EYE3 + w[..., :, None] * w[..., None, :] / speed[..., None, None]
     return value, jac
 
@@ -36,8 +39,8 @@ def morison_drag(v_rel: np.ndarray, t: np.ndarray, half_rho_d: float, cd_n: floa
     vt_mag = np.einsum("...c,...c->...", v_rel, t)
     v_t = vt_mag[..., None] * t
     v_n = v_rel - v_t
-    qn, Jn = quadratic(v_n)
-    qt, Jt = quadratic(v_t)
+    qn, Jn = quadratic(v_n, want_jacobian)
+    qt, Jt = quadratic(v_t, want_jacobian)
     h = half_rho_d * (cd_n * qn + cd_t * qt)
     if not want_jacobian:
         return h

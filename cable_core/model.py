@@ -121,7 +121,7 @@ class CableModel:
         # nodal tangents from the spline's slope at the element ends
         p_ends = np.einsum("ekj,ejc->ekc", self.quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
-        tangents = p_nodes / np.linalg.norm(p_nodes, axis=1)[:, None]
+        tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dv = np.zeros((self.n_nodes, 3, 3))
         nodal_da = np.zeros((self.n_nodes, 3, 3))
