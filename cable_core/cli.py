@@ -392,10 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         code = args.func(args)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        code = EXIT_INPUT
-    except InputError as exc:
+    except (ScenarioError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = EXIT_INPUT
     except OSError as exc:
