@@ -94,6 +94,18 @@ class Instance:
         self.s.freeInstance()
 
 
+def assert_discarded(inst, t, h, *fragments):
+    """doStep(t, h) must return fmi2Discard with a logged discard message containing every fragment,
+    and leave the outputs as they were."""
+    before = inst.outputs()
+    with pytest.raises(FMICallException) as err, np.errstate(all="ignore"):
+        inst.s.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+    assert err.value.status == 2                               # fmi2Discard
+    assert any(status == 2 and all(f in msg for f in fragments) for status, msg in inst.messages), \
+        inst.messages
+    assert inst.outputs() == before
+
+
 def _core(overrides=None):
     sc = cable_core.load_scenario(DEFAULT_SCENARIO, overrides={**FAST, "solver.t_start": 0.0,
                                                                **(overrides or {})})
@@ -315,13 +327,8 @@ def test_bad_input_or_step_is_discarded_and_leaves_the_state(fmu_dir, name, valu
     for x in (inst, clean):
         x.inputs(U, 0.0)
         x.step(0.5)
-    before = inst.outputs()
     inst.set(name, value)
-    with pytest.raises(FMICallException) as err:
-        inst.s.doStep(currentCommunicationPoint=inst.t, communicationStepSize=h)
-    assert err.value.status == 2                               # fmi2Discard
-    assert any(status == 2 and expect in msg for status, msg in inst.messages), inst.messages
-    assert inst.outputs() == before
+    assert_discarded(inst, inst.t, h, expect)
     inst.inputs(U, 0.0)
     inst.step(0.5)
     clean.step(0.5)
@@ -334,13 +341,8 @@ def test_reel_in_past_the_limit_is_discarded_at_the_pre_step_state(fmu_dir):
     inst = Instance(fmu_dir)
     inst.inputs(U, 0.0)
     inst.step(0.5)
-    before = inst.outputs()
     inst.inputs(U, -20.0)           # 100 m of reel-in from a 60 m cable
-    with pytest.raises(FMICallException) as err:
-        inst.s.doStep(currentCommunicationPoint=inst.t, communicationStepSize=5.0)
-    assert err.value.status == 2
-    assert any("min_length" in msg for _s, msg in inst.messages), inst.messages
-    assert inst.outputs() == before
+    assert_discarded(inst, inst.t, 5.0, "min_length")
     inst.inputs(U, -1.0)            # a feasible retry
     inst.step(1.0)
     assert inst.get("cable.unstretched_length") == pytest.approx(59.0)
@@ -370,13 +372,7 @@ def test_diverging_solve_is_discarded_and_a_smaller_step_succeeds(fmu_dir):
     inst = Instance(fmu_dir, params=params)
     inst.inputs(U, 0.0)
     before = inst.outputs()
-    with pytest.raises(FMICallException) as err, np.errstate(all="ignore"):
-        inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.0)
-    assert err.value.status == 2
-    # the core reports SolverDivergence, or its last internal step blows up to non-finite outputs
-    assert any(status == 2 and ("diverged" in msg or "non-finite outputs" in msg)
-               for status, msg in inst.messages), inst.messages
-    assert inst.outputs() == before                          # back at t = 0, not at t = 0.5
+    assert_discarded(inst, 0.0, 1.0, "diverged")             # back at t = 0, not at t = 0.5
     for _ in range(5):
         inst.step(0.001)
     assert all(math.isfinite(v) for v in inst.outputs().values())
@@ -407,8 +403,5 @@ def test_every_bundled_scenario_runs_with_the_inputs_left_unset(fmu_dir, name):
 def test_fixed_top_scenario_discards_a_ship_velocity(fmu_dir):
     inst = Instance(fmu_dir, params={"scenario": "paper_flume"})
     inst.set("ship.velocity_x", 1.0)
-    with pytest.raises(FMICallException) as err:
-        inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
-    assert err.value.status == 2
-    assert any("'fixed'" in msg and "ship velocity" in msg for _s, msg in inst.messages), inst.messages
+    assert_discarded(inst, 0.0, 0.1, "'fixed'", "ship velocity")
     inst.close()
