@@ -1,11 +1,10 @@
 """Static (steady) equilibrium: f(q, v_steady) = 0 under gravity, current and a steady tow velocity.
 
-Newton's method on the static residual with the banded augmented Jacobian and a backtracking line
-search, started from a straight line or a catenary. When a Newton step does not reduce the residual
-(slack or buckled starts, where the tangent stiffness is indefinite), the iteration falls back to
-mass-damped dynamic relaxation: (M / dtau^2 - K) dq = f, a pseudo-time implicit step whose pseudo
-step dtau grows while the residual falls and shrinks when it does not, turning back into Newton near
-the solution.
+Damped Newton on the static residual with the banded augmented Jacobian, started from a catenary or
+a pre-stretched straight line; step acceptance by Deuflhard's natural monotonicity test. When Newton
+makes no progress (a towed cable that must swing far from its vertical start, an unstretched chain with
+no stiffness), the iteration falls back to dynamic relaxation: damped backward-Euler pseudo dynamics
+with the consistent mass, whose pseudo step grows while it converges, then Newton again.
 """
 from __future__ import annotations
 
@@ -117,13 +116,22 @@ def _newton(model, q, v, t, fixed, tol_q, max_iterations):
     return q, max_iterations, False
 
 
+# Gravity (m/s^2) that sets the pseudo-time scale of dynamic relaxation (a scale only: it also serves
+# scenarios with gravity switched off), and the nodal mass (relative to the mass of one metre of
+# cable) added to every pseudo-inertia block so that no Newton row is empty.
+RELAX_GRAVITY = 9.81
+RELAX_NODAL_MASS = 1e-6
+
+
 def _relax(model, q, v, t, fixed, tol_q, max_steps):
     """Dynamic relaxation: backward-Euler pseudo dynamics M (q_tt + c q_t) = f(q, v) with the model's
-    consistent mass and damping c = 2 sqrt(g / length), the pseudo step tau growing while the inner
-    Newton converges. Stops when a step moves no node by more than 1e-4 of the cable length."""
+    consistent mass and damping c = 2 sqrt(g / length) (the pendulum frequency of the line, about
+    critical), the pseudo step tau growing while the inner Newton converges. Stops when a step moves
+    no node by more than 1e-4 of the cable length."""
     length = float(model.L.sum())
-    c = 2.0 * np.sqrt(9.81 / length)
-    tau, vel = 0.1 * np.sqrt(length / 9.81), np.zeros_like(q)
+    c = 2.0 * np.sqrt(RELAX_GRAVITY / length)
+    tau, vel = 0.1 * np.sqrt(length / RELAX_GRAVITY), np.zeros_like(q)
+    regularisation = RELAX_NODAL_MASS * model.props.mass_per_length * np.eye(3)
     for step in range(1, max_steps + 1):
         q_n, q_try, converged = q, q.copy(), False
         k = 1.0 / tau**2 + c / tau               # d(a_eff)/dq
@@ -133,8 +141,7 @@ def _relax(model, q, v, t, fixed, tol_q, max_steps):
             f = ev.f
             f[fixed] = 0.0
             try:
-                dq = model.newton_solve(ev.H_X + k * ev.H_A, -k * ev.nodal_da
-                                        + k * model.props.mass_per_length * 1e-6 * np.eye(3), f, fixed)
+                dq = model.newton_solve(ev.H_X + k * ev.H_A, k * (regularisation - ev.nodal_da), f, fixed)
             except np.linalg.LinAlgError:
                 break
             if not np.all(np.isfinite(dq)):
