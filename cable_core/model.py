@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
+from . import kernels
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
 from .hydro import EYE3, CurrentField, added_mass_blocks
@@ -48,11 +49,16 @@ class Evaluation:
 
 
 class CableModel:
-    """The discretised cable of one scenario: properties, element lengths, ends, loads."""
+    """The discretised cable of one scenario: properties, element lengths, ends, loads.
 
-    def __init__(self, sc):
+    compiled: evaluate with the numba kernel (kernels.py) or with numpy; default kernels.ENABLED
+    (numba importable and CABLE_CORE_JIT not "0"). Both give the same results to round-off.
+    """
+
+    def __init__(self, sc, compiled: bool | None = None):
         c, env = sc.cable, sc.environment
         self.scenario = sc
+        self.compiled = kernels.ENABLED if compiled is None else bool(compiled) and kernels.numba is not None
         A = np.pi * c.diameter**2 / 4.0
         wet = (c.mass_per_length - env.water_density * A) * env.gravity
         self.props = CableProperties(
@@ -110,18 +116,10 @@ class CableModel:
         """Generalized nodal forces (N) at positions q (m), velocities v (m/s), accelerations acc
         (m/s^2), time t (s), and optionally the Jacobian pieces."""
         p = self.props
-        X = gather_element_dofs(q, self.curvatures(q))
-        V = gather_element_dofs(v, self.spline.rates(v))
-        Acc = gather_element_dofs(acc, self.spline.rates(acc))
-        st = element_state(self.quad, X, p.EA)
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
-        u = self.current.velocity(st.r[..., 2])
-        G, H_X, H_V, H_A = element_forces(self.quad, st, V, Acc, p, u, Q, want_jacobian)
-        f = self.spline.generalized_nodal(*scatter_element_forces(G))
-        # nodal tangents from the spline's slope at the element ends
-        p_ends = np.einsum("ekj,ejc->ekc", self.quad.dphi_ends, X)          # (ne, 2, 3)
-        p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
-        tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
+        forces = kernels.cable_forces if self.compiled and self.n_nodes > 2 else self._cable_forces
+        f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current,
+                                                     q, v, acc, Q, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dv = np.zeros((self.n_nodes, 3, 3))
         nodal_da = np.zeros((self.n_nodes, 3, 3))
@@ -133,8 +131,25 @@ class CableModel:
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv
             nodal_da[-1] -= self.body.mass * EYE3
-        return Evaluation(f=f, tension=st.tension, tangents=tangents, torque=Q, end_forces=end_forces,
+        return Evaluation(f=f, tension=tension, tangents=tangents, torque=Q, end_forces=end_forces,
                           nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
+
+    @staticmethod
+    def _cable_forces(spline, b, quad, p, current, q, v, acc, Q, want_jacobian):
+        """The numpy twin of kernels.cable_forces (same arguments and results): element.py's
+        vectorised element forces, assembled at the nodes through eq. 31."""
+        M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
+        X = gather_element_dofs(q, M)
+        st = element_state(quad, X, p.EA)
+        u = current.velocity(st.r[..., 2])
+        G, H_X, H_V, H_A = element_forces(quad, st, gather_element_dofs(v, Mv), gather_element_dofs(acc, Ma),
+                                          p, u, Q, want_jacobian)
+        # nodal tangents from the spline's slope at the element ends
+        p_ends = np.einsum("ekj,ejc->ekc", quad.dphi_ends, X)          # (ne, 2, 3)
+        p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
+        tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
+        f = spline.generalized_nodal(*scatter_element_forces(G))
+        return f, st.tension, tangents, H_X, H_V, H_A
 
     def centreline(self, q: np.ndarray, points_per_element: int = 8) -> np.ndarray:
         """Points (m) along the spline centreline of eq. 16, node 0 first: points_per_element per
@@ -188,12 +203,14 @@ class CableModel:
         pattern = self._band_pattern
         b = np.zeros((self.n_nodes, BLOCK))
         b[:, 0:3] = rhs
-        b[list(fixed), 0:3] = 0.0
+        b[pattern.fixed_nodes, 0:3] = 0.0
         _, _, x, info = lapack.dgbsv(pattern.kl, pattern.ku, pattern.matrix(H, D), b.ravel(),
                                      overwrite_ab=True, overwrite_b=True)
         if info != 0:
             raise np.linalg.LinAlgError("singular Newton matrix")
-        return x.reshape(self.n_nodes, BLOCK)[:, 0:3]
+        dq = x.reshape(self.n_nodes, BLOCK)[:, 0:3]
+        dq[pattern.fixed_nodes] = 0.0   # exactly: pivoting may leave round-off in the rows dq_k = 0
+        return dq
 
 
 class BandedPattern:
@@ -204,6 +221,7 @@ class BandedPattern:
 
     def __init__(self, spline, n: int, fixed: tuple):
         self.fixed = fixed
+        self.fixed_nodes = np.array(fixed, dtype=int)
         nb = n * BLOCK
         free_row = np.ones(nb, dtype=bool)
         for k in fixed:

@@ -40,15 +40,15 @@ def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate,
     top, bottom = q[0], q[-1]
     return {
         "time": float(t),
-        "tension_top": float(np.linalg.norm(force_top)),
+        "tension_top": math.hypot(*force_top),
         "force_top_x": float(force_top[0]), "force_top_y": float(force_top[1]),
         "force_top_z": float(force_top[2]),
-        "tension_bottom": float(np.linalg.norm(force_bottom)),
+        "tension_bottom": math.hypot(*force_bottom),
         "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
         "top_x": float(top[0]), "top_y": float(top[1]), "top_z": float(top[2]),
         "body_x": float(bottom[0]), "body_y": float(bottom[1]), "body_z": float(bottom[2]),
         "body_depth": float(-bottom[2]),
-        "layback": float(np.hypot(*(bottom[:2] - top[:2]))),
+        "layback": math.hypot(bottom[0] - top[0], bottom[1] - top[1]),
         "cable_length": float(model.L.sum()),
         "n_nodes": float(model.n_nodes),
         "payout_rate": float(payout_rate),
@@ -69,11 +69,13 @@ class Result:
 
 
 class Simulation:
-    """Dynamic simulation of scenario ``sc`` starting from its initial condition at solver.t_start."""
+    """Dynamic simulation of scenario ``sc`` starting from its initial condition at solver.t_start.
 
-    def __init__(self, sc):
+    compiled: use the numba kernel (None: if available, see CableModel)."""
+
+    def __init__(self, sc, compiled: bool | None = None):
         self.scenario = sc
-        self.model = CableModel(sc)
+        self.model = CableModel(sc, compiled)
         self.integrator = (RK4() if sc.solver.integrator == "rk4" else
                            GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol,
                                             sc.solver.max_newton_iterations))

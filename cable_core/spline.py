@@ -122,16 +122,19 @@ class CurvatureSystem:
         # uniform mesh has a zero diagonal); every solve is then O(N) back-substitution.
         # (scipy's dgttrs wrapper rejects n = 2, a single element: that 2x2 system is solved densely.)
         self._dense = np.diag(di) + np.diag(lo[1:], -1) + np.diag(up[:-1], 1) if n == 2 else None
+        self.lu_factors = None      # (dl, d, du, du2, ipiv) of dgttrf, for three or more nodes
         if self._dense is None:
-            *self._lu, info = lapack.dgttrf(lo[1:], di, up[:-1])
+            *self.lu_factors, info = lapack.dgttrf(lo[1:], di, up[:-1])
             if info != 0:
                 raise np.linalg.LinAlgError("singular curvature system (eq. 31)")
+        # C_bands[2 + o, k] = C_op[k, k + o], the band form the compiled kernel reads
+        self.C_bands = np.array([C.diagonals[o] for o in range(-2, 3)])
 
     def solve_S(self, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
         """S^-1 rhs (or S^-T rhs) for rhs of shape (N+1, k)."""
         if self._dense is not None:
             return np.linalg.solve(self._dense.T if transpose else self._dense, rhs)
-        return lapack.dgttrs(*self._lu, rhs, trans="T" if transpose else "N")[0]
+        return lapack.dgttrs(*self.lu_factors, rhs, trans="T" if transpose else "N")[0]
 
     def apply_C(self, x: np.ndarray) -> np.ndarray:
         """C_op x for nodal vectors x (N+1, 3)."""
@@ -153,6 +156,14 @@ class CurvatureSystem:
     def curvatures(self, r: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Nodal curvature vectors M = S^-1 (C_op r + b) (1/m), eq. 31."""
         return self.solve_S(self.apply_C(r) + b)
+
+    def curvatures_and_rates(self, r: np.ndarray, v: np.ndarray, a: np.ndarray, b: np.ndarray):
+        """Nodal curvatures M (1/m) and their first and second time derivatives (1/(m s), 1/(m s^2))
+        for nodal positions r, velocities v and accelerations a (N+1, 3): one solve for all three."""
+        rhs = self.apply_C(np.concatenate([r, v, a], axis=1))
+        rhs[:, 0:3] += b
+        M = self.solve_S(rhs)
+        return M[:, 0:3], M[:, 3:6], M[:, 6:9]
 
     def rates(self, v: np.ndarray) -> np.ndarray:
         """Time derivative of the nodal curvatures for nodal velocities v (element lengths and end

@@ -11,6 +11,7 @@ Units: SI (m, s, kg, N); world frame x, y horizontal, z up; depth positive down.
 import functools
 import json
 import math
+import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +23,11 @@ from pythonfmu.enums import Fmi2Status
 
 import cable_core
 from cable_core import CableSimError, ScenarioError
+
+# The cable_core bundled in this FMU is a fresh copy at every extraction, where numba's on-disk cache
+# never hits: the compiled kernel would cost ~6 s at every start. The FMU therefore runs the core on
+# numpy (the same results in every host, bit for bit) unless CABLE_CORE_JIT=1 asks for the kernel.
+USE_COMPILED_KERNEL = os.environ.get("CABLE_CORE_JIT") == "1"
 
 
 @dataclass(frozen=True)
@@ -300,7 +306,7 @@ class CableTow(Fmi2Slave):
         for name, value in self._default_inputs(sc).items():
             if name not in self._set:
                 self._inputs[name] = value
-        self._sim = cable_core.Simulation(sc)
+        self._sim = cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
         self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
         self._out = self._sim.outputs()

@@ -109,7 +109,7 @@ def assert_discarded(inst, t, h, *fragments):
 def _core(overrides=None):
     sc = cable_core.load_scenario(DEFAULT_SCENARIO, overrides={**FAST, "solver.t_start": 0.0,
                                                                **(overrides or {})})
-    return cable_core.Simulation(sc)
+    return cable_core.Simulation(sc, compiled=False)   # as the FMU runs it (docs/fmu.md)
 
 
 def _core_outputs(sim):

@@ -1,0 +1,296 @@
+"""Compiled element loop (numba) for the hot path of ``CableModel.evaluate``.
+
+The same equations as element.py (eqs. 19, 22-27 as corrected there, the drag of hydro.py) written as
+one loop over elements and Gauss points, with the gather of the element DOFs and the scatter of the
+element forces folded in: on the 3-20 element meshes the implicit integrator runs on, the numpy
+version spends most of its time in the fixed cost of ~60 array calls, which this loop does not have.
+element.py stays the readable reference and the fallback; tests/test_kernels.py checks that both give
+the same forces, tensions, tangents and Jacobians.
+
+Used when numba is importable and the environment variable CABLE_CORE_JIT is not "0". Compiled on
+first use and cached on disk (numba's cache next to this file, or its per-user cache directory).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:            # the package works without numba, on the numpy path
+    numba = None
+
+ENABLED = numba is not None and os.environ.get("CABLE_CORE_JIT", "1") != "0"
+
+# want_jacobian of CableModel.evaluate -> the kernel's integer mode
+JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
+
+
+def _njit(function):
+    return numba.njit(cache=True, nogil=True)(function) if numba is not None else function
+
+
+@_njit
+def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
+    """In place B <- S^-1 B (or S^-T B) from LAPACK dgttrf's LU factors of S (LAPACK dgtts2)."""
+    n = d.shape[0]
+    k = B.shape[1]
+    if not transpose:
+        for i in range(n - 1):                  # L x = b, with the row interchanges
+            ip = ipiv[i] - 1
+            for c in range(k):
+                temp = B[2 * i + 1 - ip, c] - dl[i] * B[ip, c]
+                B[i, c] = B[ip, c]
+                B[i + 1, c] = temp
+        for c in range(k):                      # U x = b
+            B[n - 1, c] /= d[n - 1]
+            B[n - 2, c] = (B[n - 2, c] - du[n - 2] * B[n - 1, c]) / d[n - 2]
+            for i in range(n - 3, -1, -1):
+                B[i, c] = (B[i, c] - du[i] * B[i + 1, c] - du2[i] * B[i + 2, c]) / d[i]
+    else:
+        for c in range(k):                      # U^T x = b
+            B[0, c] /= d[0]
+            B[1, c] = (B[1, c] - du[0] * B[0, c]) / d[1]
+            for i in range(2, n):
+                B[i, c] = (B[i, c] - du[i - 1] * B[i - 1, c] - du2[i - 2] * B[i - 2, c]) / d[i]
+        for i in range(n - 2, -1, -1):          # L^T x = b, undoing the interchanges
+            ip = ipiv[i] - 1
+            for c in range(k):
+                temp = B[i, c] - dl[i] * B[i + 1, c]
+                B[i, c] = B[ip, c]
+                B[ip, c] = temp
+
+
+@_njit
+def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L, weights, phi, dphi, d2phi, dphi_ends, bending,
+                  EA, EI, torque, mass_per_length, m_n, m_t, half_rho_d, cd_n, cd_t, weight,
+                  current, current_z, current_u, speed_eps, mode,
+                  f, tension, p_nodes, H_X, H_V, H_A):
+    """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
+    by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3), which
+    start at zero. C_bands[2 + o, k] is the entry (k, k + o) of C_op."""
+    n = q.shape[0]
+    ne, ng = phi.shape[0], phi.shape[1]
+    # nodal curvatures and their rates, S M = C_op r + b (eq. 31), for r = q, v, acc at once
+    R = np.zeros((n, 9))
+    for k in range(n):
+        for o in range(-2, 3):
+            col = k + o
+            if 0 <= col < n and C_bands[2 + o, k] != 0.0:
+                c_ko = C_bands[2 + o, k]
+                for c in range(3):
+                    R[k, c] += c_ko * q[col, c]
+                    R[k, 3 + c] += c_ko * v[col, c]
+                    R[k, 6 + c] += c_ko * acc[col, c]
+        for c in range(3):
+            R[k, c] += b[k, c]
+    _tridiagonal_solve(lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, R, False)
+    M, Mv, Ma = R[:, 0:3], R[:, 3:6], R[:, 6:9]
+    G_r = np.zeros((n, 3))
+    G_M = np.zeros((n, 3))
+    # scratch: element DOFs (4, 3), 3x3 blocks and 3-vectors of one Gauss point
+    dofs = np.empty((4, 4, 3))
+    X, Vd, Ad, a = dofs[0], dofs[1], dofs[2], dofs[3]
+    blocks = np.empty((9, 3, 3))
+    mass, dh_dv, dq_dp, K_pp, K_pq = blocks[0], blocks[1], blocks[2], blocks[3], blocks[4]
+    Jn, Jt, B, dh_dt = blocks[5], blocks[6], blocks[7], blocks[8]
+    vectors = np.empty((12, 3))
+    r, p, rpp, vel, ac, t = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4], vectors[5]
+    u, vrel, v_n, v_t, F, load = vectors[6], vectors[7], vectors[8], vectors[9], vectors[10], vectors[11]
+    for e in range(ne):
+        for c in range(3):
+            X[0, c], X[1, c], X[2, c], X[3, c] = q[e, c], q[e + 1, c], M[e, c], M[e + 1, c]
+            Vd[0, c], Vd[1, c], Vd[2, c], Vd[3, c] = v[e, c], v[e + 1, c], Mv[e, c], Mv[e + 1, c]
+            Ad[0, c], Ad[1, c], Ad[2, c], Ad[3, c] = acc[e, c], acc[e + 1, c], Ma[e, c], Ma[e + 1, c]
+        # element strain from the arc length, T_i = EA eps_i (eq. 27)
+        arc = 0.0
+        for g in range(ng):
+            s2 = 0.0
+            for c in range(3):
+                pc = 0.0
+                for j in range(4):
+                    pc += dphi[e, g, j] * X[j, c]
+                s2 += pc * pc
+            arc += weights[e, g] * np.sqrt(s2)
+        T = EA * (arc / L[e] - 1.0)
+        tension[e] = T
+        a[:, :] = 0.0
+        for g in range(ng):
+            w = weights[e, g]
+            for c in range(3):
+                r[c] = 0.0
+                p[c] = 0.0
+                rpp[c] = 0.0
+                vel[c] = 0.0
+                ac[c] = 0.0
+                for j in range(4):
+                    r[c] += phi[e, g, j] * X[j, c]
+                    p[c] += dphi[e, g, j] * X[j, c]
+                    rpp[c] += d2phi[e, g, j] * X[j, c]
+                    vel[c] += phi[e, g, j] * Vd[j, c]
+                    ac[c] += phi[e, g, j] * Ad[j, c]
+            stretch = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            k2 = rpp[0] * rpp[0] + rpp[1] * rpp[1] + rpp[2] * rpp[2]
+            for c in range(3):
+                t[c] = p[c] / stretch
+            lam = T - EI * k2                                    # eq. 27 corrected
+            F[0] = lam * t[0] + torque * (p[1] * rpp[2] - p[2] * rpp[1])
+            F[1] = lam * t[1] + torque * (p[2] * rpp[0] - p[0] * rpp[2])
+            F[2] = lam * t[2] + torque * (p[0] * rpp[1] - p[1] * rpp[0])
+            # Morison drag on the relative velocity (hydro.morison_drag)
+            if current_z.size == 0:
+                for c in range(3):
+                    u[c] = current[c]
+            else:
+                for c in range(3):
+                    u[c] = np.interp(r[2], current_z, current_u[:, c])
+            vt_mag = 0.0
+            for c in range(3):
+                vrel[c] = u[c] - vel[c]
+                vt_mag += vrel[c] * t[c]
+            for c in range(3):
+                v_t[c] = vt_mag * t[c]
+                v_n[c] = vrel[c] - v_t[c]
+            speed_n = np.sqrt(v_n[0] ** 2 + v_n[1] ** 2 + v_n[2] ** 2 + speed_eps ** 2)
+            speed_t = np.sqrt(v_t[0] ** 2 + v_t[1] ** 2 + v_t[2] ** 2 + speed_eps ** 2)
+            # consistent mass incl. added mass (eqs. 9, 25) and the distributed load q (eqs. 8-10)
+            for i in range(3):
+                for k in range(3):
+                    tt = t[i] * t[k]
+                    mass[i, k] = m_n * ((1.0 if i == k else 0.0) - tt) + m_t * tt
+                mass[i, i] += mass_per_length
+            for i in range(3):
+                load[i] = half_rho_d * (cd_n * speed_n * v_n[i] + cd_t * speed_t * v_t[i]) + weight[i]
+                for k in range(3):
+                    load[i] -= mass[i, k] * ac[k]
+            # G_j = int(phi_j q - phi_j' F - EI phi_j'' r'') ds  (eq. 22)
+            for j in range(4):
+                cq, cF, cb = w * phi[e, g, j], w * dphi[e, g, j], w * EI * d2phi[e, g, j]
+                node = e + (j & 1)
+                for c in range(3):
+                    val = cq * load[c] - cF * F[c] - cb * rpp[c]
+                    if j < 2:
+                        G_r[node, c] += val
+                    else:
+                        G_M[node, c] += val
+            if mode >= 1:
+                for j in range(4):
+                    for m in range(4):
+                        cm = w * phi[e, g, j] * phi[e, g, m]
+                        for i in range(3):
+                            for k in range(3):
+                                H_A[e, j, m, i, k] -= cm * mass[i, k]
+            if mode < 2:
+                continue
+            for i in range(3):
+                for k in range(3):
+                    d = 1.0 if i == k else 0.0
+                    Jn[i, k] = speed_n * d + v_n[i] * v_n[k] / speed_n
+                    Jt[i, k] = speed_t * d + v_t[i] * v_t[k] / speed_t
+                    B[i, k] = half_rho_d * (cd_t * Jt[i, k] - cd_n * Jn[i, k])
+            for i in range(3):
+                for k in range(3):
+                    d = 1.0 if i == k else 0.0
+                    sn = 0.0
+                    st = 0.0
+                    sb = 0.0
+                    for l in range(3):
+                        tt = t[l] * t[k]
+                        dl = 1.0 if l == k else 0.0
+                        sn += Jn[i, l] * (dl - tt)
+                        st += Jt[i, l] * tt
+                        sb += B[i, l] * (t[l] * vrel[k] + vt_mag * dl)      # d v_t / d t
+                    dh_dv[i, k] = half_rho_d * (cd_n * sn + cd_t * st)
+                    dh_dt[i, k] = sb
+                    K_pp[i, k] = lam / stretch * (d - t[i] * t[k])        # d(lambda t)/dr' at fixed T_i
+                    K_pq[i, k] = -2.0 * EI * t[i] * rpp[k]                # d(lambda t)/dr''
+            for i in range(3):
+                for k in range(3):
+                    s = 0.0
+                    for l in range(3):
+                        s += dh_dt[i, l] * ((1.0 if l == k else 0.0) - t[l] * t[k])
+                    dq_dp[i, k] = s / stretch                             # drag turns with t
+            if torque != 0.0:                                             # -Q [r'']x and +Q [r']x
+                K_pp[0, 1] += torque * rpp[2]
+                K_pp[0, 2] -= torque * rpp[1]
+                K_pp[1, 0] -= torque * rpp[2]
+                K_pp[1, 2] += torque * rpp[0]
+                K_pp[2, 0] += torque * rpp[1]
+                K_pp[2, 1] -= torque * rpp[0]
+                K_pq[0, 1] -= torque * p[2]
+                K_pq[0, 2] += torque * p[1]
+                K_pq[1, 0] += torque * p[2]
+                K_pq[1, 2] -= torque * p[0]
+                K_pq[2, 0] -= torque * p[1]
+                K_pq[2, 1] += torque * p[0]
+            for j in range(4):
+                for c in range(3):
+                    a[j, c] += w * dphi[e, g, j] * t[c]                   # L d(eps_i)/dX
+                for m in range(4):
+                    c_v = w * phi[e, g, j] * phi[e, g, m]
+                    c_pp = w * dphi[e, g, j] * dphi[e, g, m]
+                    c_pq = w * dphi[e, g, j] * d2phi[e, g, m]
+                    c_qp = w * phi[e, g, j] * dphi[e, g, m]
+                    for i in range(3):
+                        for k in range(3):
+                            H_V[e, j, m, i, k] -= c_v * dh_dv[i, k]
+                            H_X[e, j, m, i, k] += (c_qp * dq_dp[i, k] - c_pp * K_pp[i, k]
+                                                   - c_pq * K_pq[i, k])
+        if mode == 2:
+            EA_L = EA / L[e]
+            for j in range(4):
+                for m in range(4):
+                    for i in range(3):
+                        for k in range(3):
+                            H_X[e, j, m, i, k] -= EA_L * a[j, i] * a[m, k]
+                        H_X[e, j, m, i, i] -= EI * bending[e, 4 * j + m]
+        # nodal slopes from the element ends (tangents)
+        for c in range(3):
+            p0 = 0.0
+            p1 = 0.0
+            for j in range(4):
+                p0 += dphi_ends[e, 0, j] * X[j, c]
+                p1 += dphi_ends[e, 1, j] * X[j, c]
+            if e == 0:
+                p_nodes[0, c] = p0
+            p_nodes[e + 1, c] = p1
+    # f = G_r + C_op^T S^-T G_M: the chain rule through eq. 31
+    _tridiagonal_solve(lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, G_M, True)
+    for k in range(n):
+        for c in range(3):
+            f[k, c] = G_r[k, c]
+    for k in range(n):
+        for o in range(-2, 3):
+            col = k + o
+            if 0 <= col < n:
+                for c in range(3):
+                    f[col, c] += C_bands[2 + o, k] * G_M[k, c]
+
+
+def cable_forces(spline, b, quad, props, current, q, v, acc, torque, want_jacobian):
+    """Generalized nodal forces f (N), element tensions (N), nodal unit tangents and the element
+    Jacobians (None unless asked for; as element.element_forces) from nodal positions q (m),
+    velocities v (m/s) and accelerations acc (m/s^2), all (N+1, 3); spline: the CurvatureSystem
+    (three or more nodes), b its boundary vector of eq. 31; torque Q in N m."""
+    from .hydro import SPEED_EPS
+    n, ne = q.shape[0], q.shape[0] - 1
+    mode = JACOBIAN_MODE[want_jacobian]
+    f = np.empty((n, 3))
+    tension = np.empty(ne)
+    p_nodes = np.empty((n, 3))
+    shape = (ne, 4, 4, 3, 3)
+    H_A = np.zeros(shape if mode >= 1 else (0, 4, 4, 3, 3))
+    H_X = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
+    H_V = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
+    contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
+    _cable_forces(contiguous(q), contiguous(v), contiguous(acc), b, spline.C_bands, *spline.lu_factors,
+                  quad.L, quad.weights, quad.phi, quad.dphi, quad.d2phi, quad.dphi_ends, quad.bending,
+                  float(props.EA), float(props.EI), float(torque), float(props.mass_per_length),
+                  float(props.ca_n * props.rho_area), float(props.ca_t * props.rho_area),
+                  float(props.half_rho_d), float(props.cd_n), float(props.cd_t),
+                  np.asarray(props.weight, dtype=float), current.uniform, current.z, current.u,
+                  SPEED_EPS, mode, f, tension, p_nodes, H_X, H_V, H_A)
+    tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
+    return (f, tension, tangents, H_X if mode == 2 else None, H_V if mode == 2 else None,
+            H_A if mode >= 1 else None)
