@@ -1,6 +1,8 @@
 """End conditions: prescribed motion of fixed / ship (fairlead) ends, and the towed body at the bottom end."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .hydro import quadratic
@@ -52,10 +54,14 @@ class EndMotion:
         return 0.5 * (t - self.base_time) * (self.commanded_velocity(self.base_time) + self.commanded_velocity(t))
 
     def position(self, t: float) -> np.ndarray:
-        return self.base + self._travel(t) + self.amplitude * np.sin(self.omega * (t - self.t0))
+        if not self.prescribed:
+            return self.base.copy()
+        return self.base + self._travel(t) + self.amplitude * math.sin(self.omega * (t - self.t0))
 
     def velocity(self, t: float) -> np.ndarray:
-        return self.commanded_velocity(t) + self.amplitude * self.omega * np.cos(self.omega * (t - self.t0))
+        if not self.prescribed:
+            return np.zeros(3)
+        return self.commanded_velocity(t) + self.amplitude * (self.omega * math.cos(self.omega * (t - self.t0)))
 
     def acceleration(self, t: float) -> np.ndarray:
         """Acceleration at time t (m/s^2): the schedule's slope (zero for a held input) plus the

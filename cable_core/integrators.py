@@ -52,13 +52,16 @@ def prescribed_kinematics(model, t: float):
 def check_step(model, old_q: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
     """Reject a step whose result is not a cable state: non-finite values, or a node that moved
     farther than the longest element in one step (an explicit blow-up that is still finite)."""
-    bad = ~np.all(np.isfinite(q) & np.isfinite(v), axis=1)
-    if bad.any():
+    if not np.isfinite(q.sum() + v.sum()):
+        bad = ~np.all(np.isfinite(q) & np.isfinite(v), axis=1)
         raise StepFailure("non-finite positions or velocities", int(np.argmax(bad)))
-    moved = np.linalg.norm(q - old_q, axis=1)
-    if moved.max() > model.L.max():
-        raise StepFailure(f"a node moved {moved.max():.3g} m in one step, more than an element length "
-                          f"({model.L.max():.3g} m): the step is unstable", int(np.argmax(moved)))
+    d = q - old_q
+    moved2 = np.einsum("kc,kc->k", d, d)
+    node = int(np.argmax(moved2))
+    longest = model.L.max()
+    if moved2[node] > longest * longest:
+        raise StepFailure(f"a node moved {np.sqrt(moved2[node]):.3g} m in one step, more than an element "
+                          f"length ({longest:.3g} m): the step is unstable", node)
 
 
 def accelerations(model, q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
@@ -107,7 +110,8 @@ class GeneralizedAlpha:
     """Implicit generalized-alpha with Newton iterations (see module docstring).
 
     rho_inf in [0, 1]: spectral radius at infinite step (1 = no numerical damping, trapezoidal rule).
-    Newton stops when the largest position correction is below newton_tol * cable length.
+    Newton stops when the position error left after a correction, the correction itself or its
+    estimate from the contraction rate of the last two, is below newton_tol * cable length (m).
     The unknowns are the accelerations at t_{n+1}; corrections are solved for as position increments
     dq = beta' d(q_tt), with beta' = h^2 beta (1 - alpha_f) / (1 - alpha_m).
     """
@@ -127,24 +131,27 @@ class GeneralizedAlpha:
         am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
         beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
         gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
-        q_pred = s.q + h * s.v + h * h * (0.5 - beta) * s.a
-        v_pred = s.v + h * (1.0 - gamma) * s.a
+        # a_{n+1} = ((1 - af) acc_{n+1} + af acc_n - am a_n) / (1 - am),
+        # q_{n+1} = q_n + h v_n + h^2 ((1/2 - beta) a_n + beta a_{n+1}),  v_{n+1} = v_n + h ((1 - gamma) a_n + gamma a_{n+1}):
+        # affine in the unknown acc_{n+1}, q = q0 + beta' acc and v = v0 + gamma' acc
+        a_known = (af * s.acc - am * s.a) / (1.0 - am)
+        q0 = s.q + h * s.v + h * h * ((0.5 - beta) * s.a + beta * a_known)
+        v0 = s.v + h * ((1.0 - gamma) * s.a + gamma * a_known)
         fixed = model.prescribed_nodes()
         kin = prescribed_kinematics(model, t + h)
-        acc = s.acc.copy()
+        acc = s.acc.copy()                                    # predictor: constant acceleration
         for node, pos, vel in kin:
             acc[node] = (vel - s.v[node]) / h
+        q = q0 + beta_p * acc
+        v = v0 + gamma_p * acc
+        for node, pos, vel in kin:
+            q[node], v[node] = pos, vel
         tol = self.newton_tol * max(float(model.L.sum()), 1.0)
+        last_size = 0.0
         for it in range(1, self.max_iterations + 1):
-            a_new = ((1.0 - af) * acc + af * s.acc - am * s.a) / (1.0 - am)
-            q = q_pred + h * h * beta * a_new
-            v = v_pred + h * gamma * a_new
-            for node, pos, vel in kin:
-                q[node], v[node] = pos, vel
             ev = model.evaluate(q, v, acc, t + h, want_jacobian=True)
-            f = ev.f
-            f[fixed] = 0.0
-            if not np.all(np.isfinite(f)):
+            f = ev.f                                          # (newton_solve ignores the fixed rows)
+            if not np.isfinite(f.sum()):
                 raise StepFailure("non-finite residual in Newton iteration", int(np.argmax(~np.isfinite(f).all(1))))
             H = ev.H_X + (gamma_p / beta_p) * ev.H_V + ev.H_A / beta_p
             D = -(gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
@@ -152,18 +159,23 @@ class GeneralizedAlpha:
                 dq = model.newton_solve(H, D, f, fixed)
             except np.linalg.LinAlgError:
                 raise StepFailure("singular Newton matrix", int(np.argmax(np.abs(f).max(1)))) from None
-            acc = acc + dq / beta_p
-            if np.max(np.abs(dq)) <= tol:
+            q += dq
+            v += (gamma_p / beta_p) * dq
+            acc += dq / beta_p
+            # stop when the error left after this correction is below tol: the correction itself,
+            # or its estimate theta / (1 - theta) |dq| from the contraction theta of the last two
+            # corrections (Hairer & Wanner, Solving ODEs II, Sec. IV.8)
+            size = np.abs(dq).max()
+            theta = size / last_size if it > 1 else 1.0
+            if size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol):
                 break
+            last_size = size
         else:
             raise StepFailure(f"Newton did not converge in {self.max_iterations} iterations "
                               f"(last correction {np.max(np.abs(dq)):.3g} m)", int(np.argmax(np.abs(f).max(1))))
         self.last_iterations = it
-        a_new = ((1.0 - af) * acc + af * s.acc - am * s.a) / (1.0 - am)
-        q = q_pred + h * h * beta * a_new
-        v = v_pred + h * gamma * a_new
+        a_new = ((1.0 - af) / (1.0 - am)) * acc + a_known
         for node, pos, vel in kin:
             a_new[node] = acc[node]
-            q[node], v[node] = pos, vel
         check_step(model, s.q, q, v)
         return DynamicState(q, v, acc, a_new)
