@@ -6,8 +6,9 @@ simulated time with the same communication step h two ways:
   fmu:  fmpy FMU2Slave setReal(inputs); doStep(h); getReal(outputs)  (what a master does)
 and prints the CPU (process) time per step of each and the difference (the FMU's overhead per do_step);
 process time, because the machine is shared.
-Each is run --repeat times, interleaved, and the fastest run of each kept.
-Usage: python bench/fmu_overhead.py [--scenario FILE] [--time 60] [--h 0.1] [--repeat 3]
+Each is run --repeat times, interleaved, and the fastest run of each kept. Both run the core on numpy,
+as the FMU does by default, or both on the numba kernel with --compiled (CABLE_CORE_JIT=1 for the FMU).
+Usage: python bench/fmu_overhead.py [--scenario FILE] [--time 60] [--h 0.1] [--repeat 3] [--compiled]
 """
 import argparse
 import os
@@ -21,10 +22,10 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 
-def time_core(scenario, sim_time, h, velocity):
+def time_core(scenario, sim_time, h, velocity, compiled):
     """CPU seconds per communication step of the bare core."""
     import cable_core
-    sim = cable_core.Simulation(cable_core.load_scenario(scenario))
+    sim = cable_core.Simulation(cable_core.load_scenario(scenario), compiled=compiled)
     n = int(round(sim_time / h))
     t0 = time.process_time()
     for _ in range(n):
@@ -75,7 +76,10 @@ def main(argv=None):
     ap.add_argument("--time", type=float, default=60.0, help="simulated seconds (default 60)")
     ap.add_argument("--h", type=float, default=0.1, help="communication step, s (default 0.1)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each, best kept (default 3)")
+    ap.add_argument("--compiled", action="store_true", help="both on the numba kernel (default: numpy)")
     args = ap.parse_args(argv)
+    if args.compiled:
+        os.environ["CABLE_CORE_JIT"] = "1"       # read by the FMU's slave when it is imported
     if not os.path.isdir(os.path.join(ROOT, "fmu")):
         print("fmu/ does not exist: nothing to measure")
         return
@@ -90,11 +94,12 @@ def main(argv=None):
         build_wall = time.perf_counter() - t0
         core_step = fmu_step = float("inf")
         for _ in range(args.repeat):        # interleaved, best of each: the cores are shared
-            c, core_out = time_core(args.scenario, args.time, args.h, velocity)
+            c, core_out = time_core(args.scenario, args.time, args.h, velocity, args.compiled)
             f, fmu_out = time_fmu(fmu_path, args.time, args.h, velocity)
             core_step, fmu_step = min(core_step, c), min(fmu_step, f)
     print(f"scenario {os.path.basename(args.scenario)}, {args.time:g} s simulated, h = {args.h:g} s, "
-          f"ship velocity {velocity} m/s (FMU build {build_wall:.1f} s)")
+          f"ship velocity {velocity} m/s, core on {'the numba kernel' if args.compiled else 'numpy'} "
+          f"(FMU build {build_wall:.1f} s)")
     print("| path | CPU ms per step | CPU s per sim s |")
     print("|---|---|---|")
     print(f"| bare core (set_inputs + step + outputs) | {1e3 * core_step:.3f} | {core_step / args.h:.4f} |")

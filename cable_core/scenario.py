@@ -234,9 +234,9 @@ class Solver:
     duration: float = _key("float", "s", "default run length", 10.0, lo=0.0, lo_open=True, hi=1e7)
     rho_inf: float = _key("float", "-", "generalized-alpha spectral radius at infinite frequency", 0.7,
                           lo=0.0, hi=1.0)
-    newton_tol: float = _key("float", "-", "Newton convergence tolerance: the largest node correction of the last "
-                             "iteration, relative to the cable length", 1e-6, lo=1e-14,
-                             hi=1e-2)
+    newton_tol: float = _key("float", "-", "Newton convergence tolerance: the node position error left after an "
+                             "iteration (its correction, or the estimate from the contraction rate), relative "
+                             "to the cable length", 1e-6, lo=1e-14, hi=1e-2)
     max_newton_iterations: int = _key("int", "-", "Newton iterations per step before divergence is reported",
                                       20, lo=1, hi=200)
     gauss_points: int = _key("int", "-", "Gauss points per element", 4, lo=2, hi=6)
