@@ -1,7 +1,8 @@
 """Compiled element loop (numba) for the hot path of ``CableModel.evaluate``.
 
 The same equations as element.py (eqs. 19, 22-27 as corrected there, the drag of hydro.py) written as
-one loop over elements and Gauss points, with the gather of the element DOFs and the scatter of the
+one loop over elements and Gauss points, with the curvature solves of eq. 31 (LAPACK's dgtts2 on the
+dgttrf factors of spline.CurvatureSystem), the gather of the element DOFs and the scatter of the
 element forces folded in: on the 3-20 element meshes the implicit integrator runs on, the numpy
 version spends most of its time in the fixed cost of ~60 array calls, which this loop does not have.
 element.py stays the readable reference and the fallback; tests/test_kernels.py checks that both give
@@ -15,6 +16,8 @@ from __future__ import annotations
 import os
 
 import numpy as np
+
+from .hydro import SPEED_EPS
 
 try:
     import numba
@@ -273,7 +276,6 @@ def cable_forces(spline, b, quad, props, current, q, v, acc, torque, want_jacobi
     Jacobians (None unless asked for; as element.element_forces) from nodal positions q (m),
     velocities v (m/s) and accelerations acc (m/s^2), all (N+1, 3); spline: the CurvatureSystem
     (three or more nodes), b its boundary vector of eq. 31; torque Q in N m."""
-    from .hydro import SPEED_EPS
     n, ne = q.shape[0], q.shape[0] - 1
     mode = JACOBIAN_MODE[want_jacobian]
     f = np.empty((n, 3))
