@@ -22,6 +22,7 @@ ng-point Gauss-Legendre quadrature.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,11 +70,18 @@ class CableProperties:
         return 0.5 * self.water_density * self.diameter
 
 
+@functools.lru_cache(maxsize=None)
+def gauss_legendre(n_gauss: int):
+    """Gauss-Legendre points and weights on [-1, 1] (computed once per order: meshes change often
+    during payout)."""
+    return np.polynomial.legendre.leggauss(n_gauss)
+
+
 class ElementQuadrature:
     """Shape functions of every element at the Gauss points, for the current element lengths."""
 
     def __init__(self, L: np.ndarray, n_gauss: int):
-        x, w = np.polynomial.legendre.leggauss(n_gauss)
+        x, w = gauss_legendre(n_gauss)
         self.xi = 0.5 * (x + 1.0)
         self.L = np.asarray(L, dtype=float).copy()
         self.weights = 0.5 * w[None, :] * self.L[:, None]        # ds weights, (ne, ng), m

@@ -15,7 +15,14 @@ def interp_rows(rows: np.ndarray, t: float) -> np.ndarray:
     """Linear interpolation of a schedule table rows[:, 0] = time, rows[:, 1:] = values; held beyond."""
     if rows.shape[0] == 0:
         return np.zeros(rows.shape[1] - 1)
-    return np.array([np.interp(t, rows[:, 0], rows[:, c]) for c in range(1, rows.shape[1])])
+    times = rows[:, 0]
+    if t <= times[0]:
+        return rows[0, 1:].copy()
+    if t >= times[-1]:
+        return rows[-1, 1:].copy()
+    i = int(np.searchsorted(times, t, side="right")) - 1
+    w = (t - times[i]) / (times[i + 1] - times[i])
+    return rows[i, 1:] + w * (rows[i + 1, 1:] - rows[i, 1:])
 
 
 class EndMotion:

@@ -68,9 +68,9 @@ class CurrentField:
 
     def velocity(self, z: np.ndarray) -> np.ndarray:
         """Current velocity at heights z (any shape) -> (..., 3)."""
-        z = np.asarray(z, dtype=float)
         if self.is_uniform:
-            return np.broadcast_to(self.uniform, z.shape + (3,))
+            return np.broadcast_to(self.uniform, np.shape(z) + (3,))
+        z = np.asarray(z, dtype=float)
         return np.stack([np.interp(z, self.z, self.u[:, c]) for c in range(3)], axis=-1)
 
 

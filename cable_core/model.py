@@ -76,6 +76,7 @@ class CableModel:
         self.bottom_motion = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
         self.body = TowedBody(sc.body, env.water_density) if sc.bottom.type == "body" else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
+        self._band_pattern = None       # BandedPattern of the Newton matrix, kept across equal-size meshes
         self.set_lengths(np.full(c.elements, c.length / c.elements))
 
     # ----------------------------------------------------------------- geometry
@@ -85,7 +86,6 @@ class CableModel:
         self.quad = ElementQuadrature(self.L, self.n_gauss)
         self.spline = CurvatureSystem(self.L, self.top_clamped, self.bottom_clamped)
         self.b = self.spline.boundary_rhs(self.top_tangent, self.bottom_tangent)
-        self._band_pattern = None
 
     @property
     def n_nodes(self) -> int:
@@ -126,7 +126,7 @@ class CableModel:
         for k_bottom, load in self.point_loads:
             f[self.n_nodes - 1 - k_bottom] += load
         if self.body is not None:
-            u_body = self.current.velocity(np.array(q[-1, 2]))
+            u_body = self.current.uniform if self.current.is_uniform else self.current.velocity(q[-1, 2])
             fb, dfb_dv = self.body.force(u_body - v[-1])
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv
@@ -198,9 +198,11 @@ class CableModel:
         H: element Jacobian (ne, 4, 4, 3, 3) in (r_a, r_b, M_a, M_b) groups; D: nodal blocks (N+1, 3, 3).
         """
         key = tuple(fixed)
-        if self._band_pattern is None or self._band_pattern.fixed != key:
-            self._band_pattern = BandedPattern(self.spline, self.n_nodes, key)
         pattern = self._band_pattern
+        if pattern is None or pattern.fixed != key or pattern.n != self.n_nodes:
+            pattern = self._band_pattern = BandedPattern(self.spline, self.n_nodes, key)
+        elif pattern.spline is not self.spline:          # new lengths, same pattern (payout)
+            pattern.set_spline(self.spline)
         b = np.zeros((self.n_nodes, BLOCK))
         b[:, 0:3] = rhs
         b[pattern.fixed_nodes, 0:3] = 0.0
@@ -215,11 +217,19 @@ class CableModel:
 
 class BandedPattern:
     """Where each entry of the augmented Newton matrix goes in LAPACK dgbsv band storage (kl extra
-    rows of LU workspace on top), for one mesh and one set of fixed nodes (rows dq_k = 0): built once,
-    then every matrix is a single bincount. The band is the pattern's own: half-width 17 in the
-    interior, 24 next to a not-a-knot end (where C reaches two nodes)."""
+    rows of LU workspace on top), for one node count, end types and set of fixed nodes (rows dq_k = 0):
+    built once, then every matrix is a single bincount. The constant eq.-31 couplings take their
+    values from the current spline (set_spline after a change of element lengths). The band is the
+    pattern's own: half-width 17 in the interior, 24 next to a not-a-knot end (where C reaches two
+    nodes)."""
+
+    # the constant couplings: (row slot, column slot, operator, sign, transposed):
+    # -C^T mu and S^T mu on the dq and dM rows, S dM - C dq on the mu rows (times I3)
+    COUPLINGS = ((0, 6, "C", -1.0, True), (3, 6, "S", 1.0, True), (6, 3, "S", 1.0, False),
+                 (6, 0, "C", -1.0, False))
 
     def __init__(self, spline, n: int, fixed: tuple):
+        self.n = n
         self.fixed = fixed
         self.fixed_nodes = np.array(fixed, dtype=int)
         nb = n * BLOCK
@@ -227,7 +237,7 @@ class BandedPattern:
         for k in fixed:
             free_row[BLOCK * k:BLOCK * k + 3] = False
         c3 = np.arange(3)
-        places, values = [], []        # (rows, cols) of each group; values of the constant groups
+        places = []        # (rows, cols) of each group
         # element blocks -H[e, j, m, a, b]
         node_of, slot = np.array([0, 1, 0, 1]), np.array([0, 0, 3, 3])
         e = np.arange(n - 1)[:, None, None, None, None]
@@ -244,25 +254,31 @@ class BandedPattern:
         cols = np.broadcast_to(BLOCK * k + c3[None, None, :], (n, 3, 3)).ravel()
         self.d_keep = free_row[rows]
         places.append((rows[self.d_keep], cols[self.d_keep]))
-        # the constant eq.-31 couplings: -C^T mu and -C dq, S^T mu and S dM (times I3)
-        for row_slot, col_slot, op, sign, transpose in ((0, 6, spline.C, -1.0, True), (3, 6, spline.S, 1.0, True),
-                                                        (6, 3, spline.S, 1.0, False), (6, 0, spline.C, -1.0, False)):
-            kk, ll, vv = op.entries(transpose)
+        self.coupling_keep = []
+        for row_slot, col_slot, op, _, transpose in self.COUPLINGS:
+            kk, ll, _ = getattr(spline, op).entries(transpose)
             rows = (BLOCK * kk[:, None] + row_slot + c3).ravel()
             cols = (BLOCK * ll[:, None] + col_slot + c3).ravel()
-            keep = free_row[rows] & (np.repeat(vv, 3) != 0.0)
+            keep = free_row[rows]
+            self.coupling_keep.append(keep)
             places.append((rows[keep], cols[keep]))
-            values.append(np.repeat(sign * vv, 3)[keep])
         fixed_rows = np.flatnonzero(~free_row)
         places.append((fixed_rows, fixed_rows))
-        values.append(np.ones(fixed_rows.size))
         rows = np.concatenate([r for r, _ in places])
         cols = np.concatenate([c for _, c in places])
         self.kl = int(max(0, (rows - cols).max()))
         self.ku = int(max(0, (cols - rows).max()))
         self.shape = (2 * self.kl + self.ku + 1, nb)
         self.index = (self.kl + self.ku + rows - cols) * nb + cols
-        self.constant = np.concatenate(values)
+        self.ones = np.ones(fixed_rows.size)
+        self.set_spline(spline)
+
+    def set_spline(self, spline) -> None:
+        """Take the values of the constant couplings from `spline` (same pattern, new lengths)."""
+        self.spline = spline
+        values = [np.repeat(sign * getattr(spline, op).entries(transpose)[2], 3)[keep]
+                  for (_, _, op, sign, transpose), keep in zip(self.COUPLINGS, self.coupling_keep)]
+        self.constant = np.concatenate(values + [self.ones])
 
     def matrix(self, H: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Band storage of the augmented matrix for element Jacobian H and nodal blocks D."""

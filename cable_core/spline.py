@@ -47,21 +47,24 @@ def shape_functions(xi: np.ndarray, L: np.ndarray):
 
 
 class Banded:
-    """A square banded operator: ``diagonals[d][k]`` is the entry (k, k + d)."""
+    """A square banded operator: ``diagonals[d][k]`` is the entry (k, k + d). Its pattern is the set of
+    entries ever assigned (structural, whatever their values), so meshes of one size share it."""
 
     def __init__(self, n: int, offsets):
         self.n = n
         self.diagonals = {d: np.zeros(n) for d in offsets}
+        self.assigned = {d: np.zeros(n, dtype=bool) for d in offsets}
 
     def __setitem__(self, kd, value):
         k, d = kd
         self.diagonals[d][k] = value
+        self.assigned[d][k] = True
 
     def entries(self, transpose: bool = False):
-        """(rows, cols, values) of the nonzero pattern (of the transpose if asked)."""
+        """(rows, cols, values) of the pattern (of the transpose if asked)."""
         rows, cols, vals = [], [], []
         for d, diag in self.diagonals.items():
-            k = np.arange(max(0, -d), min(self.n, self.n - d))
+            k = np.flatnonzero(self.assigned[d])
             rows.append(k)
             cols.append(k + d)
             vals.append(diag[k])
@@ -72,6 +75,13 @@ class Banded:
         """The operator (or its transpose) as a sparse matrix, for fast products."""
         rows, cols, vals = self.entries(transpose)
         return sparse.csr_array((vals, (rows, cols)), shape=(self.n, self.n))
+
+    def to_dense(self, transpose: bool = False) -> np.ndarray:
+        """The operator (or its transpose) as a dense array."""
+        rows, cols, vals = self.entries(transpose)
+        dense = np.zeros((self.n, self.n))
+        dense[rows, cols] = vals
+        return dense
 
 
 class CurvatureSystem:
@@ -114,9 +124,10 @@ class CurvatureSystem:
         else:
             S[n - 1, 0] = 1.0
         self.S, self.C = S, C
-        self._C, self._CT = C.to_csr(), C.to_csr(transpose=True)
         if n <= DENSE_LIMIT:           # small meshes: a dense product has far less call overhead
-            self._C, self._CT = self._C.toarray(), self._CT.toarray()
+            self._C, self._CT = C.to_dense(), C.to_dense(transpose=True)
+        else:
+            self._C, self._CT = C.to_csr(), C.to_csr(transpose=True)
         lo, di, up = S.diagonals[-1], S.diagonals[0], S.diagonals[1]
         # LU factors of S, once per mesh (LAPACK dgttrf, partial pivoting: the not-a-knot row of a
         # uniform mesh has a zero diagonal); every solve is then O(N) back-substitution.
