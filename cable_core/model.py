@@ -13,7 +13,9 @@ as the equivalent banded augmented system in (dq, dM, mu) per node:
     D dq - H_rr dq - H_rM dM - C^T mu = rhs
            - H_Mr dq - H_MM dM + S  mu = 0
            - C    dq + S    dM         = 0
-which has 9 unknowns per node and half-bandwidth 17 (24 next to a not-a-knot end), O(N) to factor.
+which has 9 unknowns per node, O(N) to factor. Stored per node in the order (dq, mu, dM): the
+half-bandwidth is then 17 in the interior and 21 with a not-a-knot end (where C reaches two nodes),
+against 24 in the order (dq, dM, mu); LAPACK's band storage uses the widest for every row.
 """
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, sca
                      shape_functions)
 from .torsion import torque
 
-BLOCK = 9        # unknowns per node in the augmented Newton system: dq, dM, mu
+BLOCK = 9        # unknowns per node in the augmented Newton system, stored in this order:
+DQ, MU, DM = 0, 3, 6     # dq, mu, dM (slot of the first component)
 
 
 @dataclass
@@ -204,13 +207,13 @@ class CableModel:
         elif pattern.spline is not self.spline:          # new lengths, same pattern (payout)
             pattern.set_spline(self.spline)
         b = np.zeros((self.n_nodes, BLOCK))
-        b[:, 0:3] = rhs
-        b[pattern.fixed_nodes, 0:3] = 0.0
+        b[:, DQ:DQ + 3] = rhs
+        b[pattern.fixed_nodes, DQ:DQ + 3] = 0.0
         _, _, x, info = lapack.dgbsv(pattern.kl, pattern.ku, pattern.matrix(H, D), b.ravel(),
                                      overwrite_ab=True, overwrite_b=True)
         if info != 0:
             raise np.linalg.LinAlgError("singular Newton matrix")
-        dq = x.reshape(self.n_nodes, BLOCK)[:, 0:3]
+        dq = x.reshape(self.n_nodes, BLOCK)[:, DQ:DQ + 3]
         dq[pattern.fixed_nodes] = 0.0   # exactly: pivoting may leave round-off in the rows dq_k = 0
         return dq
 
@@ -220,13 +223,13 @@ class BandedPattern:
     rows of LU workspace on top), for one node count, end types and set of fixed nodes (rows dq_k = 0):
     built once, then every matrix is a single bincount. The constant eq.-31 couplings take their
     values from the current spline (set_spline after a change of element lengths). The band is the
-    pattern's own: half-width 17 in the interior, 24 next to a not-a-knot end (where C reaches two
+    pattern's own: half-width 17 in the interior, 21 next to a not-a-knot end (where C reaches two
     nodes)."""
 
     # the constant couplings: (row slot, column slot, operator, sign, transposed):
     # -C^T mu and S^T mu on the dq and dM rows, S dM - C dq on the mu rows (times I3)
-    COUPLINGS = ((0, 6, "C", -1.0, True), (3, 6, "S", 1.0, True), (6, 3, "S", 1.0, False),
-                 (6, 0, "C", -1.0, False))
+    COUPLINGS = ((DQ, MU, "C", -1.0, True), (DM, MU, "S", 1.0, True), (MU, DM, "S", 1.0, False),
+                 (MU, DQ, "C", -1.0, False))
 
     def __init__(self, spline, n: int, fixed: tuple):
         self.n = n
@@ -235,11 +238,11 @@ class BandedPattern:
         nb = n * BLOCK
         free_row = np.ones(nb, dtype=bool)
         for k in fixed:
-            free_row[BLOCK * k:BLOCK * k + 3] = False
+            free_row[BLOCK * k + DQ:BLOCK * k + DQ + 3] = False
         c3 = np.arange(3)
         places = []        # (rows, cols) of each group
         # element blocks -H[e, j, m, a, b]
-        node_of, slot = np.array([0, 1, 0, 1]), np.array([0, 0, 3, 3])
+        node_of, slot = np.array([0, 1, 0, 1]), np.array([DQ, DQ, DM, DM])
         e = np.arange(n - 1)[:, None, None, None, None]
         j = np.arange(4)[None, :, None, None, None]
         m = np.arange(4)[None, None, :, None, None]
@@ -250,8 +253,8 @@ class BandedPattern:
         places.append((rows[self.h_keep], cols[self.h_keep]))
         # nodal blocks D[k, a, b] on the dq rows
         k = np.arange(n)[:, None, None]
-        rows = np.broadcast_to(BLOCK * k + c3[None, :, None], (n, 3, 3)).ravel()
-        cols = np.broadcast_to(BLOCK * k + c3[None, None, :], (n, 3, 3)).ravel()
+        rows = np.broadcast_to(BLOCK * k + DQ + c3[None, :, None], (n, 3, 3)).ravel()
+        cols = np.broadcast_to(BLOCK * k + DQ + c3[None, None, :], (n, 3, 3)).ravel()
         self.d_keep = free_row[rows]
         places.append((rows[self.d_keep], cols[self.d_keep]))
         self.coupling_keep = []
