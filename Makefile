@@ -5,10 +5,12 @@ STAMP  := $(VENV)/.installed.stamp
 
 .PHONY: demo test clean
 
-# (Re)install the project with all its extras whenever pyproject.toml changes.
+# (Re)install the project with all its extras whenever pyproject.toml changes, then compile the
+# numba kernel once (cached on disk) so that the first simulation starts at once.
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -e ".[all]"
+	$(VENV)/bin/python -c "from cable_core.kernels import warm_up; print(f'numba kernel ready in {warm_up():.1f} s')"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -14,6 +14,7 @@ first use and cached on disk (numba's cache next to this file, or its per-user c
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 
@@ -296,3 +297,22 @@ def cable_forces(spline, b, quad, props, current, q, v, acc, torque, want_jacobi
     tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
     return (f, tension, tangents, H_X if mode == 2 else None, H_V if mode == 2 else None,
             H_A if mode >= 1 else None)
+
+
+def warm_up() -> float:
+    """Compile the kernel, or load it from numba's cache, on a small model; returns the seconds taken
+    (0 without numba). `make` runs it after installing, so that the first simulation starts at once."""
+    if numba is None:
+        return 0.0
+    from .model import CableModel
+    from .scenario import load_scenario
+    sc = load_scenario({"cable": {"length": 10.0, "diameter": 0.01, "mass_per_length": 0.3, "EA": 1e5,
+                                  "EI": 1.0, "elements": 3},
+                        "top": {"type": "fixed", "position": [0.0, 0.0, 0.0]}, "bottom": {"type": "free"}})
+    model = CableModel(sc, compiled=True)
+    q = np.zeros((model.n_nodes, 3))
+    q[:, 2] = -np.linspace(0.0, 10.0, model.n_nodes)
+    start = time.perf_counter()
+    model.evaluate(q, np.zeros_like(q), np.zeros_like(q), 0.0, want_jacobian=True)
+    return time.perf_counter() - start
+

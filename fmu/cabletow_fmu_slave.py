@@ -25,7 +25,7 @@ import cable_core
 from cable_core import CableSimError, ScenarioError
 
 # The cable_core bundled in this FMU is a fresh copy at every extraction, where numba's on-disk cache
-# never hits: the compiled kernel would cost ~6 s at every start. The FMU therefore runs the core on
+# never hits: the compiled kernel would cost ~7 s at every start. The FMU therefore runs the core on
 # numpy (the same results in every host, bit for bit) unless CABLE_CORE_JIT=1 asks for the kernel.
 USE_COMPILED_KERNEL = os.environ.get("CABLE_CORE_JIT") == "1"
 
