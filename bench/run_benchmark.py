@@ -39,6 +39,7 @@ TOL = 0.01
 CRITERIA = ("settled", "history")
 ELEMENTS = (2, 3, 4, 5, 7, 10, 14, 20, 28, 40, 56, 80)
 SCALING_ELEMENTS = (10, 20, 40, 80)
+RETIME_RUNS, RETIME_BUDGET = 5, 3.0   # re-runs of each winning setting, and their CPU budget (s)
 
 
 def reference_settings(engine, case, quick):
@@ -119,12 +120,19 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                 break
             previous = fig
         if passed:
-            # re-time the winner once more and keep the faster timing (other processes share the cores)
-            r2 = engines.run(engine, sc, n, passed["dt"])
-            if not r2["diverged"]:
+            # re-time the winner and keep the fastest timing (other processes share the cores): at
+            # least once more, up to RETIME_RUNS times while the re-runs take under RETIME_BUDGET s
+            spent = 0.0
+            for _ in range(RETIME_RUNS):
+                r2 = engines.run(engine, sc, n, passed["dt"])
+                if r2["diverged"]:
+                    break
                 if r2["wall"] < passed["wall"]:
                     passed["wall"], passed["s_per_s"] = r2["wall"], r2["wall"] / duration
                 passed["cpu_per_s"] = min(passed["cpu_per_s"], r2["cpu"] / duration)
+                spent += r2["cpu"]
+                if spent > RETIME_BUDGET:
+                    break
             return passed, rows
     return None, rows
 
