@@ -5,6 +5,7 @@ import pytest
 from scipy.special import j0, jn_zeros
 
 import cable_core
+from cable_core.integrators import GeneralizedAlpha
 from cable_core.model import CableModel
 from support import G, linear_modes, scenario, wet_weight_per_length
 
@@ -170,6 +171,31 @@ def test_implicit_and_explicit_integrators_agree():
     assert np.abs(a["body_depth"] - b["body_depth"]).max() < 1e-3
     assert np.abs(a["layback"] - b["layback"]).max() < 1e-3
     assert a["layback"][-1] > 5.0          # the case does move
+
+
+def test_newton_stop_leaves_less_than_its_tolerance():
+    """Each of 40 implicit steps of the mooring case (impulsive start, 0.5 s steps, 4 elements), taken
+    from the same state once with the default newton_tol = 1e-6 and once converged to 1e-13: the
+    accepted positions differ by less than newton_tol x cable length (0.1 mm), the bound the stop
+    criterion promises (the last correction, or its contraction-rate estimate, below it). Measured:
+    1.3e-5 m at worst, 0.13 of the bound."""
+    sc = cable_core.load_scenario("scenarios/mooring_oscillating_fairlead.toml",
+                                  overrides={"cable.elements": 4, "solver.dt": 0.5})
+    sim = cable_core.Simulation(sc)
+    default = sim.integrator
+    tight = GeneralizedAlpha(sc.solver.rho_inf, 1e-13, 50)
+    bound = sc.solver.newton_tol * sc.cable.length
+    worst = 0.0
+    for _ in range(40):
+        start = sim.checkpoint()
+        sim.integrator = tight
+        sim.step(0.5)
+        q_tight = sim.state.q
+        sim.rollback(start)
+        sim.integrator = default
+        sim.step(0.5)
+        worst = max(worst, np.abs(sim.state.q - q_tight).max())
+    assert worst < bound
 
 
 # --------------------------------------------------------------------------- robustness
