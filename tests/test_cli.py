@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cable_core import kernels
+
 ROOT = Path(__file__).resolve().parents[1]
 RELEASE = ROOT / "scenarios" / "paper_release_1p543.toml"
 G, RHO_W = 9.80665, 1025.0
@@ -148,6 +150,7 @@ def test_run_summary_fields(short_run):
     out, _ = short_run
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["error"] is None
+    assert summary["evaluation"] == ("numba" if kernels.ENABLED else "numpy")   # same environment
     assert summary["scenario"]["cable"]["length"] == pytest.approx(60.0)
     assert summary["scenario"]["solver"]["duration"] == pytest.approx(2.0)
     assert summary["sim_time_s"] == pytest.approx(2.0)
