@@ -17,6 +17,7 @@ import pytest
 pytest.importorskip("rclpy")
 
 import cable_core  # noqa: E402
+from cable_core import kernels  # noqa: E402
 from ros2_node.config import DEFAULT_SCENARIO  # noqa: E402
 from ros2_node.harness import (Client, NodeProcess, diagnostic_values, isolate_environment,  # noqa: E402
                                stamp_seconds)
@@ -136,6 +137,7 @@ def test_bad_commands_do_not_reach_the_solver(realtime):
     values = wait_diagnostics(client, lambda v: int(v["rejected_commands"]) >= int(before["rejected_commands"]) + 4,
                               what="the rejected commands to be counted")
     assert values["solver_status"] == "ok" and values["command_source"] == "none"
+    assert values["evaluation"] == ("numba" if kernels.ENABLED else "numpy")   # same environment
     tow, _ = tow_and_body(client.latest("cable/poses"))
     np.testing.assert_allclose(tow, TOW_POINT, atol=1e-9)
     assert float(values["cable_length_m"]) == LENGTH
