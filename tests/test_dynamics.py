@@ -177,25 +177,28 @@ def test_newton_stop_leaves_less_than_its_tolerance():
     """Each of 40 implicit steps of the mooring case (impulsive start, 0.5 s steps, 4 elements), taken
     from the same state once with the default newton_tol = 1e-6 and once converged to 1e-13: the
     accepted positions differ by less than newton_tol x cable length (0.1 mm), the bound the stop
-    criterion promises (the last correction, or its contraction-rate estimate, below it). Measured:
-    1.3e-5 m at worst, 0.13 of the bound."""
+    criterion promises (the last correction, or its contraction-rate estimate, below it), and the top
+    tension of this stiff line (EA = 7.5e7 N) by less than 0.1 %. Measured: 1.3e-5 m at worst (0.13 of
+    the bound) and 9e-5 of the tension."""
     sc = cable_core.load_scenario("scenarios/mooring_oscillating_fairlead.toml",
                                   overrides={"cable.elements": 4, "solver.dt": 0.5})
     sim = cable_core.Simulation(sc)
     default = sim.integrator
     tight = GeneralizedAlpha(sc.solver.rho_inf, 1e-13, 50)
     bound = sc.solver.newton_tol * sc.cable.length
-    worst = 0.0
+    worst, worst_tension = 0.0, 0.0
     for _ in range(40):
         start = sim.checkpoint()
         sim.integrator = tight
         sim.step(0.5)
-        q_tight = sim.state.q
+        q_tight, tension_tight = sim.state.q, sim.outputs()["tension_top"]
         sim.rollback(start)
         sim.integrator = default
         sim.step(0.5)
         worst = max(worst, np.abs(sim.state.q - q_tight).max())
+        worst_tension = max(worst_tension, abs(sim.outputs()["tension_top"] / tension_tight - 1.0))
     assert worst < bound
+    assert worst_tension < 1e-3
 
 
 # --------------------------------------------------------------------------- robustness
