@@ -200,10 +200,9 @@ def write_run_plots(out: Path, recorder: Recorder, title: str) -> list[Path]:
 
 
 def run_summary(sc, recorder: Recorder, wall: float, status: str, error: str | None,
-                n_steps: int | None, compiled: bool) -> dict:
-    """Content of summary.json; `compiled`: the run used the numba kernel (else numpy)."""
-    summary = {"status": status, "error": error, "scenario": sc.to_dict(),
-               "evaluation": "numba" if compiled else "numpy"}
+                n_steps: int | None, evaluation: str) -> dict:
+    """Content of summary.json; `evaluation`: "numba" (the kernel) or "numpy" (CableModel.evaluation)."""
+    summary = {"status": status, "error": error, "scenario": sc.to_dict(), "evaluation": evaluation}
     if recorder.rows:
         t = recorder.array("time")
         tension = recorder.array("tension_top")
@@ -253,7 +252,7 @@ def cmd_run(args) -> int:
     write_timeseries(out / "timeseries.csv", recorder)
     write_snapshots(out / "snapshots.npz", recorder)
     write_json(out / "summary.json",
-               run_summary(sc, recorder, wall, status, error, sim.steps, sim.model.compiled))
+               run_summary(sc, recorder, wall, status, error, sim.steps, sim.model.evaluation))
     plots = [] if args.no_plots else write_run_plots(out, recorder, sc.name)
 
     if code != EXIT_OK:
@@ -265,7 +264,7 @@ def cmd_run(args) -> int:
         last = recorder.rows[-1]
         tension = recorder.array("tension_top")
         print(f"{sc.name}: {duration:g} s simulated in {wall:.3g} s wall "
-              f"({duration / wall:.3g}x real time, {'numba kernel' if sim.model.compiled else 'numpy'})")
+              f"({duration / wall:.3g}x real time, {sim.model.evaluation})")
         print(f"  final: top tension {last['tension_top']:.6g} N, body depth {last['body_depth']:.6g} m, "
               f"layback {last['layback']:.6g} m, cable length {last['cable_length']:.6g} m, "
               f"{int(last['n_nodes'])} nodes")

@@ -91,6 +91,11 @@ class CableModel:
         self.b = self.spline.boundary_rhs(self.top_tangent, self.bottom_tangent)
 
     @property
+    def evaluation(self) -> str:
+        """How evaluate() runs now: "numba" (the kernel; three or more nodes) or "numpy"."""
+        return "numba" if self.compiled and self.spline.lu_factors is not None else "numpy"
+
+    @property
     def n_nodes(self) -> int:
         return self.L.size + 1
 
@@ -120,7 +125,7 @@ class CableModel:
         (m/s^2), time t (s), and optionally the Jacobian pieces."""
         p = self.props
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
-        forces = kernels.cable_forces if self.compiled and self.n_nodes > 2 else self._cable_forces
+        forces = kernels.cable_forces if self.evaluation == "numba" else self._cable_forces
         f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current,
                                                      q, v, acc, Q, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
@@ -129,7 +134,7 @@ class CableModel:
         for k_bottom, load in self.point_loads:
             f[self.n_nodes - 1 - k_bottom] += load
         if self.body is not None:
-            u_body = self.current.uniform if self.current.is_uniform else self.current.velocity(q[-1, 2])
+            u_body = self.current.velocity(q[-1, 2])
             fb, dfb_dv = self.body.force(u_body - v[-1])
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv

@@ -22,7 +22,7 @@ MERGE_LIMIT = 0.25  # merge the first two elements when L_1 < MERGE_LIMIT * nomi
 def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: float) -> np.ndarray:
     """Value at local xi of element 1 of the spline through the nodal vectors ``nodal`` (N+1, 3);
     ``boundary`` is the eq.-31 end vector (the clamped tangents for positions, zero for rates)."""
-    M = model.spline.solve_S(model.spline.apply_C(nodal) + boundary)
+    M = model.spline.curvatures(nodal, boundary)
     phi = shape_functions(np.array([xi]), model.L[:1])[0][0, 0]          # (4,)
     return phi[0] * nodal[0] + phi[1] * nodal[1] + phi[2] * M[0] + phi[3] * M[1]
 

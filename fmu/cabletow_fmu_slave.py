@@ -307,8 +307,9 @@ class CableTow(Fmi2Slave):
             if name not in self._set:
                 self._inputs[name] = value
         self._sim = cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
-        self.log("CableTow: cable core on " + ("the numba kernel" if self._sim.model.compiled else
-                                               "numpy (CABLE_CORE_JIT=1 for the numba kernel)"))
+        evaluation = self._sim.model.evaluation
+        self.log(f"CableTow: cable core on {evaluation}"
+                 + (" (CABLE_CORE_JIT=1 for the numba kernel)" if evaluation == "numpy" else ""))
         self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
         self._out = self._sim.outputs()

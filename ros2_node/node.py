@@ -348,7 +348,7 @@ class CableNode(Node):
             "command_source": self._source,
             "rejected_commands": self._rejected,
             "solver_status": "diverged" if self._failure else "ok",
-            "evaluation": "numba" if self.sim.model.compiled else "numpy",
+            "evaluation": self.sim.model.evaluation,
         }
         status = messages.diagnostic_status(f"{self.get_name()}: cable simulation",
                                             self.get_fully_qualified_name(), level, message, values)

@@ -2,7 +2,6 @@
 bad inputs and failures. Coarse mesh and short runs keep it fast."""
 import gc
 import math
-import os
 import shutil
 
 import numpy as np
@@ -18,9 +17,7 @@ from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free  # noqa: E402
 
 from fmu.build import DEFAULT_SCENARIO, build_fmu  # noqa: E402
-
-# The FMU runs the core on numpy unless CABLE_CORE_JIT=1 (docs/fmu.md); the core runs compare alike.
-FMU_KERNEL = os.environ.get("CABLE_CORE_JIT") == "1"
+from fmu.cabletow_fmu_slave import USE_COMPILED_KERNEL  # noqa: E402  (the core runs compare alike)
 
 FAST = {"cable.elements": 4, "solver.dt": 0.1}
 OUTPUT_KEYS = {"cable.tension_top": "tension_top", "cable.force_x": "force_top_x",
@@ -113,7 +110,7 @@ def assert_discarded(inst, t, h, *fragments):
 def _core(overrides=None):
     sc = cable_core.load_scenario(DEFAULT_SCENARIO, overrides={**FAST, "solver.t_start": 0.0,
                                                                **(overrides or {})})
-    return cable_core.Simulation(sc, compiled=FMU_KERNEL)
+    return cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
 
 
 def _core_outputs(sim):
@@ -124,7 +121,7 @@ def _core_outputs(sim):
 def test_outputs_at_start_equal_the_core_initial_condition(fmu_dir):
     inst = Instance(fmu_dir)
     assert inst.outputs() == _core_outputs(_core())
-    path = "the numba kernel" if FMU_KERNEL else "numpy"
+    path = "numba" if USE_COMPILED_KERNEL else "numpy"
     assert any(f"cable core on {path}" in m for _s, m in inst.messages)
     # hanging vertically at rest: depth = unstretched length + a tiny elastic stretch, no layback
     out = inst.outputs()
