@@ -5,8 +5,10 @@ Strong form (eq. 14 with the paper's typos fixed, see docs/model.md):
     lambda = T - EI k^2,  k^2 = r'' . r'',  t = r'/|r'|,
 where s is the unstretched arc length and Q = GJ tau the (uniform, eq. 12) torque. As in eq. 27
 ("T_i is the elastic force in the element") the tension is one value per element,
-    T_i = EA eps_i,   eps_i = (integral |r'| ds) / L_i - 1,
-the strain of the element's arc length; this is the gradient of the strain energy 1/2 EA L_i eps_i^2.
+    T_i = T(eps_i),   eps_i = (integral |r'| ds) / L_i - 1,
+the strain of the element's arc length, with T(eps) the axial law of axial.py: EA eps when taut, zero
+when slack (tension-only, smoothed over a small strain band) unless the cable takes compression. T_i is
+the gradient of the strain energy L_i U(eps_i), dU/deps = T.
 A pointwise T = EA (|r'| - 1) locks: a cubic in s cannot keep |r'| constant along a curved element,
 and with EA/T ~ 1e4 the parametric-speed ripple of the spline (relative size (L k)^2) would dominate
 the tension. A linear strain projection was tried and rejected for the same reason: on a curved towed
@@ -27,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .axial import axial_force, element_damping
 from .hydro import EYE3, added_mass_blocks, morison_drag
 from .spline import evaluate_element, shape_functions
 
@@ -43,6 +46,8 @@ def skew(a: np.ndarray) -> np.ndarray:
 class CableProperties:
     """Section and hydrodynamic properties of the cable (SI)."""
     EA: float                 # axial stiffness, N
+    slack_width: float        # strain width of the tension-only law's smoothing (axial.py); 0 = elastic in compression
+    damping_ratio: float      # axial (Kelvin-Voigt) damping, fraction of an element's critical damping (axial.py)
     EI: float                 # bending stiffness, N m^2
     GJ: float                 # torsional stiffness, N m^2
     mass_per_length: float    # kg/m
@@ -119,18 +124,37 @@ class ElementState:
     stretch: np.ndarray  # |r'| at the Gauss points
     t: np.ndarray       # unit tangent
     strain: np.ndarray  # element strain eps_i (ne,)
-    tension: np.ndarray  # element tension T_i = EA eps_i (ne,), N
+    a: np.ndarray       # L_i d(eps_i)/dX: sum_g w phi_j' t (ne, 4, 3); also d(eps rate)/dV times L_i
+    b: np.ndarray       # L_i d(eps rate)/dX: sum_g w phi_j' (v' - (t.v') t) / |r'| (ne, 4, 3)
+    tension: np.ndarray  # element tension T_i (ne,), N: the axial law of axial.py plus its damping
+    stiffness: np.ndarray  # dT/deps at eps_i (ne,), N: EA when taut, ~0 when slack
+    rate_stiffness: np.ndarray  # dT/d(eps rate) (ne,), N s
 
 
-def element_state(quad: ElementQuadrature, X: np.ndarray, EA: float) -> ElementState:
-    """Evaluate the spline of element DOFs X (ne, 4, 3) at the Gauss points."""
+def element_state(quad: ElementQuadrature, X: np.ndarray, props: "CableProperties",
+                  V: np.ndarray | None = None, payout_rate: float = 0.0) -> ElementState:
+    """Evaluate the spline of element DOFs X (ne, 4, 3) at the Gauss points; V: element velocity DOFs
+    (the strain rate of the axial damping; None = at rest); payout_rate (m/s): the first element's
+    unstretched length grows at this rate, which is no strain rate."""
     Y = evaluate_element(X, quad.all_shapes)                  # one matmul for all four derivatives
     ng = quad.xi.size
     r, p, rpp, r3 = Y[:, :ng], Y[:, ng:2 * ng], Y[:, 2 * ng:3 * ng], Y[:, 3 * ng:]
     stretch = np.sqrt(np.einsum("egc,egc->eg", p, p))
     t = p / stretch[..., None]
     strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
-    return ElementState(r, p, rpp, r3, stretch, t, strain, EA * strain)
+    a = np.einsum("eg,egj,egc->ejc", quad.weights, quad.dphi, t)
+    if V is None:
+        strain_rate, b = 0.0, np.zeros_like(a)
+    else:
+        vp = evaluate_element(V, quad.dphi)                                 # v' at the Gauss points
+        strain_rate = np.einsum("ejc,ejc->e", a, V) / quad.L
+        strain_rate[0] -= (1.0 + strain[0]) * payout_rate / quad.L[0]       # d/dt (arc / L_1) - ...
+        turn = (vp - np.einsum("egc,egc->eg", t, vp)[..., None] * t) / stretch[..., None]
+        b = np.einsum("eg,egj,egc->ejc", quad.weights, quad.dphi, turn)
+    damping = element_damping(quad.L, props.EA, props.mass_per_length, props.damping_ratio)
+    tension, stiffness, rate_stiffness = axial_force(strain, strain_rate, props.EA, props.slack_width,
+                                                     damping)                   # eq. 27 with the axial law
+    return ElementState(r, p, rpp, r3, stretch, t, strain, a, b, tension, stiffness, rate_stiffness)
 
 
 def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc: np.ndarray,
@@ -143,7 +167,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     want_jacobian: False, True (all Jacobians) or "mass" (only dG/dA, for the explicit integrator).
     Jacobians are (ne, 4, 4, 3, 3): [element, weight group j, DOF group m, component, component].
     """
-    EA, EI = props.EA, props.EI
+    EI = props.EI
     k2 = np.einsum("egc,egc->eg", st.rpp, st.rpp)
     lam = st.tension[:, None] - EI * k2                                   # eq. 27 corrected
     F = lam[..., None] * st.t                                             # eq. 14 / 19 (no bending)
@@ -158,7 +182,6 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     mass = added_mass_blocks(st.t, props.ca_n * props.rho_area, props.ca_t * props.rho_area)
     mass = mass + props.mass_per_length * EYE3                            # (ne, ng, 3, 3), kg/m
     q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
-    w = quad.weights
     G = (np.matmul(quad.w_phi_T, q) - np.matmul(quad.w_dphi_T, F)
          - EI * np.matmul(quad.w_d2phi_T, st.rpp))                                    # eq. 22
     if not want_jacobian:
@@ -175,12 +198,15 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
         K_pp = K_pp - torque * skew(st.rpp)
         K_pq = K_pq + torque * skew(st.p)
     dq_dp = dh_dt @ ((eye - ttT) * inv_l)                                 # drag turns with t
-    a = np.einsum("eg,egj,egc->ejc", w, quad.dphi, st.t)                # L d(eps_i)/dX, (ne, 4, 3)
-    EA_L = (EA / quad.L)[:, None, None, None, None]
-    H_X = (-EA_L * a[:, :, None, :, None] * a[:, None, :, None, :]
+    a = st.a
+    aa = a[:, :, None, :, None] * a[:, None, :, None, :]
+    k_L = (st.stiffness / quad.L)[:, None, None, None, None]              # dT/deps / L_i: ~0 when slack
+    c_L = (st.rate_stiffness / quad.L)[:, None, None, None, None]         # dT/d(eps rate) / L_i
+    H_X = (-k_L * aa - c_L * a[:, :, None, :, None] * st.b[:, None, :, None, :]   # damping turns with t
            - integrate_blocks(quad.w_dphi_dphi, K_pp)
            - integrate_blocks(quad.w_dphi_d2phi, K_pq)
            + integrate_blocks(quad.w_phi_dphi, dq_dp))
     H_X -= EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
-    H_V = -integrate_blocks(quad.w_phi_phi, dh_dv)
+    H_V = (-integrate_blocks(quad.w_phi_phi, dh_dv)
+           - c_L * aa)                                                    # axial damping
     return G, H_X, H_V, H_A

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from .axial import axial_force, element_damping
 from .hydro import SPEED_EPS
 
 try:
@@ -33,6 +34,10 @@ JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
 
 def _njit(function):
     return numba.njit(cache=True, nogil=True)(function) if numba is not None else function
+
+
+_axial_force = _njit(axial_force)         # the axial law of axial.py, compiled for the element loop
+_element_damping = _njit(element_damping)
 
 
 @_njit
@@ -68,8 +73,8 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 
 @_njit
 def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L, weights, phi, dphi, d2phi, dphi_ends, bending,
-                  EA, EI, torque, mass_per_length, m_n, m_t, half_rho_d, cd_n, cd_t, weight,
-                  current, current_z, current_u, speed_eps, mode,
+                  EA, slack_width, damping_ratio, EI, torque, mass_per_length, m_n, m_t, half_rho_d, cd_n, cd_t, weight,
+                  current, current_z, current_u, speed_eps, payout_rate, mode,
                   f, tension, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
     by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3), which
@@ -94,8 +99,8 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
     G_r = np.zeros((n, 3))
     G_M = np.zeros((n, 3))
     # scratch: element DOFs (4, 3), 3x3 blocks and 3-vectors of one Gauss point
-    dofs = np.empty((4, 4, 3))
-    X, Vd, Ad, a = dofs[0], dofs[1], dofs[2], dofs[3]
+    dofs = np.empty((5, 4, 3))
+    X, Vd, Ad, a, bt = dofs[0], dofs[1], dofs[2], dofs[3], dofs[4]
     blocks = np.empty((9, 3, 3))
     mass, dh_dv, dq_dp, K_pp, K_pq = blocks[0], blocks[1], blocks[2], blocks[3], blocks[4]
     Jn, Jt, B, dh_dt = blocks[5], blocks[6], blocks[7], blocks[8]
@@ -107,19 +112,35 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
             X[0, c], X[1, c], X[2, c], X[3, c] = q[e, c], q[e + 1, c], M[e, c], M[e + 1, c]
             Vd[0, c], Vd[1, c], Vd[2, c], Vd[3, c] = v[e, c], v[e + 1, c], Mv[e, c], Mv[e + 1, c]
             Ad[0, c], Ad[1, c], Ad[2, c], Ad[3, c] = acc[e, c], acc[e + 1, c], Ma[e, c], Ma[e + 1, c]
-        # element strain from the arc length, T_i = EA eps_i (eq. 27)
+        # element strain from the arc length and a = L d(eps_i)/dX, then T_i (eq. 27 with the axial law
+        # and damping of axial.py; the strain rate is a . V / L)
+        # (bt = L d(eps rate)/dX, for the damping's Jacobian: v' turned normal to t, over |r'|)
         arc = 0.0
-        for g in range(ng):
-            s2 = 0.0
-            for c in range(3):
-                pc = 0.0
-                for j in range(4):
-                    pc += dphi[e, g, j] * X[j, c]
-                s2 += pc * pc
-            arc += weights[e, g] * np.sqrt(s2)
-        T = EA * (arc / L[e] - 1.0)
-        tension[e] = T
         a[:, :] = 0.0
+        bt[:, :] = 0.0
+        for g in range(ng):
+            for c in range(3):
+                p[c] = 0.0
+                vel[c] = 0.0
+                for j in range(4):
+                    p[c] += dphi[e, g, j] * X[j, c]
+                    vel[c] += dphi[e, g, j] * Vd[j, c]
+            stretch = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            arc += weights[e, g] * stretch
+            tv = (p[0] * vel[0] + p[1] * vel[1] + p[2] * vel[2]) / stretch
+            for j in range(4):
+                for c in range(3):
+                    a[j, c] += weights[e, g] * dphi[e, g, j] * p[c] / stretch
+                    bt[j, c] += weights[e, g] * dphi[e, g, j] * (vel[c] - tv * p[c] / stretch) / stretch
+        strain_rate = 0.0
+        for j in range(4):
+            for c in range(3):
+                strain_rate += a[j, c] * Vd[j, c]
+        if e == 0:                     # the first element grows by payout: no strain rate of its own
+            strain_rate -= arc / L[0] * payout_rate
+        T, dT_deps, dT_drate = _axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, slack_width,
+                                            _element_damping(L[e], EA, mass_per_length, damping_ratio))
+        tension[e] = T
         for g in range(ng):
             w = weights[e, g]
             for c in range(3):
@@ -229,8 +250,6 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                 K_pq[2, 0] -= torque * p[1]
                 K_pq[2, 1] += torque * p[0]
             for j in range(4):
-                for c in range(3):
-                    a[j, c] += w * dphi[e, g, j] * t[c]                   # L d(eps_i)/dX
                 for m in range(4):
                     c_v = w * phi[e, g, j] * phi[e, g, m]
                     c_pp = w * dphi[e, g, j] * dphi[e, g, m]
@@ -242,12 +261,14 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                             H_X[e, j, m, i, k] += (c_qp * dq_dp[i, k] - c_pp * K_pp[i, k]
                                                    - c_pq * K_pq[i, k])
         if mode == 2:
-            EA_L = EA / L[e]
+            k_L = dT_deps / L[e]                                 # ~0 when slack
+            c_L = dT_drate / L[e]                                # axial damping
             for j in range(4):
                 for m in range(4):
                     for i in range(3):
                         for k in range(3):
-                            H_X[e, j, m, i, k] -= EA_L * a[j, i] * a[m, k]
+                            H_X[e, j, m, i, k] -= k_L * a[j, i] * a[m, k] + c_L * a[j, i] * bt[m, k]
+                            H_V[e, j, m, i, k] -= c_L * a[j, i] * a[m, k]
                         H_X[e, j, m, i, i] -= EI * bending[e, 4 * j + m]
         # nodal slopes from the element ends (tangents)
         for c in range(3):
@@ -272,7 +293,7 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                     f[col, c] += C_bands[2 + o, k] * G_M[k, c]
 
 
-def cable_forces(spline, b, quad, props, current, q, v, acc, torque, want_jacobian):
+def cable_forces(spline, b, quad, props, current, q, v, acc, torque, payout_rate, want_jacobian):
     """Generalized nodal forces f (N), element tensions (N), nodal unit tangents and the element
     Jacobians (None unless asked for; as element.element_forces) from nodal positions q (m),
     velocities v (m/s) and accelerations acc (m/s^2), all (N+1, 3); spline: the CurvatureSystem
@@ -289,11 +310,11 @@ def cable_forces(spline, b, quad, props, current, q, v, acc, torque, want_jacobi
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
     _cable_forces(contiguous(q), contiguous(v), contiguous(acc), b, spline.C_bands, *spline.lu_factors,
                   quad.L, quad.weights, quad.phi, quad.dphi, quad.d2phi, quad.dphi_ends, quad.bending,
-                  float(props.EA), float(props.EI), float(torque), float(props.mass_per_length),
+                  float(props.EA), float(props.slack_width), float(props.damping_ratio), float(props.EI), float(torque), float(props.mass_per_length),
                   float(props.ca_n * props.rho_area), float(props.ca_t * props.rho_area),
                   float(props.half_rho_d), float(props.cd_n), float(props.cd_t),
                   np.asarray(props.weight, dtype=float), current.uniform, current.z, current.u,
-                  SPEED_EPS, mode, f, tension, p_nodes, H_X, H_V, H_A)
+                  SPEED_EPS, float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A)
     tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
     return (f, tension, tangents, H_X if mode == 2 else None, H_V if mode == 2 else None,
             H_A if mode >= 1 else None)

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from . import kernels
+from .axial import axial_energy
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
 from .hydro import EYE3, CurrentField, added_mass_blocks
@@ -65,7 +66,9 @@ class CableModel:
         A = np.pi * c.diameter**2 / 4.0
         wet = (c.mass_per_length - env.water_density * A) * env.gravity
         self.props = CableProperties(
-            EA=c.EA, EI=c.EI, GJ=c.GJ, mass_per_length=c.mass_per_length, diameter=c.diameter,
+            EA=c.EA, slack_width=c.slack_smoothing if c.compression == "none" else 0.0,
+            damping_ratio=c.axial_damping_ratio,
+            EI=c.EI, GJ=c.GJ, mass_per_length=c.mass_per_length, diameter=c.diameter,
             water_density=env.water_density, cd_n=c.cd_normal, cd_t=c.cd_tangential,
             ca_n=c.ca_normal, ca_t=c.ca_tangential, weight=(0.0, 0.0, -wet))
         self.n_gauss = sc.solver.gauss_points
@@ -80,6 +83,9 @@ class CableModel:
         self.body = TowedBody(sc.body, env.water_density) if sc.bottom.type == "body" else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
         self._band_pattern = None       # BandedPattern of the Newton matrix, kept across equal-size meshes
+        # rate (m/s) at which the first element's unstretched length grows (payout), set by the
+        # Simulation before each step: the axial damping acts on the material strain rate
+        self.payout_rate = 0.0
         self.set_lengths(np.full(c.elements, c.length / c.elements))
 
     # ----------------------------------------------------------------- geometry
@@ -127,7 +133,7 @@ class CableModel:
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
         forces = kernels.cable_forces if self.evaluation == "numba" else self._cable_forces
         f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current,
-                                                     q, v, acc, Q, want_jacobian)
+                                                     q, v, acc, Q, self.payout_rate, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dv = np.zeros((self.n_nodes, 3, 3))
         nodal_da = np.zeros((self.n_nodes, 3, 3))
@@ -143,15 +149,14 @@ class CableModel:
                           nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
     @staticmethod
-    def _cable_forces(spline, b, quad, p, current, q, v, acc, Q, want_jacobian):
+    def _cable_forces(spline, b, quad, p, current, q, v, acc, Q, payout_rate, want_jacobian):
         """The numpy twin of kernels.cable_forces (same arguments and results): element.py's
         vectorised element forces, assembled at the nodes through eq. 31."""
         M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
-        X = gather_element_dofs(q, M)
-        st = element_state(quad, X, p.EA)
+        X, V = gather_element_dofs(q, M), gather_element_dofs(v, Mv)
+        st = element_state(quad, X, p, V, payout_rate)
         u = current.velocity(st.r[..., 2])
-        G, H_X, H_V, H_A = element_forces(quad, st, gather_element_dofs(v, Mv), gather_element_dofs(acc, Ma),
-                                          p, u, Q, want_jacobian)
+        G, H_X, H_V, H_A = element_forces(quad, st, V, gather_element_dofs(acc, Ma), p, u, Q, want_jacobian)
         # nodal tangents from the spline's slope at the element ends
         p_ends = np.einsum("ekj,ejc->ekc", quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
@@ -175,7 +180,7 @@ class CableModel:
         """1/2 int v(s).(m + m_a) v(s) ds + 1/2 m_body |v_N|^2 (J), with v(s) the velocity spline."""
         X = gather_element_dofs(q, self.curvatures(q))
         V = gather_element_dofs(v, self.spline.rates(v))
-        st = element_state(self.quad, X, self.props.EA)
+        st = element_state(self.quad, X, self.props)
         vs = evaluate_element(V, self.quad.phi)
         p = self.props
         m = added_mass_blocks(st.t, p.ca_n * p.rho_area, p.ca_t * p.rho_area) + p.mass_per_length * EYE3
@@ -186,13 +191,14 @@ class CableModel:
 
     # ----------------------------------------------------------------- energy (verification)
     def potential_energy(self, q: np.ndarray) -> float:
-        """Strain energy 1/2 int(EA eps^2 + EI k^2) ds plus the potential of the distributed wet weight
-        and of the body's wet weight (J). Used to check conservation in the tests."""
+        """Strain energy sum(L_i U(eps_i)) + 1/2 int(EI k^2) ds (U of the axial law, axial.py) plus the
+        potential of the distributed wet weight and of the body's wet weight (J). Used to check
+        conservation in the tests."""
         p = self.props
         X = gather_element_dofs(q, self.curvatures(q))
-        st = element_state(self.quad, X, p.EA)
+        st = element_state(self.quad, X, p)
         k2 = np.einsum("egc,egc->eg", st.rpp, st.rpp)
-        strain = (0.5 * p.EA * np.sum(self.L * st.strain**2)
+        strain = (np.sum(self.L * axial_energy(st.strain, p.EA, p.slack_width))
                   + 0.5 * p.EI * np.sum(self.quad.weights * k2))
         gravity = -np.sum(self.quad.weights * (st.r @ np.asarray(p.weight)))
         if self.body is not None:

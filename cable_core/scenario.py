@@ -116,7 +116,20 @@ class Cable:
     density: float = _key("float", "kg/m^3", "material density; mass_per_length = density*pi*d^2/4", ONE_OF,
                           lo=1.0, hi=2e4,
                           default_doc="give exactly one of mass_per_length / density")
-    EA: float = _key("float", "N", "axial stiffness; tension T = EA*(|r'|-1)", lo=1.0, hi=1e12)
+    EA: float = _key("float", "N", "axial stiffness; element tension T = EA*strain (tension-only unless "
+                     "compression = 'elastic')", lo=1.0, hi=1e12)
+    compression: str = _key(
+        "choice", "-", "axial law in compression: 'none' (rope, wire, umbilical: T = EA*max(strain, 0), "
+        "smoothed over slack_smoothing) or 'elastic' (hose, rod: T = EA*strain for every strain)", "none",
+        choices=("none", "elastic"))
+    slack_smoothing: float = _key(
+        "float", "-", "strain width of the C1 cubic that replaces the kink of the tension-only law: T = 0 for "
+        "strain <= 0, EA*strain for strain >= width, at most 4/27*EA*width below EA*strain in between",
+        1e-6, lo=1e-9, hi=1e-2, when=("compression", ("none",)))
+    axial_damping_ratio: float = _key(
+        "float", "-", "Kelvin-Voigt axial damping T_d = c*d(strain)/dt of each element, as a fraction of its "
+        "critical damping c = 2*L_e*sqrt(EA*m) (MoorDyn's negative BA); acts on taut elements only", 1.0,
+        lo=0.0, hi=10.0)
     EI: float = _key("float", "N m^2", "bending stiffness", 0.0, lo=0.0, hi=1e9)
     GJ: float = _key("float", "N m^2", "torsional stiffness", 0.0, lo=0.0, hi=1e9)
     cd_normal: float = _key("float", "-", "normal drag coefficient: 0.5*rho*d*Cdn*|vn|*vn per length", 1.2,

@@ -160,17 +160,25 @@ def _relax(model, q, v, t, fixed, tol_q, max_steps):
     return q, max_steps
 
 
+# The static Newton stops 1000x tighter than a time step's: the equilibrium is the start of every run,
+# and a slack or nearly slack element (the C1 blend of axial.py) makes one Newton step from a good
+# guess far less accurate than its size suggests (a hanging chain's bottom-element tension was 2 % off).
+STATIC_TOL_FACTOR = 1e-3
+
+
 def equilibrium(model: CableModel, q0: np.ndarray, v: np.ndarray, t: float, tol: float,
                 max_rounds: int = 5):
     """Solve f(q, v) = 0 from q0 (see the module docstring). Returns (q, iterations, residual in N).
 
-    Converged when a full Newton step moves no node by more than tol * cable length.
+    Converged when a full Newton step moves no node by more than STATIC_TOL_FACTOR * tol (at least
+    1e-13) of the cable length; tol is the time step's Newton tolerance, solver.newton_tol.
     """
     fixed = model.prescribed_nodes()
-    tol_q = tol * max(float(model.L.sum()), 1.0)
+    length = max(float(model.L.sum()), 1.0)
+    tol_q = tol * length
     q, total = q0.copy(), 0
     for _ in range(max_rounds):
-        q, it, converged = _newton(model, q, v, t, fixed, tol_q, 30)
+        q, it, converged = _newton(model, q, v, t, fixed, max(STATIC_TOL_FACTOR * tol, 1e-13) * length, 30)
         total += it
         if converged:
             return q, total, float(np.abs(_static_residual(model, q, v, t)[1]).max())
