@@ -12,6 +12,7 @@ from .ends import interp_rows
 from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
+from .monitor import RunMonitor
 from .payout import change_length
 from .static import initial_guess, solve_static
 
@@ -24,10 +25,13 @@ OUTPUT_UNITS = {
     "layback": "m", "cable_length": "m", "n_nodes": "-",
     "payout_rate": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
     "twist_torque": "N m",
+    "slack_length": "m", "slack_fraction": "-", "tension_min_s": "m",
 }
 
-# A failed step is retried with the step halved up to this many times before SolverDivergence.
+# A failed step is retried with the step halved up to this many times before SolverDivergence; a step
+# in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped).
 MAX_STEP_HALVINGS = 4
+SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
 
 
 def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, ev=None) -> dict:
@@ -38,6 +42,9 @@ def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate,
     # on the end node, i.e. the end reaction of the weak form (eq. 19)
     force_top, force_bottom = ev.end_forces
     top, bottom = q[0], q[-1]
+    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
+    slack_length = float(model.L[slack].sum())
+    lowest = int(np.argmin(ev.tension))
     return {
         "time": float(t),
         "tension_top": math.hypot(*force_top),
@@ -55,6 +62,9 @@ def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate,
         "ship_vx": float(ship_velocity[0]), "ship_vy": float(ship_velocity[1]),
         "ship_vz": float(ship_velocity[2]),
         "twist_torque": float(ev.torque),
+        "slack_length": slack_length,
+        "slack_fraction": slack_length / float(model.L.sum()),
+        "tension_min_s": float(model.L[:lowest].sum() + 0.5 * model.L[lowest]),
     }
 
 
@@ -98,6 +108,20 @@ class Simulation:
                 v[node] = motion.velocity(self.time)
         acc = accelerations(self.model, q, v, self.time)      # consistent start for generalized-alpha
         self.state = DynamicState(q, v, acc, acc.copy())
+        self.monitor = RunMonitor()
+        self.monitor.observe(self.time, self.outputs())
+
+    @property
+    def extremes(self) -> dict:
+        """Extremes of tension_top, tension_bottom, tension_min, tension_max, body_depth and
+        slack_length over every internal step taken: name -> {"min", "time_of_min", "max", "time_of_max"}."""
+        return self.monitor.extremes
+
+    @property
+    def slack_events(self) -> list:
+        """Slack and snap events so far: [{"start", "end" (None while slack), "max_slack_length",
+        "snap_tension", "time_of_snap"}] (s, m, N); see monitor.py."""
+        return self.monitor.slack_events
 
     # ----------------------------------------------------------------- inputs
     def set_inputs(self, ship_velocity=None, payout_rate=None) -> None:
@@ -140,8 +164,10 @@ class Simulation:
     def _internal_step(self, h: float, halvings_left: int) -> None:
         saved = self.checkpoint()
         t = self.time
+        tension_before = self._evaluation().tension
         try:
             rate = 0.5 * (self.payout_rate(t) + self.payout_rate(t + h))
+            self.model.payout_rate = rate
             if rate != 0.0:
                 new_length = self.model.L.sum() + rate * h
                 if new_length < self.scenario.winch.min_length:
@@ -152,6 +178,8 @@ class Simulation:
                     motion.advance(t, h)
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
                 self.state = self.integrator.step(self.model, self.state, t, h)
+            if halvings_left > 0 and self._snapped(tension_before, self._evaluation().tension):
+                raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
             self.rollback(saved)
             if halvings_left > 0:
@@ -165,6 +193,17 @@ class Simulation:
             raise
         self.time = t + h
         self.steps += 1
+        self.monitor.observe(self.time, self.outputs())
+
+    def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
+        """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
+        one step on the tension-only law: the snap, an impact that lasts about the element's axial
+        half period, is then not resolved, and the implicit step would overshoot it by about
+        EA v h / L. The step is then halved (down to MAX_STEP_HALVINGS)."""
+        width = self.model.props.slack_width
+        if width <= 0.0 or before.size != after.size:      # compression allowed, or re-meshed
+            return False
+        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * self.model.props.EA)))
 
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:
