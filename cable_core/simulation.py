@@ -268,6 +268,7 @@ class Simulation:
             "a": self.state.a.copy(), "L": m.L.copy(), "time": np.array(self.time),
             "steps": np.array(self.steps),
             "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
+            "length_rate": np.array(m.payout_rate),   # the last step's payout rate: the damper's strain rate
         }
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
             if motion is not None:
@@ -285,6 +286,7 @@ class Simulation:
         self.state = DynamicState(d["q"].copy(), d["v"].copy(), d["acc"].copy(), d["a"].copy())
         self.time = float(d["time"])
         self.steps = int(d["steps"])
+        m.payout_rate = float(d["length_rate"])
         pc = float(d["payout_command"])
         self._payout_command = None if math.isnan(pc) else pc
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
