@@ -680,3 +680,32 @@ def schema_markdown() -> str:
             doc = doc.replace("|", "\\|")
             out.append(f"| `{k}` | {_spec_type(s)} | {unit} | {_spec_default(s)} | {_spec_range(s)} | {doc} |")
     return "\n".join(out) + "\n"
+
+
+# ------------------------------------------------------------------------------------------ run-time inputs
+
+def input_limits() -> dict[str, dict[str, Any]]:
+    """Allowed ranges of the run-time inputs, derived from the schema's specs so that the Python API
+    (``Simulation.set_inputs``, ``run``, ``step``), the CLI's ``--duration``, the FMU and the ROS node
+    accept exactly what a scenario file may hold.
+
+    name -> {"lo", "hi", "lo_open", "hi_open", "unit", "shape", "source"}; ``shape`` is () for a number,
+    (3,) for a world-frame vector (the range bounds each component); ``source`` is the scenario key the
+    range comes from:
+
+    - ``ship_velocity``: the velocity columns of ``top.velocity_schedule`` (m/s, each component);
+    - ``payout_rate``: the rate column of ``winch.payout_schedule`` (m/s, positive = paid out);
+    - ``duration``: ``solver.duration`` (s), also the bound of one ``Simulation.step``.
+    """
+    velocity = _specs(End)["velocity_schedule"].columns[1:]
+    rate = _specs(Winch)["payout_schedule"].columns[1]
+    duration = _specs(Solver)["duration"]
+    return {
+        "ship_velocity": {"lo": max(c.lo for c in velocity), "hi": min(c.hi for c in velocity),
+                          "lo_open": False, "hi_open": False, "unit": velocity[0].unit, "shape": (3,),
+                          "source": "top.velocity_schedule"},
+        "payout_rate": {"lo": rate.lo, "hi": rate.hi, "lo_open": False, "hi_open": False, "unit": rate.unit,
+                        "shape": (), "source": "winch.payout_schedule"},
+        "duration": {"lo": duration.lo, "hi": duration.hi, "lo_open": duration.lo_open,
+                     "hi_open": duration.hi_open, "unit": duration.unit, "shape": (), "source": "solver.duration"},
+    }

@@ -102,18 +102,19 @@ class Simulation:
     # ----------------------------------------------------------------- inputs
     def set_inputs(self, ship_velocity=None, payout_rate=None) -> None:
         """Override the scenario schedules from now on: top-end velocity (m/s, world) and payout rate
-        (m/s, positive out). Values are held until the next call."""
-        if ship_velocity is not None:
-            v = np.asarray(ship_velocity, dtype=float).reshape(3)
-            if not np.all(np.isfinite(v)):
-                raise InputError("ship_velocity", f"must be finite (m/s), got {tuple(v)}")
-            if self.model.top_motion is None or not self.model.top_motion.prescribed:
-                raise InputError("ship_velocity", "the scenario's top end is not 'prescribed'")
+        (m/s, positive out). Values are held until the next call.
+
+        Both are checked (shape, type, the schema's range: scenario.input_limits()) before either is
+        applied; InputError names the field and leaves the simulation unchanged."""
+        from . import validation
+        v = None if ship_velocity is None else validation.ship_velocity(ship_velocity)
+        p = None if payout_rate is None else validation.payout_rate(payout_rate)
+        if v is not None and (self.model.top_motion is None or not self.model.top_motion.prescribed):
+            raise InputError("ship_velocity", f"the scenario's top end is {self.scenario.top.type!r}, not "
+                             "'prescribed': its velocity cannot be set")
+        if v is not None:
             self.model.top_motion.set_velocity(v)
-        if payout_rate is not None:
-            p = float(payout_rate)
-            if not math.isfinite(p):
-                raise InputError("payout_rate", f"must be finite (m/s), got {p}")
+        if p is not None:
             self._payout_command = p
 
     def payout_rate(self, t: float) -> float:
@@ -130,8 +131,8 @@ class Simulation:
         Raises SolverDivergence / ReelInLimitError; the simulation then stays at the state reached
         after the last successful internal step.
         """
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise InputError("dt", f"must be a positive finite number of seconds, got {dt}")
+        from .validation import duration as checked_duration
+        dt = checked_duration("dt", dt)
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
         for _ in range(n):
@@ -192,32 +193,26 @@ class Simulation:
         return self._cached
 
     def run(self, duration: float | None = None, progress=None) -> Result:
-        """Run for ``duration`` s (default solver.duration), recording outputs every
-        solver.output_interval and snapshots every solver.snapshot_interval.
+        """Run for ``duration`` s (default solver.duration), recording outputs at the start, every
+        solver.output_interval and at the end, and snapshots every solver.snapshot_interval and at
+        the end (results.record_run: the same rule as the CLI's files).
 
         ``progress(fraction)`` is called after each output step. On SolverDivergence the exception
-        carries the partial ``Result`` as ``.result``.
+        carries the partial ``Result`` as ``.result``. A duration that is not a positive finite number
+        of seconds within the schema's solver.duration range raises InputError("duration", ...).
         """
+        from .results import Recorder, record_run
+        from .validation import duration as checked_duration
         sv = self.scenario.solver
-        duration = sv.duration if duration is None else float(duration)
-        n_out = max(1, math.ceil(duration / sv.output_interval - 1e-9))
-        dt_out = duration / n_out
-        snap_every = max(1, round(sv.snapshot_interval / dt_out))
-        rows = [self.outputs()]
-        snaps, snap_t = [self.node_positions()], [self.time]
+        duration = sv.duration if duration is None else checked_duration("duration", duration)
+        recorder = Recorder(sv.snapshot_interval)
+        on_row = None if progress is None else (lambda k, n: progress(k / n) if k else None)
         try:
-            for i in range(1, n_out + 1):
-                self.step(dt_out)
-                rows.append(self.outputs())
-                if i % snap_every == 0 or i == n_out:
-                    snaps.append(self.node_positions())
-                    snap_t.append(self.time)
-                if progress is not None:
-                    progress(i / n_out)
+            record_run(self, duration, sv.output_interval, recorder, on_row)
         except (SolverDivergence, ReelInLimitError) as err:
-            err.result = _result(rows, snap_t, snaps)
+            err.result = recorder.result()
             raise
-        return _result(rows, snap_t, snaps)
+        return recorder.result()
 
     # ----------------------------------------------------------------- state
     def checkpoint(self) -> dict:
@@ -256,15 +251,24 @@ class Simulation:
                 motion.commanded = None if np.isnan(cmd).any() else cmd.copy()
 
     def get_state(self) -> bytes:
-        """Complete simulation state as bytes (numpy .npz, no pickle)."""
-        buf = io.BytesIO()
-        np.savez(buf, **self.checkpoint())
-        return buf.getvalue()
+        """Complete simulation state as bytes (numpy .npz, no pickle), tagged with a format, a version
+        and the fingerprint of the scenario (validation.encode_state)."""
+        from .validation import encode_state
+        return encode_state(self.checkpoint(), self.scenario)
 
     def set_state(self, blob: bytes) -> None:
-        """Restore a state produced by get_state (of a Simulation of the same scenario)."""
-        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-            self.rollback({k: z[k] for k in z.files})
+        """Restore a state produced by get_state of a Simulation of the same scenario (run length and
+        output intervals may differ). Format, version, scenario fingerprint, node count and shapes are
+        checked before anything changes (never unpickled); InputError("state", ...) on a mismatch,
+        with the simulation left as it was."""
+        from .validation import decode_state
+        d = decode_state(blob, self)
+        saved = self.checkpoint()
+        try:
+            self.rollback(d)
+        except Exception as exc:   # a state the checks let through but this build cannot use
+            self.rollback(saved)
+            raise InputError("state", f"does not fit this simulation ({type(exc).__name__}: {exc})") from None
 
 
 def _result(rows, snap_t, snaps) -> Result:

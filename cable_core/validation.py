@@ -1,0 +1,197 @@
+"""Checks of the run-time arguments of `Simulation` (set_inputs, step, run, set_state) and the CLI's
+--duration, against the ranges of the scenario schema (`scenario.input_limits()`).
+
+Every check raises `InputError` naming the field and the allowed range before anything is changed,
+so that a refused call leaves the object as it was. Saved states (`Simulation.get_state`) carry a
+format tag, a version and the fingerprint of the scenario they belong to; `decode_state` checks all
+of it, and the shapes, without ever unpickling.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import numbers
+
+import numpy as np
+
+from .errors import InputError
+from .scenario import input_limits
+
+STATE_FORMAT = "cable-sim-state"
+STATE_VERSION = 1
+# scenario keys that change what is recorded or for how long, not the state's future: a state saved
+# during a 700 s run may be restored into a 20 s run of the same scenario
+_NOT_IN_FINGERPRINT = {"name", "description", "solver.duration", "solver.output_interval",
+                       "solver.snapshot_interval"}
+_LIMITS = input_limits()
+
+
+def range_text(limit: dict) -> str:
+    """``[-20, 20] m/s`` / ``(0, 1e+07] s`` for one entry of input_limits()."""
+    lo_b = "(" if limit["lo_open"] else "["
+    hi_b = ")" if limit["hi_open"] else "]"
+    return f"{lo_b}{limit['lo']:g}, {limit['hi']:g}{hi_b} {limit['unit']}"
+
+
+def show(value) -> str:
+    """A short one-line text of a value for an error message."""
+    if isinstance(value, np.ndarray) and value.ndim > 0:
+        text = f"array of shape {value.shape}: " + np.array2string(value.ravel()[:6], separator=", ")
+    else:
+        text = repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (numbers.Real, np.number)) and not isinstance(v, (bool, np.bool_))
+
+
+def _in_range(v: float, limit: dict) -> bool:
+    lo, hi = limit["lo"], limit["hi"]
+    return (lo < v if limit["lo_open"] else lo <= v) and (v < hi if limit["hi_open"] else v <= hi)
+
+
+def number(field: str, value, limit: dict, what: str = "a number") -> float:
+    """``value`` as a float after checking type, finiteness and range; InputError names ``field``."""
+    expect = f"must be {what} in {range_text(limit)}"
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
+    if not _is_number(value):
+        raise InputError(field, f"{expect}, got {show(value)} ({type(value).__name__})")
+    try:
+        v = float(value)
+    except (OverflowError, ValueError):
+        raise InputError(field, f"{expect}, got {show(value)}") from None
+    if not math.isfinite(v) or not _in_range(v, limit):
+        raise InputError(field, f"{expect}, got {show(value)}")
+    return v
+
+
+def duration(field: str, value) -> float:
+    """A run length or step (s): positive, finite, at most the schema's solver.duration maximum."""
+    return number(field, value, _LIMITS["duration"], "a number of seconds")
+
+
+def ship_velocity(value) -> np.ndarray:
+    """The top end's world velocity (vx, vy, vz) in m/s, each component in the schema's range."""
+    limit = _LIMITS["ship_velocity"]
+    expect = f"must be 3 numbers (vx, vy, vz), each in {range_text(limit)}"
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
+        raise InputError("ship_velocity", f"{expect}, got {show(value)} ({type(value).__name__})")
+    items = list(np.asarray(value, dtype=object).ravel()) if isinstance(value, np.ndarray) else list(value)
+    if (isinstance(value, np.ndarray) and value.shape != (3,)) or len(items) != 3:
+        shape = value.shape if isinstance(value, np.ndarray) else len(items)
+        raise InputError("ship_velocity", f"{expect}, got {shape} values: {show(value)}")
+    out = np.empty(3)
+    for i, c in enumerate(items):
+        if not _is_number(c):
+            raise InputError("ship_velocity", f"{expect}, got component {i} = {show(c)} ({type(c).__name__})")
+        out[i] = float(c)
+        if not math.isfinite(out[i]) or not _in_range(out[i], limit):
+            raise InputError("ship_velocity", f"{expect}, got component {i} = {show(c)}")
+    return out
+
+
+def payout_rate(value) -> float:
+    """The payout rate in m/s (positive = paid out) in the schema's range."""
+    return number("payout_rate", value, _LIMITS["payout_rate"])
+
+
+# ---------------------------------------------------------------------------------------- saved states
+
+def scenario_fingerprint(sc) -> str:
+    """Short hash of everything in the scenario that determines a state's future (not its name,
+    description, run length or output intervals)."""
+    data = sc.to_dict()
+    for key in _NOT_IN_FINGERPRINT:
+        table, _, name = key.partition(".")
+        if name:
+            data.get(table, {}).pop(name, None)
+        else:
+            data.pop(table, None)
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def encode_state(arrays: dict, sc) -> bytes:
+    """The bytes of Simulation.get_state: the checkpoint's arrays plus format, version, fingerprint."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays, format=np.array(STATE_FORMAT), version=np.array(STATE_VERSION),
+             fingerprint=np.array(scenario_fingerprint(sc)))
+    return buf.getvalue()
+
+
+def _bad(message: str) -> InputError:
+    return InputError("state", message)
+
+
+def decode_state(blob, sim) -> dict:
+    """The checkpoint dict in ``blob`` after checking that it is a cable-sim state of this version, of
+    ``sim``'s scenario, with consistent shapes and finite values; InputError("state", ...) otherwise.
+    Never unpickles; reads nothing into ``sim``."""
+    if not isinstance(blob, (bytes, bytearray, memoryview)):
+        raise _bad(f"must be the bytes of Simulation.get_state(), got {type(blob).__name__}")
+    try:
+        with np.load(io.BytesIO(bytes(blob)), allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except Exception as exc:   # numpy raises many kinds on foreign bytes (ValueError, EOFError, BadZipFile ...)
+        raise _bad(f"not a cable-sim state (not a numpy .npz archive without objects: {type(exc).__name__})") \
+            from None
+
+    def text(key):
+        a = d.get(key)
+        return str(a[()]) if isinstance(a, np.ndarray) and a.shape == () and a.dtype.kind == "U" else None
+
+    if text("format") != STATE_FORMAT:
+        raise _bad(f"not a cable-sim state (format tag {text('format')!r}, expected {STATE_FORMAT!r})")
+    version = d.get("version")
+    if version is None or version.shape != () or version.dtype.kind not in "iu" or int(version) != STATE_VERSION:
+        raise _bad(f"state version {show(version)} is not supported (this build reads version {STATE_VERSION})")
+    expected = scenario_fingerprint(sim.scenario)
+    if text("fingerprint") != expected:
+        raise _bad(f"saved from another scenario (fingerprint {text('fingerprint')!r}, this simulation's "
+                   f"is {expected!r}); a state can only be restored into a Simulation of the same scenario")
+
+    def array(key, shape):
+        a = d.get(key)
+        if a is None:
+            raise _bad(f"entry {key!r} missing")
+        if a.dtype.kind not in "fiu" or a.shape != shape or not np.all(np.isfinite(a)):
+            raise _bad(f"entry {key!r} must be finite numbers of shape {shape}, got {a.dtype} {a.shape}")
+        return a.astype(float)
+
+    L = d.get("L")
+    if L is None or L.ndim != 1 or len(L) < 1:
+        raise _bad("entry 'L' (element lengths) missing or not a list of lengths")
+    n_nodes = len(L) + 1
+    out = {k: v for k, v in d.items() if k not in ("format", "version", "fingerprint")}
+    for key in ("q", "v", "acc", "a"):
+        q = d.get(key)
+        if q is not None and q.ndim == 2 and q.shape[0] != n_nodes:
+            raise _bad(f"entry {key!r} has {q.shape[0]} nodes but the state's {len(L)} element lengths need "
+                       f"{n_nodes}")
+        out[key] = array(key, (n_nodes, 3))
+    out["L"] = array("L", (n_nodes - 1,))
+    if not np.all(out["L"] > 0):
+        raise _bad("entry 'L': element lengths must be positive")
+    out["time"] = array("time", ())
+    out["steps"] = array("steps", ()).astype(np.int64)
+    pc = d.get("payout_command")
+    if pc is None or pc.shape != () or pc.dtype.kind != "f":
+        raise _bad("entry 'payout_command' missing or not a number")
+    for name in ("top", "bottom"):
+        motion = getattr(sim.model, f"{name}_motion")
+        keys = (f"{name}_base", f"{name}_base_time", f"{name}_commanded")
+        if motion is None:
+            if any(k in d for k in keys):
+                raise _bad(f"has a moving {name} end, this simulation's {name} end does not move")
+            continue
+        out[keys[0]] = array(keys[0], (3,))
+        out[keys[1]] = array(keys[1], ())
+        cmd = d.get(keys[2])
+        if cmd is None or cmd.shape != (3,) or cmd.dtype.kind != "f":
+            raise _bad(f"entry {keys[2]!r} missing or not 3 numbers")
+    return out
