@@ -1,17 +1,19 @@
 """The ``cable-sim`` command line: run, static, validate and build-fmu.
 
-Exit codes: 0 success, 2 bad input (scenario or option; the message names the key; or an
-output folder that cannot be written),
-3 solver failure (divergence, reel-in limit; the results computed up to it are still written),
-130 interrupted (partial results written).
+A run streams its results as it goes (cable_core.results): summary.json says "running" from the
+start and "completed" / "interrupted" / "failed" (with the reason) at the end; timeseries.csv gets
+each row as it is computed; snapshots are written in chunks. SIGINT, SIGTERM and SIGHUP end a run
+the same way: partial results written, status "interrupted". Exit codes: see EXIT_CODES_HELP.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import json
+import datetime
 import math
+import os
+import signal
+import socket
 import sys
 import textwrap
 import time as wallclock
@@ -20,13 +22,26 @@ from pathlib import Path
 import numpy as np
 
 import cable_core
-from cable_core.errors import CableSimError, ReelInLimitError, ScenarioError, SolverDivergence
+from cable_core import validation
+from cable_core.errors import CableSimError, InputError, ReelInLimitError, ScenarioError, SolverDivergence
+from cable_core.results import (SNAPSHOTS, SUMMARY, TIMESERIES, OutputError, OutputFolder, OutputFolderError,
+                                Recorder, RunWriter, record_run, write_json)
 
-EXIT_OK, EXIT_INPUT, EXIT_SOLVER, EXIT_INTERRUPT = 0, 2, 3, 130
-
-
-class InputError(Exception):
-    """A bad command-line option (not a scenario key)."""
+EXIT_OK, EXIT_INPUT, EXIT_SOLVER, EXIT_OUTPUT = 0, 2, 3, 4
+EXIT_CODES_HELP = """\
+exit codes:
+  0    success
+  2    bad input: a scenario key or an option (the message names it), or an --out folder that
+       cannot be written or that another run is writing to (found before anything is simulated)
+  3    solver failure (divergence, reel-in below winch.min_length, no static equilibrium);
+       the results up to the failure are written, summary.json status "failed"
+  4    a result file could not be written (the message names it; what was written stays)
+  130  interrupted by SIGINT (Ctrl-C), 143 by SIGTERM, 129 by SIGHUP (128 + signal number);
+       the results up to the interruption are written, summary.json status "interrupted"
+"""
+# the scenario outputs whose extremes summary.json reports (taken over every solver step when the
+# core tracks them: Simulation.extremes; otherwise over the recorded rows)
+EXTREME_OUTPUTS = ("tension_top", "tension_bottom", "tension_min", "tension_max", "body_depth", "slack_length")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -41,23 +56,17 @@ def column_header(name: str) -> str:
     return f"{name} [{unit}]"
 
 
-def finite_or_none(value):
-    """JSON-safe float: non-finite numbers become null."""
-    value = float(value)
-    return value if math.isfinite(value) else None
+def package_version() -> str:
+    """The installed cable-sim version (pyproject.toml), or "unknown" when not installed."""
+    from importlib import metadata
+    try:
+        return metadata.version("cable-sim")
+    except metadata.PackageNotFoundError:
+        return "unknown"
 
 
-def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as indented JSON (numpy scalars and arrays converted)."""
-    def convert(obj):
-        if isinstance(obj, np.ndarray):
-            return obj.tolist()
-        if isinstance(obj, np.generic):
-            return obj.item()
-        if isinstance(obj, Path):
-            return str(obj)
-        raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
-    path.write_text(json.dumps(data, indent=2, default=convert, allow_nan=False) + "\n")
+def now_iso() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
 def default_out_dir(scenario_path: str) -> Path:
@@ -74,6 +83,92 @@ def load_plotting():
               file=sys.stderr)
         return None
     return plotting
+
+
+class Interrupted(Exception):
+    """SIGINT, SIGTERM or SIGHUP arrived; ``signum`` says which."""
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        self.name = signal.Signals(self.signum).name
+        super().__init__(f"interrupted by {self.name}")
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+class SignalGuard:
+    """Turns SIGINT, SIGTERM and SIGHUP into one `Interrupted` exception (a context manager). After
+    `disarm()` (while the results are being written) further signals are only remembered, so the
+    files are finished; `kill -9` still ends the process at once."""
+
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+    def __init__(self):
+        self.armed = True
+        self.pending: int | None = None
+        self._old: dict = {}
+
+    def _handle(self, signum, frame):
+        if self.armed:
+            self.armed = False
+            raise Interrupted(signum)
+        self.pending = self.pending or signum
+
+    def disarm(self) -> None:
+        self.armed = False
+
+    def __enter__(self) -> "SignalGuard":
+        try:
+            for s in self.SIGNALS:
+                self._old[s] = signal.signal(s, self._handle)
+        except ValueError:          # not the main thread: leave the signals alone
+            pass
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+
+
+class SummaryFile:
+    """summary.json of one run, rewritten atomically on every update."""
+
+    def __init__(self, path: Path, **fields):
+        self.path, self.data = path, dict(fields)
+
+    def update(self, **fields) -> None:
+        self.data.update(fields)
+        write_json(self.path, self.data)
+
+
+def start_summary(out: Path, kind: str, sc, args) -> SummaryFile:
+    """Write summary.json with status "running" (what runs, who runs it, since when)."""
+    summary = SummaryFile(out / SUMMARY, kind=kind, status="running", reason=None, error=None,
+                          started=now_iso(), finished=None, pid=os.getpid(), host=socket.gethostname(),
+                          command=["cable-sim", *args.argv], cable_sim_version=package_version(),
+                          scenario=sc.to_dict())
+    summary.update()
+    return summary
+
+
+def outcome(exc: BaseException) -> tuple[str, str, int]:
+    """(status, reason, exit code) of an exception that ended a run or a static solve."""
+    if isinstance(exc, Interrupted):
+        return "interrupted", str(exc), exc.exit_code
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted", "interrupted by SIGINT", 128 + signal.SIGINT
+    if isinstance(exc, OutputError):
+        return "failed", str(exc), EXIT_OUTPUT
+    if isinstance(exc, ScenarioError):
+        return "failed", str(exc), EXIT_INPUT
+    return "failed", str(exc), EXIT_SOLVER
+
+
+def say_notes(folder: OutputFolder) -> None:
+    for note in folder.notes:
+        print(f"note: {note}", file=sys.stderr)
 
 
 class Progress:
@@ -116,161 +211,156 @@ class Progress:
 # run
 # ----------------------------------------------------------------------------------------------
 
-class Recorder:
-    """Outputs at every output step and node positions at snapshot times, kept as the run goes
-    so that a solver failure loses nothing already computed."""
-
-    def __init__(self, snapshot_interval: float):
-        self.rows: list[dict] = []
-        self.snapshot_times: list[float] = []
-        self.snapshots: list[np.ndarray] = []
-        self.snapshot_interval = snapshot_interval
-        self.next_snapshot = -math.inf
-
-    def record(self, sim, force_snapshot: bool = False) -> None:
-        """Append the current outputs; take a snapshot if one is due (or forced)."""
-        self.rows.append(dict(sim.outputs()))
-        t = sim.time
-        if force_snapshot or t >= self.next_snapshot - 1e-9 * max(1.0, abs(t)):
-            if not self.snapshot_times or t > self.snapshot_times[-1]:
-                self.snapshot_times.append(t)
-                self.snapshots.append(np.array(sim.node_positions(), dtype=float))
-            self.next_snapshot = t + self.snapshot_interval
-
-    def columns(self) -> list[str]:
-        """Output names: those of OUTPUT_UNITS first (time first), then any others the core gives."""
-        names = list(self.rows[0]) if self.rows else []
-        ordered = [n for n in cable_core.OUTPUT_UNITS if n in names]
-        return ordered + [n for n in names if n not in ordered]
-
-    def array(self, name: str) -> np.ndarray:
-        """One output over the recorded steps."""
-        return np.array([row.get(name, np.nan) for row in self.rows], dtype=float)
+def extremes(sim, recorder: Recorder) -> tuple[dict, str]:
+    """Min / max (and their times) of EXTREME_OUTPUTS: those the core tracked over every solver step
+    (Simulation.extremes), combined with the recorded rows (states it passed through as well)."""
+    t = recorder.array("time")
+    out = {}
+    for name in EXTREME_OUTPUTS:
+        values = recorder.array(name)
+        if recorder.rows and np.isfinite(values).any():
+            lo, hi = int(np.nanargmin(values)), int(np.nanargmax(values))
+            out[name] = {"min": float(values[lo]), "time_of_min": float(t[lo]),
+                         "max": float(values[hi]), "time_of_max": float(t[hi])}
+    tracked = getattr(sim, "extremes", None)
+    if not isinstance(tracked, dict) or not tracked:
+        return out, "recorded rows"
+    for name, e in tracked.items():
+        merged = dict(out.get(name, {}))
+        try:
+            if "min" in e and (not merged or e["min"] <= merged["min"]):
+                merged["min"], merged["time_of_min"] = float(e["min"]), float(e["time_of_min"])
+            if "max" in e and (not merged or "max" not in merged or e["max"] >= merged["max"]):
+                merged["max"], merged["time_of_max"] = float(e["max"]), float(e["time_of_max"])
+        except (TypeError, ValueError, KeyError):
+            continue
+        out[name] = merged
+    return out, "every solver step"
 
 
-def simulate(sim, duration: float, output_interval: float, recorder: Recorder,
-             progress: Progress) -> None:
-    """Step ``sim`` for ``duration`` s, recording every ``output_interval`` s. Exceptions from the
-    core propagate; everything recorded before them stays in ``recorder``."""
-    t0 = sim.time
-    t_end = t0 + duration
-    n_out = max(1, int(math.ceil(duration / output_interval - 1e-9)))
-    recorder.record(sim, force_snapshot=True)
-    progress.update(sim.time)
-    for k in range(1, n_out + 1):
-        target = t_end if k == n_out else t0 + k * output_interval
-        sim.step(target - sim.time)
-        recorder.record(sim, force_snapshot=(k == n_out))
-        progress.update(sim.time)
-
-
-def write_timeseries(path: Path, recorder: Recorder) -> None:
-    """timeseries.csv: one row per output step, headers ``name [unit]``."""
-    names = recorder.columns()
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh)
-        writer.writerow([column_header(n) for n in names])
-        for row in recorder.rows:
-            writer.writerow([repr(float(row[n])) for n in names])
-
-
-def write_snapshots(path: Path, recorder: Recorder) -> None:
-    """snapshots.npz: ``times`` (m,) s and ``positions_0000`` ... (n_i, 3) m, node 0 = top."""
-    arrays = {"times": np.array(recorder.snapshot_times, dtype=float)}
-    for i, pos in enumerate(recorder.snapshots):
-        arrays[f"positions_{i:04d}"] = pos
-    np.savez_compressed(path, **arrays)
-
-
-def write_run_plots(out: Path, recorder: Recorder, title: str) -> list[Path]:
-    """cable_shapes.png, body_depth.png and tension_top.png (paper Figs. 5-7)."""
+def write_run_plots(out: Path, recorder: Recorder, sc) -> list[Path]:
+    """cable_shapes.png, tension_top.png and, when the bottom end moves freely, body_depth.png
+    (paper Figs. 5-7). Shapes are drawn in world coordinates when an end is anchored, relative to
+    the top end when both ends move with the ship."""
     plotting = load_plotting()
     if plotting is None or not recorder.rows:
         return []
+    ends = (sc.top.type, sc.bottom.type)
+    anchored = "fixed" in ends
+    seabed = -sc.bottom.position[2] if sc.bottom.type == "fixed" else None
     t = recorder.array("time")
-    return [
-        plotting.plot_shapes(recorder.snapshot_times, recorder.snapshots, out / "cable_shapes.png",
-                             title=f"{title}: cable shape (dot = bottom end)"),
-        plotting.plot_timeseries(t, recorder.array("body_depth"), "body depth [m]",
-                                 out / "body_depth.png", title=f"{title}: bottom-end depth",
-                                 invert_y=True),
-        plotting.plot_timeseries(t, recorder.array("tension_top"), "top tension [N]",
-                                 out / "tension_top.png", title=f"{title}: tension at the top end"),
-    ]
+    paths = [plotting.plot_shapes(recorder.snapshot_times, recorder.snapshots, out / "cable_shapes.png",
+                                  relative_to_top=not anchored, seabed_depth=seabed,
+                                  title=f"{sc.name}: cable shape (dot = bottom end)")]
+    if sc.bottom.type in ("free", "body"):
+        paths.append(plotting.plot_timeseries(t, recorder.array("body_depth"), "body depth [m]",
+                                              out / "body_depth.png", title=f"{sc.name}: bottom-end depth",
+                                              invert_y=True))
+    paths.append(plotting.plot_timeseries(t, recorder.array("tension_top"), "top tension [N]",
+                                          out / "tension_top.png", title=f"{sc.name}: tension at the top end"))
+    return paths
 
 
-def run_summary(sc, recorder: Recorder, wall: float, status: str, error: str | None,
-                n_steps: int | None, evaluation: str) -> dict:
-    """Content of summary.json; `evaluation`: "numba" (the kernel) or "numpy" (CableModel.evaluation)."""
-    summary = {"status": status, "error": error, "scenario": sc.to_dict(), "evaluation": evaluation}
-    if recorder.rows:
-        t = recorder.array("time")
-        tension = recorder.array("tension_top")
-        sim_time = float(t[-1] - t[0])
-        summary.update({
-            "final_outputs": {k: finite_or_none(v) for k, v in recorder.rows[-1].items()},
-            "tension_top_min": finite_or_none(np.nanmin(tension)),
-            "tension_top_max": finite_or_none(np.nanmax(tension)),
-            "time_of_tension_top_max": finite_or_none(t[int(np.nanargmax(tension))]),
-            "sim_time_s": sim_time,
-            "wall_time_s": wall,
-            "real_time_factor": sim_time / wall if wall > 0 else None,
-            "n_output_steps": len(recorder.rows) - 1,
-            "n_solver_steps": n_steps,
-            "n_snapshots": len(recorder.snapshots),
-            "units": {k: cable_core.OUTPUT_UNITS.get(k, "") for k in recorder.rows[-1]},
-        })
+def run_summary(sim, recorder: Recorder, wall: float, files: list[str]) -> dict:
+    """The results part of summary.json (status, reason etc. are set by cmd_run)."""
+    summary = {"finished": now_iso(), "wall_time_s": wall, "files": files,
+               "evaluation": sim.model.evaluation if sim is not None else None,
+               "n_solver_steps": sim.steps if sim is not None else 0,
+               "n_output_steps": max(len(recorder.rows) - 1, 0), "n_snapshots": len(recorder.snapshots)}
+    if not recorder.rows:
+        return summary
+    t = recorder.array("time")
+    sim_time = float(t[-1] - t[0])
+    ext, over = extremes(sim, recorder)
+    top = ext.get("tension_top", {})
+    events = getattr(sim, "slack_events", None)
+    summary.update({
+        "t_start": float(t[0]), "t_end": float(t[-1]), "sim_time_s": sim_time,
+        "real_time_factor": sim_time / wall if wall > 0 else None,
+        "final_outputs": dict(recorder.rows[-1]),
+        "extremes": ext, "extremes_over": over,
+        "tension_top_min": top.get("min"), "time_of_tension_top_min": top.get("time_of_min"),
+        "tension_top_max": top.get("max"), "time_of_tension_top_max": top.get("time_of_max"),
+        "slack_events": [dict(e) for e in events] if isinstance(events, list) else None,
+        "units": {k: cable_core.OUTPUT_UNITS.get(k, "") for k in recorder.rows[-1]},
+    })
     return summary
 
 
+def finish_files(attempt, writer: RunWriter, recorder: Recorder, sim, status: str) -> list[str]:
+    """Close the streamed files (and the last good state of a failed run, if reached after the last
+    row); returns the data file names written."""
+    if status == "failed" and sim is not None and recorder.rows and sim.time > recorder.rows[-1]["time"]:
+        attempt(lambda: recorder.record(sim, force_snapshot=True))   # the last good state, between outputs
+    return attempt(lambda: writer.finish(recorder)) or []
+
+
 def cmd_run(args) -> int:
-    """``cable-sim run``: simulate, then write timeseries.csv, snapshots.npz, summary.json, plots."""
+    """``cable-sim run``: simulate, streaming timeseries.csv and snapshots, with summary.json saying
+    "running" from the start; then snapshots.npz, plots and the final summary.json."""
     sc = cable_core.load_scenario(args.scenario, overrides=args.set or None)
-    duration = sc.solver.duration if args.duration is None else args.duration
-    if not (math.isfinite(duration) and duration > 0):
-        raise InputError(f"--duration must be a positive number of seconds, got {duration}")
+    if args.duration is not None:     # the summary's scenario says what was run
+        sc = sc.with_overrides({"solver.duration": validation.duration("--duration", args.duration)})
+    duration = sc.solver.duration
     out = Path(args.out) if args.out else default_out_dir(args.scenario)
-    out.mkdir(parents=True, exist_ok=True)
+    with SignalGuard() as guard, OutputFolder(out) as folder:
+        say_notes(folder)
+        summary = start_summary(out, "run", sc, args)
+        summary.update(requested_duration_s=duration)
+        writer = RunWriter(out, column_header)
+        recorder = Recorder(sc.solver.snapshot_interval, sink=writer)
+        progress = Progress(sc.solver.t_start, duration, enabled=not args.quiet)
+        sim = None
+        status, reason, code = "completed", None, EXIT_OK
+        start = wallclock.perf_counter()
+        try:
+            sim = cable_core.Simulation(sc)
+            record_run(sim, duration, sc.solver.output_interval, recorder,
+                       on_row=lambda k, n: progress.update(sim.time))
+        except (CableSimError, Interrupted, KeyboardInterrupt) as exc:
+            status, reason, code = outcome(exc)
+        finally:
+            guard.disarm()
+            progress.close()
+        wall = wallclock.perf_counter() - start
 
-    sim = cable_core.Simulation(sc)
-    recorder = Recorder(sc.solver.snapshot_interval)
-    progress = Progress(sim.time, duration, enabled=not args.quiet)
-    status, error, code = "completed", None, EXIT_OK
-    start = wallclock.perf_counter()
-    try:
-        simulate(sim, duration, sc.solver.output_interval, recorder, progress)
-    except (SolverDivergence, ReelInLimitError) as exc:
-        status, error, code = "failed", str(exc), EXIT_SOLVER
-    except KeyboardInterrupt:
-        status, error, code = "interrupted", "interrupted by the user", EXIT_INTERRUPT
-    finally:
-        progress.close()
-    wall = wallclock.perf_counter() - start
-    if code != EXIT_OK and recorder.rows and sim.time > recorder.rows[-1]["time"]:
-        recorder.record(sim, force_snapshot=True)  # the last good state, reached between outputs
+        write_errors: list[OutputError] = []
 
-    write_timeseries(out / "timeseries.csv", recorder)
-    write_snapshots(out / "snapshots.npz", recorder)
-    write_json(out / "summary.json",
-               run_summary(sc, recorder, wall, status, error, sim.steps, sim.model.evaluation))
-    plots = [] if args.no_plots else write_run_plots(out, recorder, sc.name)
-
+        def attempt(fn):
+            try:
+                return fn()
+            except OutputError as exc:
+                write_errors.append(exc)
+                return None
+        files = finish_files(attempt, writer, recorder, sim, status)
+        writer.close()
+        if not args.no_plots:
+            files += [p.name for p in attempt(lambda: write_run_plots(out, recorder, sc)) or []]
+        if write_errors and code == EXIT_OK:
+            status, reason, code = "failed", str(write_errors[0]), EXIT_OUTPUT
+        attempt(lambda: summary.update(status=status, reason=reason, error=reason,
+                                       write_errors=[str(e) for e in write_errors],
+                                       **run_summary(sim, recorder, wall, files)))
+    for exc in write_errors:
+        print(f"error: {exc}", file=sys.stderr)
+    reached = f" up to t = {recorder.rows[-1]['time']:.6g} s" if recorder.rows else " (none computed)"
     if code != EXIT_OK:
-        print(f"error: {error}", file=sys.stderr)
-        reached = f" up to t = {recorder.rows[-1]['time']:.6g} s" if recorder.rows else ""
-        print(f"partial results{reached} written to {out}/", file=sys.stderr)
-        return code
+        if reason not in [str(e) for e in write_errors]:
+            print(f"error: {reason}", file=sys.stderr)
+        print(f"partial results{reached} written to {out}/ (summary.json status {status!r})", file=sys.stderr)
+        return code if not write_errors or code != EXIT_OK else EXIT_OUTPUT
     if not args.quiet:
         last = recorder.rows[-1]
-        tension = recorder.array("tension_top")
         print(f"{sc.name}: {duration:g} s simulated in {wall:.3g} s wall "
               f"({duration / wall:.3g}x real time, {sim.model.evaluation})")
         print(f"  final: top tension {last['tension_top']:.6g} N, body depth {last['body_depth']:.6g} m, "
               f"layback {last['layback']:.6g} m, cable length {last['cable_length']:.6g} m, "
               f"{int(last['n_nodes'])} nodes")
-        print(f"  top tension range {np.nanmin(tension):.6g} .. {np.nanmax(tension):.6g} N")
-        files = ["timeseries.csv", "snapshots.npz", "summary.json"] + [p.name for p in plots]
-        print(f"  wrote {out}/: {', '.join(files)}")
+        top = summary.data.get("extremes", {}).get("tension_top")
+        if top:
+            print(f"  top tension range {top['min']:.6g} .. {top['max']:.6g} N "
+                  f"(over {summary.data['extremes_over']})")
+        print(f"  wrote {out}/: {', '.join(['summary.json'] + files)}")
     return EXIT_OK
 
 
@@ -279,31 +369,53 @@ def cmd_run(args) -> int:
 # ----------------------------------------------------------------------------------------------
 
 def cmd_static(args) -> int:
-    """``cable-sim static``: solve the static equilibrium, print it, write static.json and a plot."""
+    """``cable-sim static``: solve the static equilibrium, print it, write static.json, a plot and
+    summary.json (status "running", then "completed" or "failed")."""
     sc = cable_core.load_scenario(args.scenario, overrides=args.set or None)
-    start = wallclock.perf_counter()
-    st = cable_core.solve_static(sc)
-    wall = wallclock.perf_counter() - start
-    outputs = {k: finite_or_none(v) for k, v in st.outputs.items()}
+    out = Path(args.out) if args.out else default_out_dir(args.scenario)
+    with SignalGuard() as guard, OutputFolder(out) as folder:
+        say_notes(folder)
+        summary = start_summary(out, "static", sc, args)
+        status, reason, code, st = "completed", None, EXIT_OK, None
+        start = wallclock.perf_counter()
+        try:
+            st = cable_core.solve_static(sc)
+        except (CableSimError, Interrupted, KeyboardInterrupt) as exc:
+            status, reason, code = outcome(exc)
+        finally:
+            guard.disarm()
+        wall = wallclock.perf_counter() - start
+        files, result = [], {"finished": now_iso(), "wall_time_s": wall}
+        try:
+            if st is not None:
+                outputs = dict(st.outputs)
+                write_json(out / "static.json", {
+                    "scenario": sc.to_dict(), "iterations": st.iterations, "wall_time_s": wall,
+                    "outputs": outputs, "units": {k: cable_core.OUTPUT_UNITS.get(k, "") for k in outputs},
+                    "positions": np.asarray(st.positions, dtype=float)})
+                files.append("static.json")
+                result.update(iterations=st.iterations, outputs=outputs)
+                plotting = None if args.no_plots else load_plotting()
+                if plotting is not None:
+                    pos = np.asarray(st.positions)
+                    seabed = -sc.bottom.position[2] if sc.bottom.type == "fixed" else None
+                    plotting.plot_shapes([sc.solver.t_start], [pos], out / "static_shape.png",
+                                         relative_to_top=False, seabed_depth=seabed,
+                                         title=f"{sc.name}: static equilibrium (dot = bottom end)")
+                    files.append("static_shape.png")
+        except OutputError as exc:
+            status, reason, code = outcome(exc)
+        result["files"] = files
+        summary.update(status=status, reason=reason, error=reason, **result)
+    if code != EXIT_OK:
+        print(f"error: {reason}", file=sys.stderr)
+        print(f"summary.json (status {status!r}) written to {out}/", file=sys.stderr)
+        return code
     print(f"{sc.name}: static equilibrium in {st.iterations} iterations ({wall:.3g} s)")
     for name in ("tension_top", "tension_bottom", "body_depth", "layback", "cable_length"):
-        if name in outputs:
-            print(f"  {column_header(name):24s} {outputs[name]:.6g}")
-    out = Path(args.out) if args.out else default_out_dir(args.scenario)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "static.json", {
-        "scenario": sc.to_dict(), "iterations": st.iterations, "wall_time_s": wall,
-        "outputs": outputs, "units": {k: cable_core.OUTPUT_UNITS.get(k, "") for k in outputs},
-        "positions": np.asarray(st.positions, dtype=float)})
-    files = ["static.json"]
-    if not args.no_plots:
-        plotting = load_plotting()
-        if plotting is not None:
-            plotting.plot_shapes([sc.solver.t_start], [np.asarray(st.positions)],
-                                 out / "static_shape.png",
-                                 title=f"{sc.name}: static equilibrium (dot = bottom end)")
-            files.append("static_shape.png")
-    print(f"  wrote {out}/: {', '.join(files)}")
+        if name in st.outputs:
+            print(f"  {column_header(name):24s} {st.outputs[name]:.6g}")
+    print(f"  wrote {out}/: {', '.join(['summary.json'] + files)}")
     return EXIT_OK
 
 
@@ -352,8 +464,11 @@ def cmd_build_fmu(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of ``cable-sim``."""
+    fmt = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(
-        prog="cable-sim", description="Underwater cable dynamics (cubic-spline FE model, Fang et al. 2013).")
+        prog="cable-sim", description="Underwater cable dynamics (cubic-spline FE model, Fang et al. 2013).",
+        epilog=EXIT_CODES_HELP, formatter_class=fmt)
+    parser.add_argument("--version", action="version", version=f"cable-sim {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_args(p, out_help):
@@ -362,16 +477,21 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override a scenario value, e.g. --set cable.length=120 (repeatable)")
         p.add_argument("--out", metavar="DIR", help=out_help)
 
-    p = sub.add_parser("run", help="simulate a scenario and write time series, snapshots, summary, plots")
-    scenario_args(p, "output folder (default results/<scenario stem>)")
+    limit = validation.range_text(cable_core.scenario.input_limits()["duration"])
+    p = sub.add_parser("run", help="simulate a scenario and write time series, snapshots, summary, plots",
+                       epilog=EXIT_CODES_HELP, formatter_class=fmt)
+    scenario_args(p, "output folder (default results/<scenario stem>); an earlier run's results there are "
+                     "moved to DIR/previous/")
     p.add_argument("--duration", type=float, metavar="S",
-                   help="simulated seconds (default: solver.duration of the scenario)")
+                   help=f"simulated seconds in {limit} (default: solver.duration of the scenario)")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress and no summary on the terminal")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("static", help="solve the static equilibrium of a scenario")
-    scenario_args(p, "output folder for static.json (default results/<scenario stem>)")
+    p = sub.add_parser("static", help="solve the static equilibrium of a scenario",
+                       epilog=EXIT_CODES_HELP, formatter_class=fmt)
+    scenario_args(p, "output folder for static.json and summary.json (default results/<scenario stem>); "
+                     "an earlier run's results there are moved to DIR/previous/")
     p.add_argument("--no-plots", action="store_true", help="do not write the shape plot")
     p.set_defaults(func=cmd_static)
 
@@ -384,25 +504,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="scenario TOML built into the FMU as its default")
     p.add_argument("--out", default="build/fmu", metavar="DIR", help="output folder (default build/fmu)")
     p.set_defaults(func=cmd_build_fmu)
+
+    # further subcommands register here
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console-script entry point; returns (and exits with) the exit code."""
+    """Console-script entry point; returns (and exits with) the exit code (EXIT_CODES_HELP)."""
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         code = args.func(args)
-    except (ScenarioError, InputError) as exc:
+    except (ScenarioError, InputError, OutputFolderError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = EXIT_INPUT
+    except OutputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = EXIT_OUTPUT
     except OSError as exc:
-        print(f"error: cannot write the results: {exc}", file=sys.stderr)
-        code = EXIT_INPUT
+        name = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"error: cannot write {name}{exc.strerror or exc}", file=sys.stderr)
+        code = EXIT_OUTPUT
     except CableSimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = EXIT_SOLVER
+    except Interrupted as exc:
+        print(f"{exc} before the run started; nothing written", file=sys.stderr)
+        code = exc.exit_code
     except KeyboardInterrupt:
-        code = EXIT_INTERRUPT
+        code = 128 + signal.SIGINT
     return code
 
 

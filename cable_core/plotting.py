@@ -13,6 +13,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 
@@ -23,54 +24,94 @@ def pick_indices(n: int, max_count: int) -> list[int]:
     return sorted({int(round(i)) for i in np.linspace(0, n - 1, max_count)})
 
 
+def save(fig, path) -> Path:
+    """Write ``fig`` as PNG atomically (temporary file, then rename; results.write_atomic) and close it."""
+    from cable_core.results import write_atomic
+    path = Path(path)
+    try:
+        write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=120))
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plain_ticks(ax) -> None:
+    """Tick labels as plain numbers: no offset ("+1.6e3") and no scientific multiplier on the axes."""
+    for axis in (ax.xaxis, ax.yaxis):
+        formatter = axis.get_major_formatter()
+        if isinstance(formatter, matplotlib.ticker.ScalarFormatter):
+            formatter.set_useOffset(False)
+            formatter.set_scientific(False)
+
+
 def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray], path,
-                max_curves: int = 8, relative_to_top: bool = True, title: str | None = None) -> Path:
-    """Cable shapes in the x-depth plane at several times (paper Fig. 5).
+                max_curves: int = 8, relative_to_top: bool = True, title: str | None = None,
+                seabed_depth: float | None = None) -> Path:
+    """Cable shapes in the x-depth plane at several times (paper Fig. 5), on equal axes.
 
     ``snapshots[i]`` is an (n_i, 3) array of node positions (m, world frame, node 0 = top) at
     ``snapshot_times[i]`` (s); node counts may differ between snapshots (payout). With
     ``relative_to_top`` the horizontal axis is x minus the top node's x at that time, so that shapes
-    behind a moving ship overlay. At most ``max_curves`` snapshots are drawn, evenly spread.
-    Returns the written path.
+    behind a moving ship overlay; use world x (False) when an end is anchored, so the anchor stays in
+    one place. ``seabed_depth`` (m, positive down) draws the seabed; the surface (depth 0) is drawn
+    when the cable comes within a quarter of its depth span of it. At most ``max_curves`` snapshots are
+    drawn, evenly spread. Returns the written path.
     """
-    path = Path(path)
     fig, ax = plt.subplots(figsize=(8, 5.5))
     chosen = pick_indices(len(snapshots), max_curves)
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(chosen), 1)))
+    depths = []
     for colour, i in zip(colours, chosen):
         pos = np.asarray(snapshots[i], dtype=float)
         x = pos[:, 0] - (pos[0, 0] if relative_to_top else 0.0)
         ax.plot(x, -pos[:, 2], "-", color=colour, lw=1.5, label=f"t = {snapshot_times[i]:.4g} s")
         ax.plot(x[-1], -pos[-1, 2], "o", color=colour, ms=5)
-    ax.axhline(0.0, color="tab:blue", lw=0.8, ls="--")
+        depths.append(-pos[:, 2])
+    if depths:
+        d = np.concatenate(depths)
+        span = max(float(d.max() - d.min()), 1e-9)
+        if d.min() <= 0.25 * span:
+            ax.axhline(0.0, color="tab:blue", lw=0.8, ls="--", label="surface")
+    if seabed_depth is not None:
+        ax.axhline(seabed_depth, color="saddlebrown", lw=1.5, label="seabed (anchor depth)")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.invert_yaxis()
+    plain_ticks(ax)
     ax.set_xlabel("x − x_top [m]" if relative_to_top else "x [m]")
     ax.set_ylabel("depth (−z) [m]")
-    ax.set_title(title or "Cable shape (top end at x = 0; dot = bottom end)")
+    ax.set_title(title or ("Cable shape (top end at x = 0; dot = bottom end)" if relative_to_top
+                           else "Cable shape (dot = bottom end)"))
     ax.grid(True, alpha=0.3)
     if chosen:
         ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def plot_timeseries(time: Sequence[float], values: Sequence[float], ylabel: str, path,
-                    title: str | None = None, invert_y: bool = False) -> Path:
+                    title: str | None = None, invert_y: bool = False, min_span: float = 1e-3) -> Path:
     """One output against time (paper Figs. 6 and 7); ``ylabel`` should carry the unit, e.g.
-    ``"top tension [N]"``. ``invert_y`` draws larger values lower (for depths). Returns the path."""
-    path = Path(path)
+    ``"top tension [N]"``. ``invert_y`` draws larger values lower (for depths). Tick labels are plain
+    numbers (no offset notation), and the value axis spans at least ``min_span`` times the largest
+    magnitude, so that a ripple of 1e-8 of the value is drawn as the flat line it is. Returns the path."""
+    t = np.asarray(time, dtype=float)
+    v = np.asarray(values, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    ax.plot(np.asarray(time, dtype=float), np.asarray(values, dtype=float), "-", lw=1.3)
+    ax.plot(t, v, "-", lw=1.3)
+    finite = v[np.isfinite(v)]
+    if finite.size:
+        lo, hi = float(finite.min()), float(finite.max())
+        need = min_span * max(abs(lo), abs(hi))
+        if hi - lo < need:
+            mid = 0.5 * (lo + hi)
+            ax.set_ylim(mid - 0.5 * need, mid + 0.5 * need)
     if invert_y:
         ax.invert_yaxis()
+    plain_ticks(ax)
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path)

@@ -44,17 +44,25 @@ class OutputError(CableSimError, OSError):
 
     def __init__(self, path, exc: BaseException | str):
         self.path = Path(path)
-        reason = exc if isinstance(exc, str) else (getattr(exc, "strerror", None) or str(exc) or type(exc).__name__)
-        super().__init__(f"cannot write {self.path}: {reason}")
+        self.reason = exc if isinstance(exc, str) else (getattr(exc, "strerror", None) or str(exc)
+                                                        or type(exc).__name__)
+        super().__init__(f"cannot write {self.path}: {self.reason}")
 
 
-class FolderBusyError(CableSimError):
+class OutputFolderError(CableSimError):
+    """The output folder cannot be used (found before anything is simulated); ``path`` names it."""
+
+    def __init__(self, folder, message: str):
+        self.path = Path(folder)
+        super().__init__(f"--out {self.path}: {message}")
+
+
+class FolderBusyError(OutputFolderError):
     """Another run holds the lock of the output folder."""
 
     def __init__(self, folder, holder: str):
-        self.path = Path(folder)
-        super().__init__(f"--out {self.path}: another cable-sim run ({holder}) is writing there; "
-                         "wait for it or choose another folder")
+        super().__init__(folder, f"another cable-sim run ({holder}) is writing there; wait for it to end "
+                                 "or choose another folder")
 
 
 # ------------------------------------------------------------------------------------------- recording
@@ -318,16 +326,24 @@ class OutputFolder:
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise OutputError(self.path, exc) from None
+            raise self._error(self.path, exc) from None
         self._lock()
         try:
-            write_atomic(self.path / ".cable-sim.probe", b"probe")
-            (self.path / ".cable-sim.probe").unlink()
+            probe = self.path / ".cable-sim.probe"
+            write_atomic(probe, b"probe")
+            probe.unlink()
             self._move_aside()
+        except OutputError as exc:
+            self._unlock()
+            raise self._error(exc.path, exc.reason) from None
         except BaseException:
             self._unlock()
             raise
         return self
+
+    def _error(self, path, exc) -> OutputFolderError:
+        reason = exc if isinstance(exc, str) else (getattr(exc, "strerror", None) or str(exc))
+        return OutputFolderError(self.path, f"cannot write {path}: {reason}")
 
     def __exit__(self, *exc) -> None:
         self._unlock()
@@ -342,7 +358,7 @@ class OutputFolder:
             except FileExistsError:
                 raise FolderBusyError(self.path, self._holder()) from None
             except OSError as exc:
-                raise OutputError(self.path, exc) from None
+                raise self._error(self.lock_path, exc) from None
             if fcntl is not None:
                 try:
                     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -362,7 +378,7 @@ class OutputFolder:
                          .encode())
             except OSError as exc:
                 os.close(fd)
-                raise OutputError(self.lock_path, exc) from None
+                raise self._error(self.lock_path, exc) from None
             self._lock_fd = fd
             return
 
@@ -400,7 +416,7 @@ class OutputFolder:
             for name in found:
                 os.replace(self.path / name, previous / name)
         except OSError as exc:
-            raise OutputError(previous, exc) from None
+            raise self._error(previous, exc) from None
         what = {"running": "status 'running': that run did not finish (killed?)",
                 "unknown": "no readable summary.json"}.get(status, f"status {status!r}")
         self.notes.append(f"moved the {len(found)} result files of an earlier run ({what}) to {previous}/"
