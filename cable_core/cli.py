@@ -338,17 +338,21 @@ def cmd_run(args) -> int:
             files += [p.name for p in attempt(lambda: write_run_plots(out, recorder, sc)) or []]
         if write_errors and code == EXIT_OK:
             status, reason, code = "failed", str(write_errors[0]), EXIT_OUTPUT
-        attempt(lambda: summary.update(status=status, reason=reason, error=reason,
-                                       write_errors=[str(e) for e in write_errors],
-                                       **run_summary(sim, recorder, wall, files)))
+        summary_written = attempt(lambda: summary.update(
+            status=status, reason=reason, error=reason, write_errors=[str(e) for e in write_errors],
+            **run_summary(sim, recorder, wall, files)) or True)
+    if not summary_written and code == EXIT_OK:
+        status, reason, code = "failed", str(write_errors[-1]), EXIT_OUTPUT
     for exc in write_errors:
         print(f"error: {exc}", file=sys.stderr)
-    reached = f" up to t = {recorder.rows[-1]['time']:.6g} s" if recorder.rows else " (none computed)"
     if code != EXIT_OK:
         if reason not in [str(e) for e in write_errors]:
             print(f"error: {reason}", file=sys.stderr)
-        print(f"partial results{reached} written to {out}/ (summary.json status {status!r})", file=sys.stderr)
-        return code if not write_errors or code != EXIT_OK else EXIT_OUTPUT
+        reached = f" up to t = {recorder.rows[-1]['time']:.6g} s" if recorder.rows else " (none computed)"
+        state = (f"summary.json status {status!r}" if summary_written else
+                 "summary.json could not be updated and still says 'running'")
+        print(f"partial results{reached} written to {out}/ ({state})", file=sys.stderr)
+        return code
     if not args.quiet:
         last = recorder.rows[-1]
         print(f"{sc.name}: {duration:g} s simulated in {wall:.3g} s wall "

@@ -12,6 +12,8 @@ import csv
 import json
 import math
 import os
+import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -102,6 +104,41 @@ def test_unwritable_out_dir_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "cannot write" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_existing_read_only_out_dir_is_refused_before_simulating(tmp_path):
+    """An existing folder that cannot be written is found before the run starts (no progress line,
+    nothing simulated), with one line naming the folder."""
+    if os.geteuid() == 0:            # root writes through permission bits: use a folder nobody can write
+        out = Path("/proc/self")
+    else:
+        out = tmp_path / "ro"
+        out.mkdir()
+        out.chmod(0o555)
+    proc = cable_sim("run", RELEASE, "--duration", "700", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert f"--out {out}: cannot write" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "%" not in proc.stderr
+
+
+@pytest.mark.parametrize("value", ["1e9", "0", "-3", "nan", "inf"])
+def test_duration_option_has_the_schema_limits(tmp_path, value):
+    proc = cable_sim("run", RELEASE, "--duration", value, "--out", tmp_path / "o", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "--duration" in proc.stderr and "(0, 1e+07] s" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "o").exists()             # refused before anything was written
+
+
+def test_version_and_exit_codes_in_help(tmp_path):
+    proc = cable_sim("--version", cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout.startswith("cable-sim ")
+    from importlib import metadata
+    assert proc.stdout.split()[1] == metadata.version("cable-sim")
+    for args in (["--help"], ["run", "--help"], ["static", "--help"]):
+        text = cable_sim(*args, cwd=tmp_path).stdout
+        section = text.split("exit codes:")[1]
+        for code in ("0", "2", "3", "4", "130", "143", "129"):
+            assert re.search(rf"\b{code}\b", section), (args, code)
+
+
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     """2 s of the paper's release scenario (ship accelerating from rest), all files written."""
@@ -159,9 +196,16 @@ def test_run_summary_fields(short_run):
     assert summary["n_output_steps"] == 20
     header, data = read_csv(out / "timeseries.csv")
     tension = column(header, data, "tension_top")
-    assert summary["tension_top_min"] == pytest.approx(tension.min())
-    assert summary["tension_top_max"] == pytest.approx(tension.max())
+    # the extremes cover every solver step (Simulation.extremes) or at least every recorded row
+    assert summary["extremes_over"] in ("every solver step", "recorded rows")
+    assert summary["tension_top_min"] <= tension.min() + 1e-9
+    assert summary["tension_top_max"] >= tension.max() - 1e-9
+    assert summary["extremes"]["tension_top"]["max"] == summary["tension_top_max"]
+    assert summary["extremes"]["body_depth"]["max"] >= column(header, data, "body_depth").max() - 1e-9
     assert summary["final_outputs"]["time"] == pytest.approx(2.0)
+    assert summary["kind"] == "run" and summary["pid"] > 0 and summary["started"] and summary["finished"]
+    assert set(summary["files"]) >= {"timeseries.csv", "snapshots.npz", "cable_shapes.png", "tension_top.png"}
+    assert not (out / ".cable-sim.lock").exists() and not (out / "snapshots.parts").exists()
 
 
 def test_run_snapshots(short_run):
@@ -255,3 +299,306 @@ def test_plotting_handles_ragged_snapshots(tmp_path):
     assert plotting.pick_indices(3, 8) == [0, 1, 2]
     chosen = plotting.pick_indices(100, 5)
     assert len(chosen) == 5 and chosen[0] == 0 and chosen[-1] == 99 and chosen == sorted(set(chosen))
+
+
+# ----------------------------------------------------------------------------------------------
+# nothing computed is lost, nothing stale looks new
+# ----------------------------------------------------------------------------------------------
+
+WAIT_S = 240.0          # generous: the machine may be loaded; nothing below depends on speed
+
+
+def start_run(out: Path, cwd: Path, *extra) -> subprocess.Popen:
+    """A long run (far longer than any test waits) in the background, output to files."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    log = (cwd / f"{out.name}.log").open("w")
+    return subprocess.Popen([sys.executable, "-m", "cable_core.cli", "run", str(RELEASE), "--duration", "1e6",
+                             "--set", "solver.output_interval=0.1", "--set", "solver.snapshot_interval=0.1",
+                             "--quiet", "--out", str(out), *extra],
+                            cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def complete_rows(path: Path) -> tuple[list[str], np.ndarray]:
+    """Header and the complete rows of a CSV that may be being written (or was cut by kill -9)."""
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):     # a row still being written (or cut by a kill -9)
+        lines = lines[:-1]
+    rows = list(csv.reader(lines))
+    if not rows:
+        return [], np.zeros((0, 0))
+    assert all(len(r) == len(rows[0]) for r in rows), "a CSV row has the wrong number of fields"
+    return rows[0], np.array(rows[1:], dtype=float).reshape(len(rows) - 1, len(rows[0]))
+
+
+def wait_for_rows(proc: subprocess.Popen, csv_path: Path, n: int) -> None:
+    deadline = wallclock_now() + WAIT_S
+    while wallclock_now() < deadline:
+        assert proc.poll() is None, f"the run ended early with {proc.returncode}"
+        if len(complete_rows(csv_path)[1]) >= n:
+            return
+        subprocess.run([sys.executable, "-c", "import time; time.sleep(0.2)"])
+    raise AssertionError(f"fewer than {n} rows in {csv_path} after {WAIT_S} s")
+
+
+def wallclock_now() -> float:
+    import time
+    return time.monotonic()
+
+
+def read_summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_end_the_run_like_ctrl_c(tmp_path, sig):
+    """The signal ends the run with the partial results written and status 'interrupted'; while it
+    ran, summary.json said 'running', and a second run into the same folder was refused."""
+    out = tmp_path / "o"
+    proc = start_run(out, tmp_path)
+    try:
+        wait_for_rows(proc, out / "timeseries.csv", 20)
+        assert read_summary(out)["status"] == "running" and read_summary(out)["pid"] == proc.pid
+        second = cable_sim("run", RELEASE, "--duration", "1", "--out", out, cwd=tmp_path)
+        assert second.returncode == 2 and "another cable-sim run" in second.stderr
+        assert f"pid {proc.pid}" in second.stderr and "Traceback" not in second.stderr
+        assert read_summary(out)["status"] == "running"           # the second run touched nothing
+        proc.send_signal(sig)
+        assert proc.wait(timeout=WAIT_S) == 128 + sig
+    finally:
+        proc.kill()
+        proc.wait()
+    summary = read_summary(out)
+    assert summary["status"] == "interrupted" and signal.Signals(sig).name in summary["reason"]
+    header, data = read_csv(out / "timeseries.csv")
+    t = column(header, data, "time")
+    assert len(t) >= 20 and len(t) == summary["n_output_steps"] + 1
+    assert summary["t_end"] == pytest.approx(t[-1]) and summary["sim_time_s"] == pytest.approx(t[-1] - t[0])
+    np.testing.assert_allclose(np.diff(t), 0.1, rtol=1e-6)
+    with np.load(out / "snapshots.npz") as z:
+        np.testing.assert_allclose(z["times"], t, atol=1e-9)     # a snapshot every row here
+    assert summary["n_snapshots"] == len(t)
+    for name in ("cable_shapes.png", "tension_top.png", "body_depth.png"):
+        assert (out / name).read_bytes()[:8] == PNG_MAGIC
+    assert not (out / ".cable-sim.lock").exists() and not (out / "snapshots.parts").exists()
+    assert "interrupted by" in (tmp_path / "o.log").read_text()
+
+
+def test_kill_9_leaves_a_valid_csv_and_a_running_status(tmp_path):
+    """kill -9 of a run into a folder holding a completed run: the folder says 'running' (not the old
+    'completed'), the CSV is valid up to its last row, the snapshot chunks are readable; the old
+    results are in previous/; the next run is allowed (the lock died with the process) and says that
+    the run it moves aside did not finish."""
+    from cable_core.results import load_snapshots
+    out = tmp_path / "o"
+    first = cable_sim("run", RELEASE, "--duration", "0.5", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    proc = start_run(out, tmp_path, "--no-plots")
+    try:
+        wait_for_rows(proc, out / "timeseries.csv", 40)
+        proc.kill()
+        proc.wait(timeout=WAIT_S)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert "moved the" in (tmp_path / "o.log").read_text()
+    assert read_summary(out / "previous")["status"] == "completed"
+    summary = read_summary(out)
+    assert summary["status"] == "running" and summary["pid"] == proc.pid
+    header, data = complete_rows(out / "timeseries.csv")
+    assert header[0] == "time [s]" and len(data) >= 40 and np.all(np.isfinite(data))
+    t = data[:, 0]
+    np.testing.assert_allclose(t, 0.1 * np.arange(len(t)), atol=1e-9)
+    times, positions = load_snapshots(out)         # chunks of 16 snapshots, each written atomically
+    assert len(times) >= 32 and len(times) % 16 == 0
+    np.testing.assert_allclose(times, t[: len(times)], atol=1e-9)
+    assert all(p.shape[1] == 3 for p in positions)
+    again = cable_sim("run", RELEASE, "--duration", "0.2", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "did not finish" in again.stderr
+    assert read_summary(out / "previous")["status"] == "running"
+    assert read_summary(out)["status"] == "completed"
+
+
+def test_static_and_run_share_a_folder_without_stale_files(tmp_path):
+    out = tmp_path / "o"
+    proc = cable_sim("static", RELEASE, "--no-plots", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summary = read_summary(out)
+    assert summary["kind"] == "static" and summary["status"] == "completed" and summary["files"] == ["static.json"]
+    proc = cable_sim("run", RELEASE, "--duration", "0.2", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert f"to {out / 'previous'}/" in proc.stderr
+    assert not (out / "static.json").exists() and (out / "previous" / "static.json").exists()
+    assert read_summary(out)["kind"] == "run"
+
+
+def test_duration_option_is_recorded_as_run(tmp_path):
+    out = tmp_path / "o"
+    proc = cable_sim("run", RELEASE, "--duration", "1.5", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summary = read_summary(out)
+    assert summary["scenario"]["solver"]["duration"] == 1.5 and summary["requested_duration_s"] == 1.5
+    assert summary["sim_time_s"] == pytest.approx(1.5)
+
+
+# ----------------------------------------------------------------------------------------------
+# in-process: failures injected where a subprocess cannot reach
+# ----------------------------------------------------------------------------------------------
+
+def run_main(*args) -> int:
+    from cable_core import cli
+    return cli.main([str(a) for a in args])
+
+
+def redirect_to_dev_full(monkeypatch, predicate):
+    """Files whose name satisfies ``predicate`` are opened on /dev/full: writing them fails with
+    ENOSPC, as on a full disk."""
+    import builtins
+    from cable_core import results
+    real_open = builtins.open
+
+    def fake_open(file, mode="r", *args, **kwargs):
+        if "w" in mode and predicate(Path(file).name):
+            return real_open("/dev/full", mode, *args, **kwargs)
+        return real_open(file, mode, *args, **kwargs)
+    monkeypatch.setattr(results, "open", fake_open, raising=False)
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_full_disk_on_the_final_summary_keeps_the_last_complete_one(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "o"
+    redirect_to_dev_full(monkeypatch, lambda name: name.startswith(".summary.json.tmp"))
+    code = run_main("run", RELEASE, "--duration", "0.3", "--no-plots", "--quiet", "--out", out)
+    err = capsys.readouterr().err
+    assert code == 4 and f"cannot write {out / 'summary.json'}" in err
+    assert not (out / "summary.json").exists() and not (out / "timeseries.csv").exists()   # nothing run
+    monkeypatch.undo()
+    calls = []
+    from cable_core import results
+    real = results.write_json
+
+    def fail_after_first(path, data):          # the 'running' summary goes through, the final one not
+        calls.append(data.get("status"))
+        if len(calls) > 2:
+            redirect_to_dev_full(monkeypatch, lambda name: name.startswith(".summary.json.tmp"))
+        return real(path, data)
+    from cable_core import cli
+    monkeypatch.setattr(cli, "write_json", fail_after_first)
+    code = run_main("run", RELEASE, "--duration", "0.3", "--no-plots", "--quiet", "--out", out)
+    err = capsys.readouterr().err
+    assert code == 4, err
+    assert f"cannot write {out / 'summary.json'}: No space left on device" in err and "Traceback" not in err
+    assert read_summary(out)["status"] == "running"            # complete, valid, and not claiming success
+    assert not list(out.glob(".*tmp*"))
+    header, data = read_csv(out / "timeseries.csv")
+    assert column(header, data, "time")[-1] == pytest.approx(0.3)      # the computed rows are all there
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_full_disk_while_streaming_fails_the_run_naming_the_csv(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "o"
+    redirect_to_dev_full(monkeypatch, lambda name: name == "timeseries.csv")
+    code = run_main("run", RELEASE, "--duration", "0.3", "--no-plots", "--quiet", "--out", out)
+    err = capsys.readouterr().err
+    assert code == 4, err
+    assert f"cannot write {out / 'timeseries.csv'}: No space left on device" in err and "Traceback" not in err
+    summary = read_summary(out)
+    assert summary["status"] == "failed" and "timeseries.csv" in summary["reason"]
+
+
+def test_failed_static_start_writes_a_failed_summary(tmp_path, monkeypatch, capsys):
+    """A run whose initial static solve fails, and `cable-sim static` failing, both leave
+    summary.json with status 'failed' and the reason (exit 3)."""
+    import cable_core
+    from cable_core import simulation
+
+    def no_equilibrium(*args, **kwargs):
+        raise cable_core.SolverDivergence(0.0, 3, "static Newton did not converge (injected)")
+    monkeypatch.setattr(simulation, "solve_static", no_equilibrium)
+    monkeypatch.setattr(cable_core, "solve_static", no_equilibrium)
+    for command in ("run", "static"):
+        out = tmp_path / command
+        code = run_main(command, RELEASE, "--no-plots", "--out", out)
+        err = capsys.readouterr().err
+        assert code == 3, err
+        assert "injected" in err and "Traceback" not in err
+        summary = read_summary(out)
+        assert summary["status"] == "failed" and "injected" in summary["reason"]
+
+
+def test_extremes_cover_every_solver_step(tmp_path, capsys):
+    """With one output row per second the summary's extremes equal those of a run that records every
+    solver step (once the core tracks them: Simulation.extremes, issue #9)."""
+    coarse, fine = tmp_path / "coarse", tmp_path / "fine"
+    common = ["--duration", "4", "--no-plots", "--quiet", "--set", "solver.dt=0.02"]
+    assert run_main("run", RELEASE, *common, "--set", "solver.output_interval=1", "--out", coarse) == 0
+    assert run_main("run", RELEASE, *common, "--set", "solver.output_interval=0.02", "--out", fine) == 0
+    summary = read_summary(coarse)
+    if summary["extremes_over"] != "every solver step":
+        pytest.skip("the core does not track extremes yet (Simulation.extremes, issue #9)")
+    header, data = read_csv(fine / "timeseries.csv")
+    for name in ("tension_top", "tension_bottom", "body_depth"):
+        values = column(header, data, name)
+        assert summary["extremes"][name]["max"] == pytest.approx(values.max(), rel=1e-6), name
+        assert summary["extremes"][name]["min"] == pytest.approx(values.min(), rel=1e-6), name
+    coarse_csv = column(*read_csv(coarse / "timeseries.csv"), "tension_top")
+    assert summary["tension_top_max"] > coarse_csv.max()        # the rows alone would miss the peak
+
+
+# ----------------------------------------------------------------------------------------------
+# plots
+# ----------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def figures(monkeypatch):
+    """The figures the plotting functions draw, kept open instead of saved."""
+    from cable_core import plotting
+    kept = []
+    monkeypatch.setattr(plotting, "save", lambda fig, path: kept.append(fig) or Path(path))
+    return kept
+
+
+def test_anchored_shapes_are_in_world_coordinates_on_equal_axes(figures):
+    from cable_core import plotting
+    anchor = np.array([60.0, 0.0, -80.0])
+    shapes = [np.c_[np.linspace(dx, anchor[0], 11), np.zeros(11), np.linspace(0.0, anchor[2], 11)]
+              for dx in (-2.0, 0.0, 2.0)]
+    plotting.plot_shapes([0.0, 1.0, 2.0], shapes, "unused.png", relative_to_top=False, seabed_depth=80.0)
+    ax = figures[0].axes[0]
+    curves = [line for line in ax.lines if len(line.get_xdata()) == 11]
+    assert {float(line.get_xdata()[-1]) for line in curves} == {60.0}      # the anchor stays in one place
+    assert ax.get_aspect() == 1.0
+    flat = {round(float(line.get_ydata()[0]), 6) for line in ax.lines if line.get_label() in ("surface",
+                                                                                                "seabed (anchor depth)")}
+    assert flat == {0.0, 80.0}
+    assert not ax.yaxis.get_major_formatter().get_useOffset()
+
+
+def test_deep_shapes_draw_no_surface(figures):
+    from cable_core import plotting
+    deep = [np.c_[np.zeros(5), np.zeros(5), np.linspace(-500.0, -510.0, 5)]]
+    plotting.plot_shapes([0.0], deep, "unused.png")
+    assert "surface" not in [line.get_label() for line in figures[0].axes[0].lines]
+
+
+def test_timeseries_plot_has_no_offset_and_shows_a_ripple_as_flat(figures):
+    from cable_core import plotting
+    t = np.linspace(0.0, 10.0, 101)
+    plotting.plot_timeseries(t, 85.71 + 2e-5 * np.sin(t), "top tension [N]", "unused.png")
+    ax = figures[0].axes[0]
+    figures[0].canvas.draw()
+    assert not ax.yaxis.get_major_formatter().get_useOffset()
+    assert ax.yaxis.get_offset_text().get_text() == ""
+    lo, hi = ax.get_ylim()
+    assert hi - lo >= 1e-3 * 85.71
+
+
+def test_anchored_bottom_end_gets_no_depth_plot(tmp_path):
+    out = tmp_path / "o"
+    proc = cable_sim("run", ROOT / "scenarios" / "mooring_oscillating_fairlead.toml", "--duration", "0.5",
+                     "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "cable_shapes.png").exists() and (out / "tension_top.png").exists()
+    assert not (out / "body_depth.png").exists()
+    assert "body_depth.png" not in read_summary(out)["files"]
