@@ -99,22 +99,31 @@ class Interrupted(Exception):
 
 
 class SignalGuard:
-    """Turns SIGINT, SIGTERM and SIGHUP into one `Interrupted` exception (a context manager). After
-    `disarm()` (while the results are being written) further signals are only remembered, so the
-    files are finished; `kill -9` still ends the process at once."""
+    """Turns SIGINT, SIGTERM and SIGHUP into one `Interrupted` exception (a context manager) while
+    armed: between `arm()` and `disarm()`, i.e. while computing. Outside that (setting up the folder,
+    writing the results) a signal is only remembered, so no file is left half-done: `arm()` raises a
+    signal that came during the set-up, and the first signal ends the computation once. `kill -9`
+    still ends the process at once."""
 
     SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
     def __init__(self):
-        self.armed = True
+        self.armed = False
         self.pending: int | None = None
         self._old: dict = {}
 
     def _handle(self, signum, frame):
         if self.armed:
             self.armed = False
+            self.pending = signum
             raise Interrupted(signum)
         self.pending = self.pending or signum
+
+    def arm(self) -> None:
+        """Start turning signals into Interrupted; raise at once for one that already came."""
+        if self.pending is not None:
+            raise Interrupted(self.pending)
+        self.armed = True
 
     def disarm(self) -> None:
         self.armed = False
@@ -287,6 +296,18 @@ def run_summary(sim, recorder: Recorder, wall: float, files: list[str]) -> dict:
     return summary
 
 
+def plots_or_note(write, *args) -> list[Path]:
+    """Plots are a view of files already written: a plotting failure (other than a write error,
+    which names its file) is a note, not a lost run."""
+    try:
+        return write(*args)
+    except OutputError:
+        raise
+    except Exception as exc:        # matplotlib's own errors: the data are safe, say so and go on
+        print(f"note: plots skipped ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return []
+
+
 def finish_files(attempt, writer: RunWriter, recorder: Recorder, sim, status: str) -> list[str]:
     """Close the streamed files (and the last good state of a failed run, if reached after the last
     row); returns the data file names written."""
@@ -314,6 +335,7 @@ def cmd_run(args) -> int:
         status, reason, code = "completed", None, EXIT_OK
         start = wallclock.perf_counter()
         try:
+            guard.arm()
             sim = cable_core.Simulation(sc)
             record_run(sim, duration, sc.solver.output_interval, recorder,
                        on_row=lambda k, n: progress.update(sim.time))
@@ -335,7 +357,7 @@ def cmd_run(args) -> int:
         files = finish_files(attempt, writer, recorder, sim, status)
         writer.close()
         if not args.no_plots:
-            files += [p.name for p in attempt(lambda: write_run_plots(out, recorder, sc)) or []]
+            files += [p.name for p in attempt(lambda: plots_or_note(write_run_plots, out, recorder, sc)) or []]
         if write_errors and code == EXIT_OK:
             status, reason, code = "failed", str(write_errors[0]), EXIT_OUTPUT
         summary_written = attempt(lambda: summary.update(
@@ -372,6 +394,17 @@ def cmd_run(args) -> int:
 # static, validate, build-fmu
 # ----------------------------------------------------------------------------------------------
 
+def write_static_plot(out: Path, st, sc) -> list[Path]:
+    """static_shape.png in world coordinates (seabed drawn under an anchored end)."""
+    plotting = load_plotting()
+    if plotting is None:
+        return []
+    seabed = -sc.bottom.position[2] if sc.bottom.type == "fixed" else None
+    return [plotting.plot_shapes([sc.solver.t_start], [np.asarray(st.positions)], out / "static_shape.png",
+                                 relative_to_top=False, seabed_depth=seabed,
+                                 title=f"{sc.name}: static equilibrium (dot = bottom end)")]
+
+
 def cmd_static(args) -> int:
     """``cable-sim static``: solve the static equilibrium, print it, write static.json, a plot and
     summary.json (status "running", then "completed" or "failed")."""
@@ -383,6 +416,7 @@ def cmd_static(args) -> int:
         status, reason, code, st = "completed", None, EXIT_OK, None
         start = wallclock.perf_counter()
         try:
+            guard.arm()
             st = cable_core.solve_static(sc)
         except (CableSimError, Interrupted, KeyboardInterrupt) as exc:
             status, reason, code = outcome(exc)
@@ -399,14 +433,8 @@ def cmd_static(args) -> int:
                     "positions": np.asarray(st.positions, dtype=float)})
                 files.append("static.json")
                 result.update(iterations=st.iterations, outputs=outputs)
-                plotting = None if args.no_plots else load_plotting()
-                if plotting is not None:
-                    pos = np.asarray(st.positions)
-                    seabed = -sc.bottom.position[2] if sc.bottom.type == "fixed" else None
-                    plotting.plot_shapes([sc.solver.t_start], [pos], out / "static_shape.png",
-                                         relative_to_top=False, seabed_depth=seabed,
-                                         title=f"{sc.name}: static equilibrium (dot = bottom end)")
-                    files.append("static_shape.png")
+                if not args.no_plots:
+                    files += [p.name for p in plots_or_note(write_static_plot, out, st, sc)]
         except OutputError as exc:
             status, reason, code = outcome(exc)
         result["files"] = files

@@ -350,7 +350,7 @@ def read_summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_sigterm_and_sighup_end_the_run_like_ctrl_c(tmp_path, sig):
     """The signal ends the run with the partial results written and status 'interrupted'; while it
     ran, summary.json said 'running', and a second run into the same folder was refused."""
@@ -602,3 +602,17 @@ def test_anchored_bottom_end_gets_no_depth_plot(tmp_path):
     assert (out / "cable_shapes.png").exists() and (out / "tension_top.png").exists()
     assert not (out / "body_depth.png").exists()
     assert "body_depth.png" not in read_summary(out)["files"]
+
+
+def test_a_plotting_failure_is_a_note_not_a_lost_run(tmp_path, monkeypatch, capsys):
+    from cable_core import plotting
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("matplotlib broke (injected)")
+    monkeypatch.setattr(plotting, "plot_timeseries", broken)
+    out = tmp_path / "o"
+    assert run_main("run", RELEASE, "--duration", "0.2", "--quiet", "--out", out) == 0
+    assert "plots skipped" in capsys.readouterr().err
+    summary = read_summary(out)
+    assert summary["status"] == "completed" and "timeseries.csv" in summary["files"]
+    assert "tension_top.png" not in summary["files"]
