@@ -7,9 +7,13 @@ FMU's resources/, so the host only needs a Python with numpy and scipy. Command 
 import argparse
 import contextlib
 import json
+import os
 import shutil
+import subprocess
 import sys
+import sysconfig
 import tempfile
+import uuid
 import zipfile
 from pathlib import Path
 
@@ -21,7 +25,11 @@ HERE = Path(__file__).resolve().parent
 DEFAULT_SCENARIO = HERE.parent / "scenarios" / "paper_release_1p543.toml"
 SLAVE_SCRIPT = HERE / "cabletow_fmu_slave.py"
 SHIP_SCRIPT = HERE / "cabletow_ship_slave.py"
+SHIM_SOURCE = HERE / "shim" / "cabletow_shim.c"
+INNER_BINARY = "cabletow_pythonfmu.so"     # pythonfmu's own binary, renamed, next to the shim
 COMMUNICATION_STEP = 0.1
+# modules of the core the FMU does not need (the command line and the plots import the project by name)
+CORE_EXCLUDED = ("__pycache__", "*.pyc", "cli.py", "plotting.py", "__main__.py")
 
 
 @contextlib.contextmanager
@@ -48,8 +56,9 @@ def _pythonfmu_build(script: Path, stage: Path, project_files, out: Path) -> Pat
                                          canSerializeFMUstate=True))
 
 
-def _rewrite(fmu: Path, target: Path, patch) -> Path:
-    """Copy the zip ``fmu`` to ``target`` with modelDescription.xml replaced by ``patch(xml)``."""
+def _rewrite(fmu: Path, target: Path, patch, linux_binary: Path | None = None) -> Path:
+    """Copy the zip ``fmu`` to ``target`` with modelDescription.xml replaced by ``patch(xml)`` and, with
+    ``linux_binary``, binaries/linux64/<id>.so replaced by it (pythonfmu's moved to INNER_BINARY)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_suffix(".fmu.part")
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
@@ -57,9 +66,54 @@ def _rewrite(fmu: Path, target: Path, patch) -> Path:
             data = src.read(item.filename)
             if item.filename == "modelDescription.xml":
                 data = patch(data)
+            elif linux_binary is not None and item.filename.startswith("binaries/linux64/") \
+                    and item.filename.endswith(".so"):
+                inner = zipfile.ZipInfo(f"binaries/linux64/{INNER_BINARY}", item.date_time)
+                inner.external_attr, inner.compress_type = item.external_attr, zipfile.ZIP_DEFLATED
+                dst.writestr(inner, data)
+                data = linux_binary.read_bytes()
             dst.writestr(item, data)
     tmp.replace(target)
     return target
+
+
+def python_runtime() -> dict:
+    """What the shim records about the Python running this build: libpython, home, sys.path, version."""
+    libdir, ldlibrary = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")
+    libpython = Path(libdir or "") / (ldlibrary or "")
+    if libpython.suffix != ".so" or not libpython.is_file():
+        raise RuntimeError(f"the FMU's loader needs a shared libpython (Python built with --enable-shared); "
+                           f"this Python has {libpython}")
+    paths = sysconfig.get_paths()
+    version = f"{sys.version_info.major}.{sys.version_info.minor}"
+    # the installation's own entries of sys.path (stdlib zip, stdlib, lib-dynload), then site-packages
+    base = [p for p in sys.path if p and os.path.abspath(p).startswith(os.path.abspath(sys.base_prefix) + os.sep)
+            and "site-packages" not in p]
+    search = [p for p in dict.fromkeys([*base, paths["purelib"], paths["platlib"]])
+              if p.endswith(".zip") or os.path.isdir(p)]
+    if any(":" in p for p in search):
+        raise RuntimeError(f"a Python path contains ':', which the loader's path list cannot hold: {search}")
+    return {"libpython": str(libpython), "home": sys.base_prefix, "search_path": ":".join(search),
+            "version": version, "include": paths["include"]}
+
+
+def compile_shim(out: Path, runtime: dict | None = None) -> Path:
+    """Compile fmu/shim/cabletow_shim.c into ``out`` (a .so) for this Python; needs gcc (or $CC)."""
+    runtime = runtime or python_runtime()
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise RuntimeError("building CableTow.fmu needs a C compiler (gcc) for its loader")
+    header = out.with_suffix(".h")
+    header.write_text("".join(f"#define CT_{name} {json.dumps(runtime[key], ensure_ascii=False)}\n" for name, key in
+                              [("LIBPYTHON", "libpython"), ("PYTHONHOME", "home"), ("SEARCH_PATH", "search_path"),
+                               ("PY_VERSION", "version")]) + f'#define CT_INNER "{INNER_BINARY}"\n',
+                      encoding="utf-8")
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", runtime["include"], "-include", str(header),
+           "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lpthread"]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    if run.returncode != 0:
+        raise RuntimeError(f"compiling the FMU's loader failed ({' '.join(cmd)}):\n{run.stderr}")
+    return out
 
 
 def _cable_variables():
@@ -82,18 +136,32 @@ def build_fmu(scenario_path=None, out_dir=".") -> Path:
         for path in sorted(DEFAULT_SCENARIO.parent.glob("*.toml")):
             shutil.copy2(path, scenarios / path.name)
         shutil.copy2(scenario, scenarios / f"{scenario.stem}.toml")
-        core = stage / "cable_core"
-        shutil.copytree(Path(cable_core.__file__).parent, core,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        # one build, one namespace: the core, the slave and pythonfmu's module carry a tag of this build
+        tag = uuid.uuid4().hex[:12]
+        core = stage / f"cabletow_core_{tag}"
+        shutil.copytree(Path(cable_core.__file__).parent, core, ignore=shutil.ignore_patterns(*CORE_EXCLUDED))
+        slave = stage / f"cabletow_slave_{tag}.py"
+        shutil.copy2(SLAVE_SCRIPT, slave)
         info = stage / "cabletow_build.json"
-        info.write_text(json.dumps({"default_scenario": scenario.stem}))
-        built = _pythonfmu_build(SLAVE_SCRIPT, stage, [core, scenarios, info], Path(tmp) / "out")
+        info.write_text(json.dumps({"default_scenario": scenario.stem, "tag": tag}))
+        # pythonfmu's binary re-executes its module's source at every fmi2Instantiate (and leaks a few
+        # objects per class it finds there): its module is this one line
+        script = Path(tmp) / f"cabletow_{tag}.py"
+        script.write_text(f'"""CableTow.fmu build {tag}: pythonfmu\'s entry module."""\n'
+                          f"from cabletow_slave_{tag} import CableTow  # noqa: F401\n")
+        sys.path.insert(0, str(stage))
+        try:
+            built = _pythonfmu_build(script, stage, [core, scenarios, info, slave], Path(tmp) / "out")
+        finally:
+            sys.path.remove(str(stage))
+        shim = compile_shim(Path(tmp) / "CableTow.so")
         variables = _cable_variables()
         t0 = float(sc.solver.t_start)
         return _rewrite(built, out_dir / "CableTow.fmu", lambda xml: patch_model_description(
             xml, variables, start_time=t0, stop_time=t0 + float(sc.solver.duration),
             step_size=COMMUNICATION_STEP, can_handle_state=True,
-            description=f"Underwater towed cable (cable_core), default scenario {scenario.stem}"))
+            description=f"Underwater towed cable (cable_core), default scenario {scenario.stem}"),
+            linux_binary=shim)
 
 
 def build_ship_fmu(out_dir=".", stop_time=480.0) -> Path:

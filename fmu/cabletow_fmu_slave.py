@@ -8,11 +8,14 @@ Parameters are dotted scenario keys (``cable.EA`` -> override ``cable.EA``); onl
 master actually sets override the chosen scenario. The model is built in ``exit_initialization_mode``.
 Units: SI (m, s, kg, N); world frame x, y horizontal, z up; depth positive down.
 """
+import dataclasses
 import functools
+import importlib
 import json
 import math
 import os
 import struct
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -21,8 +24,15 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-import cable_core
-from cable_core import CableSimError, ScenarioError
+# One build, one namespace: inside an FMU this module is ``cabletow_slave_<tag>`` and its core the
+# package ``cabletow_core_<tag>`` (a copy of cable_core renamed at build time, <tag> unique to the
+# build), so two builds -- or an FMU and a cable_core of the host's own -- coexist in one process.
+# Imported from the project (``fmu.cabletow_fmu_slave``) it uses the installed cable_core.
+SLAVE_PREFIX, CORE_PREFIX = "cabletow_slave_", "cabletow_core_"
+BUILD_TAG = __name__[len(SLAVE_PREFIX):] if __name__.startswith(SLAVE_PREFIX) else ""
+cable_core = importlib.import_module(CORE_PREFIX + BUILD_TAG if BUILD_TAG else "cable_core")
+_schema = importlib.import_module(cable_core.__name__ + ".scenario")
+CableSimError, ScenarioError = cable_core.CableSimError, cable_core.ScenarioError
 
 # The cable_core bundled in this FMU is a fresh copy at every extraction, where numba's on-disk cache
 # never hits: the compiled kernel would cost ~7 s at every start. The FMU therefore runs the core on
@@ -35,7 +45,8 @@ class Var:
     """One FMI variable: name, unit, range and description (all the modelDescription patcher needs).
 
     ``key`` is the scenario key a parameter overrides (``index`` picks a vector component) or the
-    core output name an output reads; ``kind`` is "real", "int" or "str".
+    core output name an output reads; ``kind`` is "real", "int" or "str". ``min``/``max`` are the
+    inclusive bounds written to the XML; ``lo_open``/``hi_open`` mark a bound the value may not equal.
     """
     name: str
     key: str
@@ -46,6 +57,37 @@ class Var:
     min: Optional[float] = None
     max: Optional[float] = None
     display_unit: Optional[str] = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+
+def schema_spec(key: str):
+    """The scenario schema's ``Spec`` of a dotted key (``cable.EA``): the one source of the ranges."""
+    table, _, name = key.partition(".")
+    for field in dataclasses.fields(_schema.TABLES[table]):
+        if field.name == name:
+            return field.metadata["spec"]
+    raise KeyError(key)
+
+
+def _param(name, key, unit, description, kind="real", index=None, display_unit=None) -> Var:
+    """A parameter whose range is the schema's range of ``key``."""
+    spec = schema_spec(key)
+    return Var(name, key, unit, description, kind, index, spec.lo, spec.hi, display_unit,
+               spec.lo_open, spec.hi_open)
+
+
+def input_ranges() -> dict:
+    """{"ship_velocity": (lo, hi), "payout_rate": (lo, hi)} in m/s: ``cable_core.scenario.input_limits()``
+    when the core has it, else the same schema columns it reads (the schedules' velocity and rate)."""
+    limits = getattr(_schema, "input_limits", None)
+    if limits is not None:
+        lim = limits()
+        return {k: (float(lim[k]["lo"]), float(lim[k]["hi"])) for k in ("ship_velocity", "payout_rate")}
+    velocity = schema_spec("top.velocity_schedule").columns[1:]
+    rate = schema_spec("winch.payout_schedule").columns[1]
+    return {"ship_velocity": (max(c.lo for c in velocity), min(c.hi for c in velocity)),
+            "payout_rate": (rate.lo, rate.hi)}
 
 
 SCENARIO_PARAMETER = "scenario"
@@ -53,49 +95,45 @@ SCENARIO_PARAMETER = "scenario"
 PARAMETERS = [
     Var(SCENARIO_PARAMETER, "", kind="str",
         description="bundled scenario name (e.g. paper_release_1p543) or path of a scenario TOML file"),
-    Var("cable.length", "cable.length", "m", "initial unstretched cable length", min=0, max=1e5),
-    Var("cable.diameter", "cable.diameter", "m", "hydrodynamic cable diameter", min=0, max=2),
-    Var("cable.mass_per_length", "cable.mass_per_length", "kg/m", "cable mass per unstretched length",
-        min=0, max=1e4),
-    Var("cable.EA", "cable.EA", "N", "axial stiffness", min=0, max=1e12, display_unit="kN"),
-    Var("cable.EI", "cable.EI", "N.m2", "bending stiffness", min=0, max=1e9),
-    Var("cable.GJ", "cable.GJ", "N.m2", "torsional stiffness", min=0, max=1e9),
-    Var("cable.cd_normal", "cable.cd_normal", "1", "normal drag coefficient", min=0, max=10),
-    Var("cable.cd_tangential", "cable.cd_tangential", "1", "tangential drag coefficient (diameter basis)",
-        min=0, max=10),
-    Var("cable.ca_normal", "cable.ca_normal", "1", "normal added-mass coefficient", min=0, max=10),
-    Var("cable.ca_tangential", "cable.ca_tangential", "1", "tangential added-mass coefficient",
-        min=0, max=10),
-    Var("cable.elements", "cable.elements", "", "number of cubic-spline elements", kind="int",
-        min=1, max=1000),
-    Var("body.mass", "body.mass", "kg", "towed body mass", min=0, max=1e7),
-    Var("body.wet_weight", "body.wet_weight", "N", "towed body weight in water (positive sinks)",
-        display_unit="kN"),
-    Var("body.added_mass", "body.added_mass", "kg", "towed body added mass", min=0, max=1e7),
-    Var("body.cda", "body.cda", "m2", "towed body drag area Cd*A (quadratic drag model)", min=0, max=1e4),
-    Var("body.drag_force", "body.drag_force", "N", "towed body drag force (constant drag model)",
-        min=0, max=1e8, display_unit="kN"),
-    Var("environment.water_density", "environment.water_density", "kg/m3", "sea water density",
-        min=500, max=2000),
-    *[Var(f"environment.current_{c}", "environment.current", "m/s", f"uniform current, {c} component",
-          index=i, min=-10, max=10, display_unit="kn") for i, c in enumerate("xyz")],
-    *[Var(f"initial.ship_velocity_{c}", "initial.ship_velocity", "m/s",
-          f"steady tow velocity of the initial equilibrium, {c} component", index=i, display_unit="kn")
+    _param("cable.length", "cable.length", "m", "initial unstretched cable length"),
+    _param("cable.diameter", "cable.diameter", "m", "hydrodynamic cable diameter"),
+    _param("cable.mass_per_length", "cable.mass_per_length", "kg/m", "cable mass per unstretched length"),
+    _param("cable.EA", "cable.EA", "N", "axial stiffness", display_unit="kN"),
+    _param("cable.EI", "cable.EI", "N.m2", "bending stiffness"),
+    _param("cable.GJ", "cable.GJ", "N.m2", "torsional stiffness"),
+    _param("cable.cd_normal", "cable.cd_normal", "1", "normal drag coefficient"),
+    _param("cable.cd_tangential", "cable.cd_tangential", "1", "tangential drag coefficient (diameter basis)"),
+    _param("cable.ca_normal", "cable.ca_normal", "1", "normal added-mass coefficient"),
+    _param("cable.ca_tangential", "cable.ca_tangential", "1", "tangential added-mass coefficient"),
+    _param("cable.elements", "cable.elements", "", "number of cubic-spline elements", kind="int"),
+    _param("body.mass", "body.mass", "kg", "towed body mass"),
+    _param("body.wet_weight", "body.wet_weight", "N", "towed body weight in water (positive sinks)",
+           display_unit="kN"),
+    _param("body.added_mass", "body.added_mass", "kg", "towed body added mass"),
+    _param("body.cda", "body.cda", "m2", "towed body drag area Cd*A (quadratic drag model)"),
+    _param("body.drag_force", "body.drag_force", "N", "towed body drag force (constant drag model)",
+           display_unit="kN"),
+    _param("environment.water_density", "environment.water_density", "kg/m3", "sea water density"),
+    *[_param(f"environment.current_{c}", "environment.current", "m/s", f"uniform current, {c} component",
+             index=i, display_unit="kn") for i, c in enumerate("xyz")],
+    *[_param(f"initial.ship_velocity_{c}", "initial.ship_velocity", "m/s",
+             f"steady tow velocity of the initial equilibrium, {c} component", index=i, display_unit="kn")
       for i, c in enumerate("xyz")],
-    Var("winch.min_length", "winch.min_length", "m", "shortest cable length reel-in may reach",
-        min=0, max=1e5),
-    Var("winch.element_length", "winch.element_length", "m",
-        "nominal length of the elements inserted during payout", min=0, max=1e5),
-    Var("solver.dt", "solver.dt", "s", "internal time step (do_step sub-steps)", min=0, max=10),
+    _param("winch.min_length", "winch.min_length", "m", "shortest cable length reel-in may reach"),
+    _param("winch.element_length", "winch.element_length", "m",
+           "nominal length of the elements inserted during payout"),
+    _param("solver.dt", "solver.dt", "s", "internal time step (do_step sub-steps)"),
     Var("solver.integrator", "solver.integrator", kind="str", description='"implicit" or "rk4"'),
 ]
 
+_RANGES = input_ranges()
 INPUTS = [
     *[Var(f"ship.velocity_{c}", f"ship_v{c}", "m/s",
-          f"velocity of the ship tow point, world frame (z up), {c} component", display_unit="kn")
+          f"velocity of the ship tow point, world frame (z up), {c} component", display_unit="kn",
+          min=_RANGES["ship_velocity"][0], max=_RANGES["ship_velocity"][1])
       for c in "xyz"],
     Var("winch.payout_rate", "payout_rate", "m/s", "winch payout rate, positive = cable paid out",
-        min=-20, max=20),
+        min=_RANGES["payout_rate"][0], max=_RANGES["payout_rate"][1]),
 ]
 
 OUTPUTS = [
@@ -119,6 +157,13 @@ OUTPUTS = [
     Var("vehicle.y", "body_y", "m", "towed body position, world y"),
     Var("vehicle.z", "body_z", "m", "towed body position, world z (up)"),
     *[Var(f"ship.tow_point_{c}", f"top_{c}", "m", f"ship tow point position, world {c}") for c in "xyz"],
+    # from the core's slack outputs (0 until the core provides them)
+    Var("cable.slack_length", "slack_length", "m", "unstretched length of the cable carrying no tension",
+        min=0),
+    Var("cable.slack_fraction", "slack_fraction", "1", "fraction of the cable length carrying no tension",
+        min=0, max=1),
+    Var("cable.tension_min_s", "tension_min_s", "m", "arc length from the top where the tension is lowest",
+        min=0),
 ]
 
 START_TIME = Var("solver.t_start", "solver.t_start", "s", "start time given by the master (setup_experiment)")
@@ -167,6 +212,25 @@ def _finite(value) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
 
 
+def range_text(var: Var) -> str:
+    """``[lo, hi]`` (``(`` / ``)`` for an open end) with the unit, as the messages print it."""
+    unit = f" {var.unit}" if var.unit and var.unit != "1" else ""
+    return (f"{'(' if var.lo_open else '['}{var.min:g}, {var.max:g}{')' if var.hi_open else ']'}{unit}")
+
+
+def _range_problem(var: Var, value) -> Optional[str]:
+    """None if ``value`` is valid for ``var``, else a message naming the variable (and its range)."""
+    if var.kind == "str":
+        return None if isinstance(value, str) else f"{var.name} must be a string, got {value!r}"
+    if not _finite(value):
+        return f"{var.name} must be a finite number, got {value!r}"
+    if var.min is None or var.max is None:
+        return None
+    below = value < var.min or (var.lo_open and value == var.min)
+    above = value > var.max or (var.hi_open and value == var.max)
+    return f"{var.name} = {value!r} is outside its range {range_text(var)}" if below or above else None
+
+
 class CableTow(Fmi2Slave):
     """Towed-cable co-simulation slave: ship velocity and payout in, tow force and body position out."""
 
@@ -185,9 +249,14 @@ class CableTow(Fmi2Slave):
         self._sim = None
         self._t_ns = 0                # FMU time in integer nanoseconds: jitter-free, drift-free
         self._spec = None             # (scenario file, overrides) the current Simulation was built from
+        self._raw = None              # that scenario file's content (TOML as a dict): states carry it
+        self._error = None            # why the parameters were refused (fmi2Error until a reset)
         self._out = {}
         base = cable_core.load_scenario(self._scenario_file(info["default_scenario"]))
         self._fill_unset_from(base)
+        # the XML start values (pythonfmu reads them from a fresh instance at build time): a master that
+        # sets a parameter to its start value leaves the chosen scenario's value in place
+        self._start = dict(self._params)
         self._inputs = self._default_inputs(base)
         for var in PARAMETERS:
             self._register(var, Fmi2Causality.parameter, self._param_getter(var), self._param_setter(var))
@@ -216,8 +285,15 @@ class CableTow(Fmi2Slave):
                 self.log(f"parameter {var.name} is fixed: setting it after initialisation is ignored",
                          Fmi2Status.warning)
                 return
+            problem = _range_problem(var, value)
+            if problem:                       # refused (fmi2Error), the previous value stays
+                self.log(f"CableTow: parameter {problem}; the value is refused", Fmi2Status.error)
+                return
             self._params[var.name] = value
-            self._set.add(var.name)
+            if var.name in self._start and value == self._start[var.name]:
+                self._set.discard(var.name)   # its start value: the chosen scenario's value applies
+            else:
+                self._set.add(var.name)
         return setter
 
     def _input_getter(self, var):
@@ -233,10 +309,19 @@ class CableTow(Fmi2Slave):
         cast = int if var.kind == "int" else float
 
         def getter():
-            if self._in_init and self._needs_build():
-                self._build()
+            if self._in_init and self._error is None:
+                try:
+                    if self._needs_build():
+                        self._build()
+                except (CableSimError, ValueError, OSError) as exc:
+                    self._fail(exc)
             return cast(self._out.get(var.key, 0))
         return getter
+
+    def _fail(self, exc):
+        """Refuse the parameters: log an error (the FMU's binary returns fmi2Error) until fmi2Reset."""
+        self._error = f"CableTow: the parameters are refused: {exc}"
+        self.log(self._error, Fmi2Status.error)
 
     # ---- scenario and model construction ------------------------------------------------------
 
@@ -297,21 +382,27 @@ class CableTow(Fmi2Slave):
     def _needs_build(self) -> bool:
         return self._sim is None or self._spec != self._requested_spec()
 
-    def _build(self, spec=None):
-        """Build the Simulation from ``spec`` (default: the current parameters); fills the outputs."""
+    def _build(self, spec=None, raw=None):
+        """Build the Simulation from ``spec`` (default: the current parameters) and the scenario file's
+        content ``raw`` (default: read the file); fills the outputs."""
         path, chosen = spec or self._requested_spec()
-        base = cable_core.load_scenario(path)
-        sc = cable_core.load_scenario(path, overrides=self._overrides(base, chosen)) if chosen else base
+        if raw is None:
+            cable_core.load_scenario(path)            # a bad file is refused naming its key
+            with open(path, "rb") as fh:
+                raw = tomllib.load(fh)
+        base = cable_core.load_scenario(raw)
+        sc = cable_core.load_scenario(raw, overrides=self._overrides(base, chosen)) if chosen else base
         self._fill_unset_from(sc)
         for name, value in self._default_inputs(sc).items():
             if name not in self._set:
                 self._inputs[name] = value
         self._sim = cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
         evaluation = self._sim.model.evaluation
-        self.log(f"CableTow: cable core on {evaluation}"
+        self.log(f"CableTow: cable core {cable_core.__name__} ({Path(cable_core.__file__).parent}) on {evaluation}"
                  + (" (CABLE_CORE_JIT=1 for the numba kernel)" if evaluation == "numpy" else ""))
         self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
+        self._raw = raw
         self._out = self._sim.outputs()
 
     # ---- FMI life cycle ------------------------------------------------------------------------
@@ -335,8 +426,15 @@ class CableTow(Fmi2Slave):
     @_fatal_guard
     def exit_initialization_mode(self):
         self._in_init = False
-        if self._needs_build():
-            self._build()
+        if self._error is not None:
+            self.log(self._error, Fmi2Status.error)
+            return
+        try:
+            if self._needs_build():
+                self._build()
+        except (CableSimError, ValueError, OSError) as exc:
+            self._fail(exc)
+            return
         self._initialized = True
 
     @_fatal_guard
@@ -345,16 +443,24 @@ class CableTow(Fmi2Slave):
 
         h is rounded to whole nanoseconds and the time kept as an integer nanosecond count, so the
         jittered step sizes of masters (0.10000000000000003 s) integrate exactly like 0.1 s."""
+        if self._error is not None:
+            self.log(f"do_step refused: {self._error}", Fmi2Status.error)
+            return False
         if self._sim is None:
             self.log("do_step before initialisation: initialising with the current parameters",
                      Fmi2Status.warning)
             self.exit_initialization_mode()
+            if self._error is not None:
+                return False
         if not (_finite(step_size) and step_size > 0):
             return self._discard(current_time, step_size,
                                  f"step size must be a finite positive number of seconds, got {step_size!r}")
         bad = [f"{name} = {value!r}" for name, value in self._inputs.items() if not _finite(value)]
         if bad:
             return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
+        bad = [problem for var in INPUTS if (problem := _range_problem(var, self._inputs[var.name]))]
+        if bad:
+            return self._discard(current_time, step_size, "input " + "; ".join(bad))
         t_own = self._t_ns / NS
         if abs(current_time - t_own) > 1e-6 * max(1.0, abs(t_own)):
             self.log(f"do_step current time {current_time!r} s differs from the FMU time {t_own!r} s; "
@@ -396,25 +502,35 @@ class CableTow(Fmi2Slave):
     def _get_fmu_state(self):
         """Immutable bytes: header JSON (parameters, inputs, spec) + the core's complete state."""
         header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs, "t_ns": self._t_ns,
-                  "spec": list(self._spec) if self._spec else None, "initialized": self._initialized}
+                  "spec": list(self._spec) if self._spec else None, "raw": self._raw,
+                  "initialized": self._initialized}
         head = json.dumps(header).encode()
         core = self._sim.get_state() if self._sim is not None else b""
         return STATE_MAGIC + struct.pack("<Q", len(head)) + head + core
 
     @_fatal_guard
     def _set_fmu_state(self, state):
+        """Restore a state of ``_get_fmu_state``: self-contained (it carries the scenario file's content),
+        so it restores in another process, another extraction folder, another instance. A state that
+        does not fit is refused with an error (fmi2Error), the instance unchanged."""
         if not isinstance(state, bytes) or not state.startswith(STATE_MAGIC):
-            raise ValueError("not a CableTow FMU state")
+            self.log("CableTow: fmi2SetFMUstate refused: not a CableTow FMU state", Fmi2Status.error)
+            return
         start = len(STATE_MAGIC)
         (n,) = struct.unpack_from("<Q", state, start)
         header = json.loads(state[start + 8:start + 8 + n])
         spec = (header["spec"][0], header["spec"][1]) if header["spec"] else None
+        raw = header.get("raw")
         if spec is None:
-            self._sim, self._spec, self._out = None, None, {}
+            self._sim, self._spec, self._raw, self._out = None, None, None, {}
         else:
-            if self._sim is None or self._spec != spec:
-                self._build(spec)
-            self._sim.set_state(state[start + 8 + n:])
+            try:
+                if self._sim is None or self._spec != spec or self._raw != raw:
+                    self._build(spec, raw)
+                self._sim.set_state(state[start + 8 + n:])
+            except (CableSimError, ValueError, OSError) as exc:
+                self.log(f"CableTow: fmi2SetFMUstate refused: {exc}", Fmi2Status.error)
+                return
             self._out = self._sim.outputs()
         self._params = header["params"]
         self._set = set(header["set"])

@@ -1,4 +1,5 @@
 """FMU build and modelDescription.xml patch: validation, units, structure, GUID, start values."""
+import json
 import re
 import subprocess
 import sys
@@ -13,7 +14,7 @@ pytest.importorskip("pythonfmu")
 fmpy_validation = pytest.importorskip("fmpy.validation")
 
 import cable_core  # noqa: E402
-from fmu.build import build_fmu, build_ship_fmu  # noqa: E402
+from fmu.build import build_fmu, build_ship_fmu, python_runtime  # noqa: E402
 from fmu.model_description import VariableInfo, patch_model_description  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,14 +42,42 @@ def test_fmpy_validate_passes(built):
         assert fmpy_validation.validate_fmu(str(fmu)) == []
 
 
+def _tag(fmu):
+    return json.loads(zipfile.ZipFile(fmu).read("resources/cabletow_build.json"))["tag"]
+
+
 def test_fmu_contents_bundle_core_and_scenarios(built):
     names = set(zipfile.ZipFile(built[0]).namelist())
-    assert "binaries/linux64/CableTow.so" in names
-    assert "resources/cable_core/simulation.py" in names
+    tag = _tag(built[0])
+    assert re.fullmatch("[0-9a-f]{12}", tag)
+    # the FMU's own loader in front of pythonfmu's binary (renamed)
+    assert {"binaries/linux64/CableTow.so", "binaries/linux64/cabletow_pythonfmu.so"} <= names
+    # one build, one namespace: core and slave under names unique to the build
+    assert f"resources/cabletow_core_{tag}/simulation.py" in names
+    assert f"resources/cabletow_slave_{tag}.py" in names
+    assert not any(n.startswith("resources/cable_core/") for n in names)
+    assert f"resources/cabletow_core_{tag}/cli.py" not in names          # imports the project by name
     assert "resources/scenarios/paper_release_1p543.toml" in names
-    assert (zipfile.ZipFile(built[0]).read("resources/slavemodule.txt").decode().strip()
-            == "cabletow_fmu_slave")
+    module = zipfile.ZipFile(built[0]).read("resources/slavemodule.txt").decode().strip()
+    assert module == f"cabletow_{tag}"
+    assert f"from cabletow_slave_{tag} import CableTow" in zipfile.ZipFile(built[0]).read(
+        f"resources/{module}.py").decode()
     assert not any("__pycache__" in n for n in names)
+
+
+def test_every_build_has_its_own_namespace(built, tmp_path):
+    assert _tag(build_fmu(out_dir=tmp_path)) != _tag(built[0])
+
+
+def test_the_loader_needs_nothing_but_libc_and_records_the_python(built, tmp_path):
+    zipfile.ZipFile(built[0]).extractall(tmp_path)
+    shim = tmp_path / "binaries" / "linux64" / "CableTow.so"
+    needed = subprocess.run(["readelf", "-d", str(shim)], capture_output=True, text=True).stdout
+    libs = re.findall(r"\(NEEDED\).*\[(.+)\]", needed)
+    assert libs and all(re.match(r"lib(c|dl|pthread)\.so", lib) for lib in libs), libs
+    runtime = python_runtime()
+    data = shim.read_bytes()
+    assert runtime["libpython"].encode() in data and runtime["search_path"].encode() in data
 
 
 def test_capability_flags_and_default_experiment(built):

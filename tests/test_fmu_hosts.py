@@ -1,10 +1,8 @@
 """The FMUs in real co-simulation hosts: a ship surge FMU towing the cable FMU through a compressed
-release manoeuvre on fmpy, OSP libcosim and ecos (identical results), and a C host via LD_PRELOAD."""
-import os
+release manoeuvre on fmpy, OSP libcosim and ecos (identical results), and a plain C host with an
+empty environment, an odd unpack folder, clean exits and reloads."""
 import shutil
 import subprocess
-import sys
-import sysconfig
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -109,32 +107,33 @@ def test_ship_fmu_agrees_with_its_python_class(fmus):
     assert ship.velocity_x == pytest.approx(u_inf * np.tanh(10.0 * u_inf * 2100.0 / 2.0e4), rel=1e-6)
 
 
-def _libpython():
-    path = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("LDLIBRARY") or "")
-    return path if path.suffix == ".so" and path.is_file() else None
+ODD_FOLDER = "unpack a b ø#%"      # a space, a non-ASCII letter, '#' and '%' (Windows user folders)
+EXITS = 10                         # bench/fmu_host_exits.py runs 100 (and 20 load/unload cycles)
 
 
-@pytest.mark.skipif(shutil.which("cc") is None or _libpython() is None,
-                    reason="needs a C compiler and a shared libpython")
-def test_c_host_with_preloaded_libpython(fmus, tmp_path):
-    exe = tmp_path / "cabletow_host"
+@pytest.fixture(scope="module")
+def c_host(fmus, tmp_path_factory):
+    """(host executable, unpack folder with odd characters, guid, value references)."""
+    tmp = tmp_path_factory.mktemp("c_host")
+    exe = tmp / "cabletow_host"
     subprocess.run(["cc", "-O2", "-o", str(exe), str(REPO / "fmu" / "c_host" / "cabletow_host.c"), "-ldl"],
                    check=True, timeout=120)
-    unzip = tmp_path / "CableTow"
+    unzip = tmp / ODD_FOLDER / "CableTow"
     zipfile.ZipFile(fmus[0]).extractall(unzip)
     root = ET.parse(unzip / "modelDescription.xml").getroot()
     vr = {sv.get("name"): sv.get("valueReference") for sv in root.find("ModelVariables")}
-    paths = sysconfig.get_paths()
-    env = {**os.environ, "LD_PRELOAD": str(_libpython()), "PYTHONHOME": sys.base_prefix,
-           "PYTHONPATH": os.pathsep.join(dict.fromkeys([paths["purelib"], paths["platlib"]])),
-           "_ROS_WHEELS_BOOTSTRAP_COMPLETE": "1"}
-    args = [str(exe), str(unzip), root.get("guid"), "10", "0.2", f"{vr['ship.velocity_x']}=1.543",
-            f"{vr['solver.dt']}=0.1", "--", vr["cable.tension_top"], vr["vehicle.depth"]]
-    run = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    rows = np.array([[float(x) for x in line.split(",")] for line in run.stdout.split()])
-    assert rows.shape == (11, 3)
+    return exe, unzip, root.get("guid"), vr
 
+
+def _run_c_host(c_host, steps=10, cycles=1):
+    exe, unzip, guid, vr = c_host
+    args = ["env", "-i", str(exe), "--cycles", str(cycles), str(unzip), guid, str(steps), "0.2",
+            f"{vr['ship.velocity_x']}=1.543", f"{vr['solver.dt']}=0.1", "--", vr["cable.tension_top"],
+            vr["vehicle.depth"]]
+    return subprocess.run(args, capture_output=True, text=True, timeout=300)
+
+
+def _fmpy_reference(fmus, unzip, vr, steps=10):
     md = fmpy.read_model_description(str(fmus[0]))
     ref = fmpy.fmi2.FMU2Slave(guid=md.guid, unzipDirectory=str(unzip), modelIdentifier="CableTow",
                               instanceName="py")
@@ -145,9 +144,40 @@ def test_c_host_with_preloaded_libpython(fmus, tmp_path):
     ref.exitInitializationMode()
     outs = [int(vr["cable.tension_top"]), int(vr["vehicle.depth"])]
     expected = [[0.0, *ref.getReal(outs)]]
-    for k in range(10):
+    for k in range(steps):
         ref.doStep(currentCommunicationPoint=k * 0.2, communicationStepSize=0.2)
         expected.append([(k + 1) * 0.2, *ref.getReal(outs)])
     ref.terminate()
     ref.freeInstance()
-    assert np.array_equal(rows, np.array(expected))
+    return np.array(expected)
+
+
+def _rows(stdout):
+    return np.array([[float(x) for x in line.split(",")] for line in stdout.split()])
+
+
+def _only_fmu_log_lines(stderr):
+    return [line for line in stderr.splitlines() if not line.startswith("[c_host ")] == []
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+def test_c_host_with_an_empty_environment_and_an_odd_unpack_folder(fmus, c_host):
+    """No LD_PRELOAD, PYTHONHOME or PYTHONPATH (env -i), an unpack folder with ' ', 'ø', '#' and '%'
+    (percent-encoded in the URI), a host that returns from main: the same numbers as fmpy, bit for bit."""
+    run = _run_c_host(c_host)
+    assert run.returncode == 0, run.stderr
+    assert _only_fmu_log_lines(run.stderr), run.stderr
+    assert ODD_FOLDER in run.stderr                  # the FMU's log names its core's folder, '%' intact
+    rows = _rows(run.stdout)
+    assert rows.shape == (11, 3)
+    assert np.array_equal(rows, _fmpy_reference(fmus, c_host[1], c_host[3]))
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+def test_c_host_exits_cleanly_every_time_and_reloads(c_host):
+    runs = [_run_c_host(c_host, steps=2) for _ in range(EXITS)]
+    assert [r.returncode for r in runs] == [0] * EXITS, [r.stderr[-300:] for r in runs if r.returncode]
+    assert all(_only_fmu_log_lines(r.stderr) and r.stdout == runs[0].stdout for r in runs)
+    cycles = _run_c_host(c_host, steps=2, cycles=3)   # dlopen, run, free, dlclose, three times
+    assert cycles.returncode == 0, cycles.stderr
+    assert cycles.stdout == runs[0].stdout * 3

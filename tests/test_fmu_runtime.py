@@ -2,6 +2,7 @@
 bad inputs and failures. Coarse mesh and short runs keep it fast."""
 import gc
 import math
+import re
 import shutil
 
 import numpy as np
@@ -122,7 +123,9 @@ def test_outputs_at_start_equal_the_core_initial_condition(fmu_dir):
     inst = Instance(fmu_dir)
     assert inst.outputs() == _core_outputs(_core())
     path = "numba" if USE_COMPILED_KERNEL else "numpy"
-    assert any(f"cable core on {path}" in m for _s, m in inst.messages)
+    # the FMU's own core, under the build's name, from its own extraction (not the checkout's cable_core)
+    assert any(re.search(rf"cable core cabletow_core_[0-9a-f]{{12}} \({re.escape(str(fmu_dir[1]))}/resources/"
+                         rf"cabletow_core_[0-9a-f]{{12}}\) on {path}", m) for _s, m in inst.messages), inst.messages
     # hanging vertically at rest: depth = unstretched length + a tiny elastic stretch, no layback
     out = inst.outputs()
     assert out["vehicle.depth"] == pytest.approx(60.0, rel=1e-3)
@@ -407,4 +410,201 @@ def test_fixed_top_scenario_discards_a_ship_velocity(fmu_dir):
     inst = Instance(fmu_dir, params={"scenario": "paper_flume"})
     inst.set("ship.velocity_x", 1.0)
     assert_discarded(inst, 0.0, 0.1, "'fixed'", "ship velocity")
+    inst.close()
+
+
+# ---- issue 11: the FMU in any host ----------------------------------------------------------------
+
+def _start_values(md):
+    return {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
+
+
+def _set_all(inst, values):
+    for name, start in values.items():
+        kind = inst.types[name]
+        inst.set(name, start if kind == "String" else int(start) if kind == "Integer" else float(start))
+
+
+@pytest.mark.parametrize("scenario", ["rov_umbilical", "paper_flume"])
+def test_a_host_writing_every_start_value_gets_the_chosen_scenario(fmu_dir, scenario):
+    """Hosts that write every parameter's XML start value (the default scenario's) and pick another
+    scenario get that scenario's values: a parameter set to its start value does not override."""
+    inst = Instance(fmu_dir, init=False)
+    inst.s.setupExperiment(startTime=0.0)
+    inst.s.enterInitializationMode()
+    _set_all(inst, {**_start_values(inst.md), "scenario": scenario})
+    inst.s.exitInitializationMode()
+    sc = cable_core.load_scenario(DEFAULT_SCENARIO.parent / f"{scenario}.toml")
+    assert inst.get("cable.unstretched_length") == sc.cable.length
+    assert inst.get("cable.length") == sc.cable.length
+    assert inst.get("cable.n_nodes") == sc.cable.elements + 1
+    inst.close()
+
+
+def test_a_value_other_than_the_start_value_still_overrides(fmu_dir):
+    inst = Instance(fmu_dir, params={"scenario": "rov_umbilical", "cable.length": 90.0})
+    assert inst.get("cable.unstretched_length") == 90.0
+    inst.close()
+
+
+def test_parameter_out_of_its_schema_range_is_an_error_naming_it(fmu_dir):
+    """fmi2Error (not fmi2Fatal) with the variable and its range from the scenario schema; the
+    instance is still usable (reset, then a valid initialisation)."""
+    inst = Instance(fmu_dir, init=False)
+    inst.s.setupExperiment(startTime=0.0)
+    inst.s.enterInitializationMode()
+    with pytest.raises(FMICallException) as err:
+        inst.set("cable.EA", 0.5)
+    assert err.value.status == 3                                # fmi2Error
+    assert any(s == 3 and "cable.EA = 0.5 is outside its range [1, 1e+12] N" in m for s, m in inst.messages)
+    inst.s.exitInitializationMode()                             # the refused value was not taken
+    assert inst.get("cable.EA") == 2.0e7
+    inst.close()
+
+
+def test_bad_scenario_is_an_error_and_reset_recovers(fmu_dir):
+    inst = Instance(fmu_dir, init=False)
+    inst.s.setupExperiment(startTime=0.0)
+    inst.s.enterInitializationMode()
+    inst.set("scenario", "no_such_scenario")
+    with pytest.raises(FMICallException) as err:
+        inst.s.exitInitializationMode()
+    assert err.value.status == 3
+    with pytest.raises(FMICallException) as err:
+        inst.s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)
+    assert err.value.status == 3
+    inst.s.reset()
+    inst.initialise()
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    assert inst.get("cable.unstretched_length") == 60.0
+    inst.close()
+
+
+@pytest.mark.parametrize("name,value,text", [
+    ("winch.payout_rate", 25.0, "winch.payout_rate = 25.0 is outside its range [-20, 20] m/s"),
+    ("ship.velocity_y", -150.0, "ship.velocity_y = -150.0 is outside its range [-100, 100] m/s"),
+])
+def test_input_out_of_its_range_is_discarded_naming_it(fmu_dir, name, value, text):
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    inst.set(name, value)
+    assert_discarded(inst, 0.0, 0.2, text)
+    terminated = fmpy.fmi2.fmi2Boolean()
+    inst.s.fmi2GetBooleanStatus(inst.s.component, fmpy.fmi2.fmi2Terminated, terminated)
+    assert not terminated.value                                 # a Discard does not ask to stop
+    inst.set(name, 0.0)
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    inst.close()
+
+
+def test_simulate_fmu_continues_after_a_discard(fmu_dir):
+    """fmpy.simulate_fmu retries a discarded step (fmi2Terminated is false); the master fixes the input
+    in step_finished and the run reaches the stop time (before: 3 rows, no exception)."""
+    path, _ = fmu_dir
+    inst = Instance(fmu_dir, init=False)
+    fixed = []
+
+    def step_finished(time, _recorder):
+        if not fixed and any(s == 2 and "winch.payout_rate" in m for s, m in inst.messages):
+            inst.set("winch.payout_rate", 0.5)
+            fixed.append(time)
+        return True
+
+    res = fmpy.simulate_fmu(str(path), start_time=0.0, stop_time=1.0, output_interval=0.1, fmu_instance=inst.s,
+                            start_values={**FAST, "winch.payout_rate": 25.0, "ship.velocity_x": U},
+                            output=["cable.unstretched_length"], step_finished=step_finished, terminate=False)
+    assert fixed == [0.0]
+    assert res["time"][-1] == pytest.approx(1.0)
+    assert res["cable.unstretched_length"][-1] == pytest.approx(60.5, rel=1e-9)
+    inst.s.freeInstance()
+
+
+STATE_SCRIPT = """
+import json, sys
+import fmpy
+from fmpy.fmi2 import FMU2Slave
+fmu, blob, t = sys.argv[1], open(sys.argv[2], "rb").read(), float(sys.argv[3])
+unzip = fmpy.extract(fmu)
+md = fmpy.read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="CableTow", instanceName="restored")
+s.instantiate()
+s.setupExperiment(startTime=0.0)
+s.enterInitializationMode()
+s.exitInitializationMode()
+s.setFMUstate(s.deSerializeFMUstate(blob))
+s.setReal([vr["ship.velocity_x"], vr["winch.payout_rate"]], [json.loads(sys.argv[4]), 0.2])
+s.doStep(currentCommunicationPoint=t, communicationStepSize=1.0)
+print(json.dumps({n: s.getReal([vr[n]])[0] for n in json.loads(sys.argv[5])}))
+s.terminate()
+s.freeInstance()
+"""
+
+
+def test_serialized_state_restores_in_a_fresh_process_and_extraction(fmu_dir, tmp_path):
+    """The state carries the scenario file's content: after the extraction it came from is deleted, a new
+    process with its own extraction continues bit-identically (a parameter differs from the defaults)."""
+    import json
+    import subprocess
+    import sys
+    path, _ = fmu_dir
+    own = fmpy.extract(str(path))
+    a = Instance((path, own), "a", params={"cable.EA": 1.5e7, "scenario": "paper_release_3p086"})
+    a.inputs(U, 0.5)
+    a.step(1.5)
+    (tmp_path / "state.bin").write_bytes(bytes(a.s.serializeFMUstate(a.s.getFMUstate())))
+    a.inputs(0.8 * U, 0.2)
+    a.step(1.0)
+    expected = a.outputs()
+    a.close()
+    shutil.rmtree(own)
+    run = subprocess.run([sys.executable, "-c", STATE_SCRIPT, str(path), str(tmp_path / "state.bin"), "1.5",
+                          json.dumps(0.8 * U), json.dumps(list(OUTPUT_KEYS))], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout.splitlines()[-1]) == expected
+
+
+def test_a_foreign_state_is_an_error_not_fatal(fmu_dir):
+    inst = Instance(fmu_dir)
+    with pytest.raises(FMICallException) as err:
+        inst.s.setFMUstate(inst.s.deSerializeFMUstate(b"not a state"))
+    assert err.value.status == 3
+    inst.inputs(U, 0.0)
+    inst.step(0.2)                                              # the instance carries on
+    inst.close()
+
+
+def test_two_builds_run_their_own_core_in_one_process(fmu_dir, tmp_path):
+    other = build_fmu(out_dir=tmp_path)
+    unzip = fmpy.extract(str(other))
+    a, b = Instance(fmu_dir, "a"), Instance((other, unzip), "b")
+    names = [re.search(r"cable core (cabletow_core_[0-9a-f]{12}) \((.*)\) on", m).groups()
+             for inst in (a, b) for _s, m in inst.messages if "cable core" in m]
+    assert len(names) == 2 and names[0][0] != names[1][0]
+    assert names[0][1].startswith(str(fmu_dir[1])) and names[1][1].startswith(str(unzip))
+    import sys
+    assert {names[0][0], names[1][0]} <= set(sys.modules)
+    for x in (a, b):
+        x.inputs(U, 0.0)
+        x.step(0.2)
+    assert a.outputs() == b.outputs()
+    a.close()
+    b.close()
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
+def test_slack_outputs_are_exposed(fmu_dir):
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    core = _core()
+    core.set_inputs(ship_velocity=(U, 0.0, 0.0), payout_rate=0.0)
+    core.step(0.2)
+    out = core.outputs()
+    for name, key in [("cable.slack_length", "slack_length"), ("cable.slack_fraction", "slack_fraction"),
+                      ("cable.tension_min_s", "tension_min_s")]:
+        assert inst.get(name) == out.get(key, 0.0)
     inst.close()

@@ -2,22 +2,21 @@
  *
  * Build:  cc -O2 -o cabletow_host cabletow_host.c -ldl
  * Run:    unzip CableTow.fmu -d CableTow
- *         LD_PRELOAD=$(python3 -c 'import sysconfig as s; print(s.get_config_var("LIBDIR") + "/" + s.get_config_var("LDLIBRARY"))') \
- *         PYTHONHOME=$(python3 -c 'import sys; print(sys.base_prefix)') \
- *         ./cabletow_host CableTow '{guid}' 100 0.1 VR_IN=VALUE... -- VR_OUT...
- * e.g.    ./cabletow_host CableTow "$GUID" 100 0.1 31=1.543 -- 32 41
+ *         env -i ./cabletow_host [--cycles N] CableTow '{guid}' STEPS H [VR=VALUE...] -- [VR_OUT...]
+ * e.g.    env -i ./cabletow_host CableTow "$GUID" 100 0.1 28=1.543 -- 32 43
  *
  * Holds the given real inputs (value reference = value) over the run, does `steps` steps of `h`
  * seconds from t = 0 and prints a CSV line "t,out1,out2,..." after initialisation and after each step.
- * pythonfmu binaries do not link libpython: a non-Python host must preload it (LD_PRELOAD) and point
- * PYTHONHOME at the Python installation that has numpy and scipy.
+ * With --cycles N it loads the binary, runs, frees the instance and unloads the binary (dlclose) N
+ * times (the CSV of every cycle is printed). It passes the resource location as a percent-encoded
+ * file URI, and returns from main (normal exit: atexit handlers and library destructors run).
+ * No environment is needed: the FMU's own binary loads the Python runtime it was built with.
  */
 #include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
 
 typedef void *fmi2Component;
 typedef void *fmi2ComponentEnvironment;
@@ -57,17 +56,44 @@ static void *sym(void *lib, const char *name)
     return f;
 }
 
+/* file:// URI of an absolute path, percent-encoding everything but unreserved characters and '/'. */
+static void file_uri(const char *path, char *out, size_t size)
+{
+    static const char hex[] = "0123456789ABCDEF";
+    size_t k = (size_t)snprintf(out, size, "file://");
+    for (const unsigned char *p = (const unsigned char *)path; *p && k + 4 < size; p++) {
+        if ((*p >= 'a' && *p <= 'z') || (*p >= 'A' && *p <= 'Z') || (*p >= '0' && *p <= '9') ||
+            strchr("-._~/", *p)) {
+            out[k++] = (char)*p;
+        } else {
+            out[k++] = '%';
+            out[k++] = hex[*p >> 4];
+            out[k++] = hex[*p & 15];
+        }
+    }
+    out[k] = '\0';
+}
+
+static int run_once(const char *dir, const char *guid, int steps, double h, const fmi2ValueReference *in_vr,
+                    const fmi2Real *in_val, size_t n_in, const fmi2ValueReference *out_vr, size_t n_out);
+
 int main(int argc, char **argv)
 {
+    int cycles = 1;
+    if (argc > 2 && strcmp(argv[1], "--cycles") == 0) {
+        cycles = atoi(argv[2]);
+        argv += 2;
+        argc -= 2;
+    }
     if (argc < 5) {
-        fprintf(stderr, "usage: %s FMU_DIR GUID STEPS H [VR=VALUE...] -- [VR_OUT...]\n", argv[0]);
+        fprintf(stderr, "usage: %s [--cycles N] FMU_DIR GUID STEPS H [VR=VALUE...] -- [VR_OUT...]\n", argv[0]);
         return 2;
     }
     const char *dir = argv[1], *guid = argv[2];
     int steps = atoi(argv[3]);
     double h = atof(argv[4]);
     fmi2ValueReference in_vr[64], out_vr[64];
-    fmi2Real in_val[64], out_val[64];
+    fmi2Real in_val[64];
     size_t n_in = 0, n_out = 0;
     int outputs = 0;
     for (int i = 5; i < argc && n_in < 64 && n_out < 64; i++) {
@@ -78,14 +104,25 @@ int main(int argc, char **argv)
         in_vr[n_in] = (fmi2ValueReference)atoi(argv[i]);
         in_val[n_in++] = atof(eq + 1);
     }
+    for (int cycle = 0; cycle < cycles; cycle++) {
+        int rc = run_once(dir, guid, steps, h, in_vr, in_val, n_in, out_vr, n_out);
+        if (rc != 0) return rc;
+    }
+    return 0;   /* a normal exit */
+}
 
-    char path[4096], uri[4200];
+static int run_once(const char *dir, const char *guid, int steps, double h, const fmi2ValueReference *in_vr,
+                    const fmi2Real *in_val, size_t n_in, const fmi2ValueReference *out_vr, size_t n_out)
+{
+    fmi2Real out_val[64];
+    char path[4096], resources[4200], uri[12800];
     snprintf(path, sizeof path, "%s/binaries/linux64/CableTow.so", dir);
     void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!lib) { fprintf(stderr, "dlopen failed: %s\n", dlerror()); return 2; }
     char *real_dir = realpath(dir, NULL);
-    snprintf(uri, sizeof uri, "file://%s/resources", real_dir);
+    snprintf(resources, sizeof resources, "%s/resources", real_dir);
     free(real_dir);
+    file_uri(resources, uri, sizeof uri);
 
     fmi2Component (*instantiate)(const char *, fmi2Type, const char *, const char *,
                                  const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean) =
@@ -121,11 +158,8 @@ int main(int argc, char **argv)
         for (size_t i = 0; i < n_out; i++) printf(",%.17g", out_val[i]);
         printf("\n");
     }
-    terminate(c);
+    if (terminate(c) > fmi2Warning) { fprintf(stderr, "fmi2Terminate failed\n"); return 1; }
     free_instance(c);
-    /* Leave without running the exit handlers: pythonfmu finalises the embedded Python when the
-     * library is unloaded at exit, after which numpy's bundled libgfortran aborts in its own
-     * exit handler ("free(): corrupted unsorted chunks"). */
-    fflush(stdout);
-    _exit(0);
+    if (dlclose(lib) != 0) { fprintf(stderr, "dlclose failed: %s\n", dlerror()); return 1; }
+    return 0;
 }
