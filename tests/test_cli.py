@@ -16,6 +16,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -332,18 +333,14 @@ def complete_rows(path: Path) -> tuple[list[str], np.ndarray]:
 
 
 def wait_for_rows(proc: subprocess.Popen, csv_path: Path, n: int) -> None:
-    deadline = wallclock_now() + WAIT_S
-    while wallclock_now() < deadline:
+    """Poll (no timing assumed) until the running CSV holds ``n`` complete rows."""
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
         assert proc.poll() is None, f"the run ended early with {proc.returncode}"
         if len(complete_rows(csv_path)[1]) >= n:
             return
-        subprocess.run([sys.executable, "-c", "import time; time.sleep(0.2)"])
+        time.sleep(0.2)
     raise AssertionError(f"fewer than {n} rows in {csv_path} after {WAIT_S} s")
-
-
-def wallclock_now() -> float:
-    import time
-    return time.monotonic()
 
 
 def read_summary(out: Path) -> dict:
@@ -375,9 +372,10 @@ def test_sigterm_and_sighup_end_the_run_like_ctrl_c(tmp_path, sig):
     assert len(t) >= 20 and len(t) == summary["n_output_steps"] + 1
     assert summary["t_end"] == pytest.approx(t[-1]) and summary["sim_time_s"] == pytest.approx(t[-1] - t[0])
     np.testing.assert_allclose(np.diff(t), 0.1, rtol=1e-6)
-    with np.load(out / "snapshots.npz") as z:
-        np.testing.assert_allclose(z["times"], t, atol=1e-9)     # a snapshot every row here
-    assert summary["n_snapshots"] == len(t)
+    with np.load(out / "snapshots.npz") as z:     # a snapshot every row here (the signal may have come
+        times = z["times"]                          # between the last row and its snapshot)
+    assert len(t) - 1 <= len(times) <= len(t) and summary["n_snapshots"] == len(times)
+    np.testing.assert_allclose(times, t[: len(times)], atol=1e-9)
     for name in ("cable_shapes.png", "tension_top.png", "body_depth.png"):
         assert (out / name).read_bytes()[:8] == PNG_MAGIC
     assert not (out / ".cable-sim.lock").exists() and not (out / "snapshots.parts").exists()
@@ -409,8 +407,8 @@ def test_kill_9_leaves_a_valid_csv_and_a_running_status(tmp_path):
     assert header[0] == "time [s]" and len(data) >= 40 and np.all(np.isfinite(data))
     t = data[:, 0]
     np.testing.assert_allclose(t, 0.1 * np.arange(len(t)), atol=1e-9)
-    times, positions = load_snapshots(out)         # chunks of 16 snapshots, each written atomically
-    assert len(times) >= 32 and len(times) % 16 == 0
+    times, positions = load_snapshots(out)         # chunks of <= 16 snapshots, each written atomically:
+    assert len(times) >= 24                         # of the >= 39 taken, at most 15 were still pending
     np.testing.assert_allclose(times, t[: len(times)], atol=1e-9)
     assert all(p.shape[1] == 3 for p in positions)
     again = cable_sim("run", RELEASE, "--duration", "0.2", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
