@@ -234,3 +234,51 @@ def test_patch_refuses_an_unknown_unit():
     with pytest.raises(ValueError, match="mph"):
         patch_model_description(MINIMAL_XML, {"u": VariableInfo("m/s", "mph")}, start_time=0, stop_time=1,
                                 step_size=0.1, can_handle_state=True)
+
+
+def _schema_range(key):
+    import dataclasses
+
+    table, _, name = key.partition(".")
+    spec = next(f.metadata["spec"] for f in dataclasses.fields(cable_core.scenario.TABLES[table]) if f.name == name)
+    return spec.lo, spec.hi
+
+
+def test_parameter_ranges_are_the_scenario_schema_ranges(built):
+    """One source of truth: every parameter's XML min/max is its scenario key's range."""
+    from fmu.cabletow_fmu_slave import PARAMETERS
+
+    v = _variables(_md(built[0]))
+    checked = 0
+    for var in PARAMETERS:
+        node = v[var.name][0]
+        if node.tag not in ("Real", "Integer"):
+            continue
+        assert (float(node.get("min")), float(node.get("max"))) == _schema_range(var.key), var.name
+        checked += 1
+    assert checked == len(PARAMETERS) - 2                 # all but the two strings
+    assert float(v["cable.EA"].find("Real").get("min")) == 1.0
+    assert float(v["cable.length"].find("Real").get("min")) == 0.01
+    assert float(v["solver.dt"].find("Real").get("min")) == 1e-6
+
+
+def test_input_ranges_are_the_schedules_ranges(built):
+    v = _variables(_md(built[0]))
+    limits = getattr(cable_core.scenario, "input_limits", None)
+    if limits:
+        velocity = (limits()["ship_velocity"]["lo"], limits()["ship_velocity"]["hi"])
+    else:      # the velocity columns of top.velocity_schedule, as input_limits() reads them
+        import dataclasses
+        spec = next(f.metadata["spec"] for f in dataclasses.fields(cable_core.scenario.End)
+                    if f.name == "velocity_schedule")
+        velocity = (max(c.lo for c in spec.columns[1:]), min(c.hi for c in spec.columns[1:]))
+    for c in "xyz":
+        real = v[f"ship.velocity_{c}"].find("Real")
+        assert (float(real.get("min")), float(real.get("max"))) == velocity == (-100.0, 100.0)
+
+
+def test_slack_outputs_are_declared(built):
+    v = _variables(_md(built[0]))
+    for name, unit in [("cable.slack_length", "m"), ("cable.slack_fraction", "1"), ("cable.tension_min_s", "m")]:
+        assert v[name].get("causality") == "output"
+        assert v[name].find("Real").get("unit") == unit

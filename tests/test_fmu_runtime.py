@@ -608,3 +608,26 @@ def test_slack_outputs_are_exposed(fmu_dir):
                       ("cable.tension_min_s", "tension_min_s")]:
         assert inst.get(name) == out.get(key, 0.0)
     inst.close()
+
+
+def test_instantiate_free_cycles_leave_no_python_objects_behind(fmu_dir):
+    """gc-tracked objects and sys.path stay flat over instantiate/initialise/step/free cycles
+    (bench/fmu_leak.py measures 100 cycles and the RSS)."""
+    import sys
+
+    def cycle():
+        inst = Instance(fmu_dir, "leak")
+        inst.inputs(U, 0.0)
+        inst.step(0.2)
+        inst.close()
+        del inst
+
+    for _ in range(3):
+        cycle()
+    gc.collect()
+    objects, path = len(gc.get_objects()), list(sys.path)
+    for _ in range(20):
+        cycle()
+    gc.collect()
+    assert len(gc.get_objects()) - objects < 20          # issue 11 measured +136 per cycle before
+    assert sys.path == path

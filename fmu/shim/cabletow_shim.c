@@ -22,9 +22,10 @@
  *   - returns fmi2Error (not OK) from a call during which the slave logged an error: the slave reports
  *     refused parameters that way instead of raising (which pythonfmu turns into fmi2Fatal);
  *   - fmi2GetBooleanStatus(fmi2Terminated) is false: a Discard never asks the master to stop;
- *   - compensates two reference-count faults of pythonfmu 0.7.0's fmi2Instantiate: it releases the
- *     slave module's __dict__ once per call (a borrowed reference), and it inserts the resources
- *     folder into sys.path once more per call with a leaked reference.
+ *   - compensates three reference-count faults of pythonfmu 0.7.0's fmi2Instantiate: it releases the
+ *     slave module's __dict__ once per call (a borrowed reference), it inserts the resources folder
+ *     into sys.path once more per call with a leaked reference, and it leaks the list it makes of the
+ *     slave class's __mro__ (a few str/bytes of the class names, not tracked by gc, stay leaked).
  * Everything else is forwarded unchanged to pythonfmu's binary.
  */
 #define _GNU_SOURCE
@@ -46,6 +47,9 @@
 #endif
 #ifndef CT_INNER
 #define CT_INNER "cabletow_pythonfmu.so"
+#endif
+#ifndef CT_CLASS
+#define CT_CLASS "CableTow"          /* the slave class (pythonfmu's model identifier) */
 #endif
 
 #define EXPORT __attribute__((visibility("default")))
@@ -117,6 +121,10 @@ static struct {
     PyObject *(*ObjectStr)(PyObject *);
     void (*ErrFetch)(PyObject **, PyObject **, PyObject **);
     void (*ErrClear)(void);
+    PyObject *(*GetAttrString)(PyObject *, const char *);
+    PyObject *(*SequenceList)(PyObject *);
+    PyObject *(*CallMethod)(PyObject *, const char *, const char *, ...);
+    PyTypeObject *ListType;
 } py;
 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
@@ -163,6 +171,8 @@ static int lookup_python(void *lib)
     PYSYM(SequenceDelItem, "PySequence_DelItem") PYSYM(UnicodeFromString, "PyUnicode_FromString")
     PYSYM(UnicodeAsUTF8, "PyUnicode_AsUTF8") PYSYM(ObjectRichCompareBool, "PyObject_RichCompareBool")
     PYSYM(ObjectStr, "PyObject_Str") PYSYM(ErrFetch, "PyErr_Fetch") PYSYM(ErrClear, "PyErr_Clear")
+    PYSYM(GetAttrString, "PyObject_GetAttrString") PYSYM(SequenceList, "PySequence_List")
+    PYSYM(CallMethod, "PyObject_CallMethod") PYSYM(ListType, "PyList_Type")
 #undef PYSYM
     return 0;
 }
@@ -343,15 +353,19 @@ static int is_dir(const char *path)
     return stat(path, &st) == 0 && S_ISDIR(st.st_mode);
 }
 
+static int mro_orphans(const char *module, PyObject **keep, int n_keep, int release);
+
 /* Before pythonfmu's fmi2Instantiate: import the slave module (a clear message if that fails) and hold
  * one extra reference to its __dict__, which pythonfmu releases once per call without owning it.
  * Returns the length of sys.path (or -1 on failure). */
-static Py_ssize_t before_instantiate(const fmi2CallbackFunctions *cb, fmi2String name, const char *resources)
+static Py_ssize_t before_instantiate(const fmi2CallbackFunctions *cb, fmi2String name, const char *resources,
+                                     char *module, size_t module_size, PyObject **keep, int *n_keep)
 {
-    char file[4400], module[256] = "";
+    char file[4400];
+    module[0] = '\0';
     snprintf(file, sizeof file, "%s/slavemodule.txt", resources);
     FILE *fh = fopen(file, "r");
-    if (!fh || !fgets(module, sizeof module, fh)) {
+    if (!fh || !fgets(module, (int)module_size, fh)) {
         host_log(cb, name, fmi2Error, "cannot read %s: %s", file, strerror(errno));
         if (fh) fclose(fh);
         return -1;
@@ -386,15 +400,47 @@ static Py_ssize_t before_instantiate(const fmi2CallbackFunctions *cb, fmi2String
         py.IncRef(py.ModuleGetDict(mod));
         py.DecRef(mod);
         n = path ? py.ListSize(path) : 0;
+        *n_keep = mro_orphans(module, keep, 0, 0);
     }
     py.GILRelease(gil);
     return n;
 }
 
-/* After it: drop the sys.path entry it added with a leaked reference (ours stays further down). */
-static void after_instantiate(Py_ssize_t before, const char *resources)
+/* Lists equal to the slave class's __mro__ held by nothing but gc's own list (refcount 2): the ones
+ * pythonfmu's findClass leaks. With release, those not in `keep` (found before the call) are released. */
+static int mro_orphans(const char *module, PyObject **keep, int n_keep, int release)
+{
+    int found = 0;
+    PyObject *mod = py.ImportModule(module);
+    PyObject *cls = mod ? py.GetAttrString(mod, CT_CLASS) : NULL;
+    PyObject *mro = cls ? py.GetAttrString(cls, "__mro__") : NULL;
+    PyObject *mro_list = mro ? py.SequenceList(mro) : NULL;
+    PyObject *gc = mro_list ? py.ImportModule("gc") : NULL;
+    PyObject *objects = gc ? py.CallMethod(gc, "get_objects", NULL) : NULL;
+    Py_ssize_t n = mro_list ? py.ListSize(mro_list) : 0;
+    for (Py_ssize_t i = 0; objects && i < py.ListSize(objects); i++) {
+        PyObject *o = py.ListGetItem(objects, i);
+        if (Py_TYPE(o) != py.ListType || o == mro_list || Py_REFCNT(o) != 2 || py.ListSize(o) != n ||
+            py.ObjectRichCompareBool(o, mro_list, Py_EQ) != 1)
+            continue;
+        int kept = 0;
+        for (int k = 0; k < n_keep; k++) kept |= keep[k] == o;
+        if (release && !kept) py.DecRef(o);          /* freed with `objects` */
+        else if (!release && found < 16) keep[found++] = o;
+    }
+    PyObject *refs[] = {objects, gc, mro_list, mro, cls, mod};
+    for (size_t k = 0; k < sizeof refs / sizeof refs[0]; k++) if (refs[k]) py.DecRef(refs[k]);
+    py.ErrClear();
+    return found;
+}
+
+/* After it: drop the sys.path entry it added with a leaked reference (ours stays further down), and
+ * the leaked __mro__ list. */
+static void after_instantiate(Py_ssize_t before, const char *resources, const char *module, PyObject **keep,
+                              int n_keep)
 {
     PyGILState_STATE gil = py.GILEnsure();
+    mro_orphans(module, keep, n_keep, 1);
     PyObject *path = py.SysGetObject("path");
     if (path && py.ListSize(path) == before + 1) {
         PyObject *first = py.ListGetItem(path, 0);
@@ -454,13 +500,16 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     s->logging_on = loggingOn;
     s->name = strdup(instanceName ? instanceName : "CableTow");
 
-    Py_ssize_t n = before_instantiate(functions, instanceName, resources);
+    char module[256];
+    PyObject *keep[16];
+    int n_keep = 0;
+    Py_ssize_t n = before_instantiate(functions, instanceName, resources, module, sizeof module, keep, &n_keep);
     if (n < 0) { free(s->name); free(s); return NULL; }
     fmi2Component (*inst)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
                           fmi2Boolean, fmi2Boolean) = inner_fmi2Instantiate;
     /* pythonfmu always logs (its own filter would drop errors when logging is off); we filter above */
     s->inner = inst(instanceName, fmuType, fmuGUID, resources, &s->mine, visible, fmi2True);
-    after_instantiate(n, resources);
+    after_instantiate(n, resources, module, keep, n_keep);
     if (!s->inner) { free(s->name); free(s); return NULL; }
     return s;
 }
