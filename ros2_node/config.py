@@ -13,6 +13,7 @@ from pathlib import Path
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_release_1p543.toml"
 TIMEOUT_ACTIONS = ("stop", "hold")
+CMD_VEL_TYPES = ("auto", "Twist", "TwistStamped")
 
 
 class ConfigError(ValueError):
@@ -56,7 +57,18 @@ SPECS = (
          "time constant (s) over which the ship pose converges to ship/odom (no jumps)",
          0.0, 60.0, lo_open=True),
     Spec("timeout_action", "stop", "str",
-         "on stale commands: 'stop' (zero ship speed and payout) or 'hold' (keep the last command)"),
+         "on stale commands: 'stop' (decelerate the ship to rest, zero payout) or 'hold' (keep the last command)"),
+    Spec("timeout_decel", 0.1, "float",
+         "deceleration (m/s^2) of the ship's speed after a command time-out under 'stop'",
+         0.0, 20.0, lo_open=True),
+    Spec("timeout_yaw_decel", 0.01, "float",
+         "deceleration (rad/s^2) of the ship's yaw rate after a command time-out under 'stop'",
+         0.0, 10.0, lo_open=True),
+    Spec("cmd_vel_type", "auto", "str",
+         "message type of ship/cmd_vel: 'Twist', 'TwistStamped', or 'auto' (follow the publishers)"),
+    Spec("catchup_step", 0.1, "float",
+         "physics step (s) used to catch up when more than max_lag / 2 behind; 0 = drop the backlog "
+         "beyond max_lag instead", 0.0, 1.0),
     Spec("max_speed", 10.0, "float",
          "ship speed limit (m/s); faster commands are rejected", 0.0, 50.0, lo_open=True),
     Spec("max_yaw_rate", 1.0, "float",
@@ -87,6 +99,10 @@ class Config:
     command_timeout: float
     odom_correction_time: float
     timeout_action: str
+    timeout_decel: float
+    timeout_yaw_decel: float
+    cmd_vel_type: str
+    catchup_step: float
     max_speed: float
     max_yaw_rate: float
     max_payout_rate: float
@@ -135,6 +151,9 @@ def validate(values: dict) -> Config:
     if checked["timeout_action"] not in TIMEOUT_ACTIONS:
         raise ConfigError("timeout_action",
                           f"must be one of {', '.join(TIMEOUT_ACTIONS)}, got {checked['timeout_action']!r}")
+    if checked["cmd_vel_type"] not in CMD_VEL_TYPES:
+        raise ConfigError("cmd_vel_type",
+                          f"must be one of {', '.join(CMD_VEL_TYPES)}, got {checked['cmd_vel_type']!r}")
     for name in ("world_frame", "ship_frame"):
         if not checked[name].strip():
             raise ConfigError(name, "must be a non-empty frame name")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseArray, PoseStamped, Twist, WrenchStamped
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist, TwistStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -31,7 +31,7 @@ from visualization_msgs.msg import MarkerArray
 REPO = Path(__file__).resolve().parents[1]
 TOPICS = {"cable/poses": PoseArray, "cable/tension": WrenchStamped, "body/pose": PoseStamped,
           "body/depth": Float64, "cable/ship_pose": PoseStamped, "cable/markers": MarkerArray,
-          "/diagnostics": DiagnosticArray}
+          "body/depth_stamped": Vector3Stamped, "body/tension": WrenchStamped, "/diagnostics": DiagnosticArray}
 
 
 def isolate_environment(domain_id: int, log_dir: str | Path, env: dict | None = None) -> dict:
@@ -88,9 +88,10 @@ class NodeProcess:
 
 
 class Client:
-    """rclpy test client in namespace ``ns``: records every output message, publishes commands."""
+    """rclpy test client in namespace ``ns``: records every output message, publishes commands
+    (``ship/cmd_vel`` as TwistStamped if ``stamped``, else Twist)."""
 
-    def __init__(self, domain_id: int, ns: str = "/tow"):
+    def __init__(self, domain_id: int, ns: str = "/tow", stamped: bool = False):
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("cable_test_client", namespace=ns, context=self.context)
@@ -100,7 +101,8 @@ class Client:
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.subscriptions = {name: self.node.create_subscription(kind, name, self._recorder(name), reliable)
                               for name, kind in TOPICS.items()}
-        self.cmd_vel = self.node.create_publisher(Twist, "ship/cmd_vel", 10)
+        self.stamped = stamped
+        self.cmd_vel = self.node.create_publisher(TwistStamped if stamped else Twist, "ship/cmd_vel", 10)
         self.payout = self.node.create_publisher(Float64, "winch/payout_rate", 10)
         self.clock = self.node.create_publisher(ClockMsg, "/clock", 10)
         self.odom = self.node.create_publisher(Odometry, "ship/odom", 10)
@@ -140,9 +142,16 @@ class Client:
         if first_topic:
             self.spin_until(lambda: self.received[first_topic], timeout, f"a first {first_topic} message")
 
-    def send_twist(self, surge: float = 0.0, sway: float = 0.0, yaw_rate: float = 0.0):
-        msg = Twist()
-        msg.linear.x, msg.linear.y, msg.angular.z = float(surge), float(sway), float(yaw_rate)
+    def send_twist(self, surge: float = 0.0, sway: float = 0.0, yaw_rate: float = 0.0,
+                   stamp: float | None = None):
+        """A ship command; stamped (TwistStamped client) with ``stamp`` (s), default this client's clock."""
+        msg = TwistStamped() if self.stamped else Twist()
+        twist = msg.twist if self.stamped else msg
+        twist.linear.x, twist.linear.y, twist.angular.z = float(surge), float(sway), float(yaw_rate)
+        if self.stamped:
+            t = time.time() if stamp is None else stamp
+            ns = int(round(t * 1e9))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
         self.cmd_vel.publish(msg)
 
     def send_payout(self, rate: float):

@@ -44,18 +44,19 @@ def in_process(overrides: list[str], seconds: float, domain_id: int) -> None:
     import rclpy
     from rclpy.parameter import Parameter
 
-    from .node import CableNode
+    from .sim_node import CableNode
     rclpy.init(domain_id=domain_id)
     try:
         node = CableNode(parameter_overrides=[Parameter("scenario_overrides", value=overrides),
                                               Parameter("publish_rate", value=RATE)])
-        node._t0_ros, node._t0_sim = 0.0, node.sim.time
-        node.ship.linear = np.array([SPEED, 0.0, 0.0])
+        node._t0_ros, node._t0_sim, node._ship_t = 0.0, node.sim.time, 0.0
+        node.commands.add(0.0, "cmd_vel", np.array([SPEED, 0.0, 0.0]), np.zeros(3))
+        node.commands.timeout = float("inf")
         step, read, send = [], [], []
         sim = node.sim
         for k in range(int(round(seconds * RATE))):
             t0 = time.perf_counter()
-            node._substep()
+            node._advance(node.sim, node.dt)
             t1 = time.perf_counter()
             state = sim.node_positions(), sim.node_tangents(), sim.outputs()
             t2 = time.perf_counter()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, WrenchStamped
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, Vector3Stamped, WrenchStamped
 from std_msgs.msg import ColorRGBA, Float64, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -34,8 +34,9 @@ class StateMessages:
 
     ``poses`` (PoseArray: tow point first, body last, x axis along the local tangent),
     ``tension`` (WrenchStamped in the ship frame), ``body`` and ``ship`` (PoseStamped),
-    ``depth`` (Float64, m) and ``markers`` (MarkerArray: ns 'cable', id 0 LINE_STRIP,
-    id 1 SPHERE at the body if body_size is given).
+    ``depth`` (Float64, m), ``depth_stamped`` (Vector3Stamped: depth in vector.z, m, positive down),
+    ``body_tension`` (WrenchStamped in the world frame: the force of the cable on the body, N) and
+    ``markers`` (MarkerArray: ns 'cable', id 0 LINE_STRIP, id 1 SPHERE at the body if body_size is given).
     """
 
     def __init__(self, world_frame: str, ship_frame: str, line_width: float, body_size: float | None):
@@ -44,6 +45,8 @@ class StateMessages:
         self.body = PoseStamped(header=Header(frame_id=world_frame))
         self.ship = PoseStamped(header=Header(frame_id=world_frame))
         self.depth = Float64()
+        self.depth_stamped = Vector3Stamped(header=Header(frame_id=world_frame))
+        self.body_tension = WrenchStamped(header=Header(frame_id=world_frame))
         self._line = Marker(header=Header(frame_id=world_frame), ns="cable", id=0, type=Marker.LINE_STRIP,
                             action=Marker.ADD)
         self._line.pose.orientation.w = 1.0
@@ -59,22 +62,25 @@ class StateMessages:
             self._body_marker.color = ColorRGBA(r=0.9, g=0.2, b=0.2, a=1.0)
             markers.append(self._body_marker)
         self.markers = MarkerArray(markers=markers)
-        self._headers = [m.header for m in (self.poses, self.tension, self.body, self.ship, *markers)]
+        self._headers = [m.header for m in (self.poses, self.tension, self.body, self.ship, self.depth_stamped,
+                                            self.body_tension, *markers)]
         self._pose_list: list[Pose] = []
         self._points: list[Point] = []
 
     def all(self) -> dict:
         """{name: message} of every state message (names as in node.py's publisher table)."""
         return {"poses": self.poses, "tension": self.tension, "body_pose": self.body,
-                "body_depth": self.depth, "ship_pose": self.ship, "markers": self.markers}
+                "body_depth": self.depth, "ship_pose": self.ship, "markers": self.markers,
+                "body_depth_stamped": self.depth_stamped, "body_tension": self.body_tension}
 
     def update(self, stamp: float, positions: np.ndarray, tangents: np.ndarray, force_world,
-               ship_position, ship_quat, tow_offset) -> None:
+               ship_position, ship_quat, tow_offset, tension_bottom: float = 0.0) -> None:
         """Fill every message for the state at ``stamp`` (s on the node clock).
 
         positions, tangents: (n, 3) nodes, top first (m; any length); force_world: force of the cable
         on the ship (N, world); ship_position (m), ship_quat (w, x, y, z): ship pose; tow_offset: tow
-        point in the ship frame (m).
+        point in the ship frame (m); tension_bottom: magnitude of the cable's force on the body (N),
+        applied along the last tangent towards the top.
         """
         t = stamp_of(stamp)
         for header in self._headers:
@@ -93,7 +99,11 @@ class StateMessages:
         if self._body_marker is not None:
             p = self._body_marker.pose.position
             p.x, p.y, p.z = xyz[-1]
-        self.depth.data = -xyz[-1][2]
+        self.depth.data = self.depth_stamped.vector.z = -xyz[-1][2]
+        last = np.asarray(tangents[-1], dtype=float)
+        pull = -float(tension_bottom) * last / max(float(np.linalg.norm(last)), 1e-300)
+        f = self.body_tension.wrench.force
+        f.x, f.y, f.z = pull.tolist()
         _set_pose(self.ship.pose, np.asarray(ship_position, float).tolist(), np.asarray(ship_quat, float).tolist())
         force, torque = ship_wrench(force_world, ship_quat, tow_offset)
         w = self.tension.wrench

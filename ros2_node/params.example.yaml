@@ -13,7 +13,11 @@
     initial_ship_pose: [0.0, 0.0, 0.0]    # [x (m), y (m), yaw (rad)], match the vessel simulator's start
     command_timeout: 0.5              # s (steady clock) before cmd_vel / odom / payout counts as stale
     odom_correction_time: 0.5         # s, the ship pose converges to ship/odom with this time constant
-    timeout_action: "stop"            # "stop" (zero speed and payout) or "hold" (keep the last command)
+    timeout_action: "stop"            # "stop" (decelerate to rest, zero payout) or "hold" (keep the last command)
+    timeout_decel: 0.1                # m/s^2, ship speed decay after a time-out under "stop"
+    timeout_yaw_decel: 0.01           # rad/s^2, yaw-rate decay after a time-out under "stop"
+    cmd_vel_type: "auto"              # "Twist", "TwistStamped" or "auto" (follow the publishers on ship/cmd_vel)
+    catchup_step: 0.1                 # s, physics step used to catch up when behind (0 = drop the backlog)
     max_speed: 10.0                   # m/s, faster commands are rejected
     max_yaw_rate: 1.0                 # rad/s, faster turns are rejected
     max_payout_rate: 5.0              # m/s, larger |payout| commands are rejected

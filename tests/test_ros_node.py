@@ -81,7 +81,8 @@ def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
 def realtime(tmp_path_factory):
     params = {"scenario_overrides": COARSE, "world_frame": "sea", "ship_frame": "vessel",
               "publish_rate": 50, "initial_ship_pose": [10.0, 0.0, 0.0],
-              "tow_point_offset": [-5.0, 0.0, 0.0], "command_timeout": 0.5}
+              "tow_point_offset": [-5.0, 0.0, 0.0], "command_timeout": 0.5,
+              "timeout_decel": 20.0}
     with running(tmp_path_factory.mktemp("rt"), "/rt", params) as pair:
         yield pair
 
@@ -150,13 +151,15 @@ def test_stale_command_times_out_and_reset_restores(realtime):
     while time.monotonic() - start < 1.5:             # 2 m/s ahead, streamed at about 50 Hz
         client.send_twist(2.0)
         client.spin_for(0.02)
-    tow_moving, _ = tow_and_body(client.latest("cable/poses"))
-    assert tow_moving[0] - TOW_POINT[0] > 2.0
-    client.spin_for(1.0)                              # no more commands: stops after 0.5 s
-    x_a = tow_and_body(client.latest("cable/poses"))[0][0]
-    client.spin_for(0.4)
-    x_b = tow_and_body(client.latest("cable/poses"))[0][0]
-    assert x_b == pytest.approx(x_a, abs=1e-9)
+    last_sent = time.time()                           # the node clock is the system clock
+
+    def settled():                                    # states stamped well after the time-out and the
+        return [m for _, m in client.received["cable/poses"]   # stop (0.5 s, then 0.1 s at 20 m/s^2)
+                if stamp_seconds(m.header) > last_sent + 3.0]
+    client.spin_until(lambda: len(settled()) >= 5, 30.0, "states after the command time-out")
+    xs = [tow_and_body(m)[0][0] for m in settled()]
+    assert xs[0] - TOW_POINT[0] > 2.0
+    assert max(xs) - min(xs) < 1e-9                   # at rest
     wait_diagnostics(client, lambda v: v["command_source"] == "timeout", what="command_source timeout")
     n_before = len(client.received["cable/poses"])
     response = client.reset()
@@ -315,14 +318,62 @@ def test_divergence_is_reported_and_node_stays_resettable(tmp_path):
         assert "Traceback" not in proc.output()
 
 
-def test_falling_behind_is_reported_and_bounded(tmp_path):
-    # 0.2 ms physics steps: 100 sub-steps per 20 ms tick, far more than one core can do in real time
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 0.5}
-    with running(tmp_path, "/slow", params) as (proc, client):
+def commanded_x(stamp, x0, t_first, t_stop, speed):
+    """Tow-point x (m) at ``stamp`` for commands of ``speed`` m/s stamped from t_first, 0 from t_stop."""
+    return x0 + speed * (min(max(stamp, t_first), t_stop) - t_first)
+
+
+def drive_stamped(client, speed, seconds, rate=20.0):
+    """Stream TwistStamped surge commands stamped at their sending time; returns (first, last) stamps."""
+    first = time.time()
+    while time.time() - first < seconds:
+        client.send_twist(speed, stamp=time.time())
+        client.spin_for(1.0 / rate)
+    return first, time.time()
+
+
+def test_falling_behind_keeps_the_commanded_track(tmp_path):
+    # 0.2 ms physics steps: 100 sub-steps per 20 ms tick, far more than one core can do in real time;
+    # the node catches up in coarse steps and the tow point stays on the commanded track
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 1.0,
+              "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0]}
+    proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow")
+    client = Client(DOMAIN, ns="/slow", stamped=True)
+    try:
+        client.wait_ready(proc)
+        t_first, _ = drive_stamped(client, 1.0, 3.0)
+        t_stop, _ = drive_stamped(client, 0.0, 1.0)
+        values = wait_diagnostics(client, lambda v: int(v["catchup_steps"]) > 0 and v["level"] == 1,
+                                  timeout=30.0, what="diagnostics WARN with catch-up steps")
+        assert "keep up" in values["message"] and float(values["lag_max_s"]) > 0
+        assert values["cmd_vel_type"] == "TwistStamped"
+        client.spin_until(lambda: stamp_seconds(client.latest("cable/poses").header) > t_stop + 0.5, 30.0,
+                          "states after the stop command")
+        poses = [m for _, m in client.received["cable/poses"] if stamp_seconds(m.header) >= t_first - 0.5]
+        ships = [m for _, m in client.received["cable/ship_pose"] if stamp_seconds(m.header) >= t_first - 0.5]
+        assert len(poses) > 20
+        x0 = TOW_POINT[0]
+        for msg in poses:                           # within one period of motion (1 m/s x 20 ms)
+            expected = commanded_x(stamp_seconds(msg.header), x0, t_first, t_stop, 1.0)
+            assert tow_and_body(msg)[0][0] == pytest.approx(expected, abs=0.02), stamp_seconds(msg.header)
+        for msg in ships:
+            expected = commanded_x(stamp_seconds(msg.header), 10.0, t_first, t_stop, 1.0)
+            assert msg.pose.position.x == pytest.approx(expected, abs=0.02)
+        assert tow_and_body(poses[-1])[0][0] == pytest.approx(x0 + (t_stop - t_first), abs=0.02)
+        assert float(diagnostic_values(client.latest("/diagnostics"))["dropped_time_s"]) == 0.0
+    finally:
+        client.close()
+        proc.stop()
+
+
+def test_falling_behind_without_catch_up_drops_the_backlog(tmp_path):
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 0.5,
+              "catchup_step": 0.0}
+    with running(tmp_path, "/drop", params) as (proc, client):
         values = wait_diagnostics(client, lambda v: v["level"] == 1 and float(v["dropped_time_s"]) > 0,
-                                  timeout=10.0, what="diagnostics WARN with dropped time")
+                                  timeout=30.0, what="diagnostics WARN with dropped time")
         assert "keep up" in values["message"] and int(values["overruns"]) > 0
-        assert float(values["clock_tracking"]) < 0.9
+        assert float(values["clock_tracking"]) < 0.9 and int(values["catchup_steps"]) == 0
         assert "backlog dropped" in proc.output()
         stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"]]
         assert np.all(np.diff(stamps) > 0)
