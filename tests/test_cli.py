@@ -526,22 +526,46 @@ def test_failed_static_start_writes_a_failed_summary(tmp_path, monkeypatch, caps
 
 
 def test_extremes_cover_every_solver_step(tmp_path, capsys):
-    """With one output row per second the summary's extremes equal those of a run that records every
-    solver step (once the core tracks them: Simulation.extremes, issue #9)."""
+    """The mooring line's start-up transient peaks at about 0.05 s (10.2 kN against 7.0 kN at the
+    5 s rows): with one output row every 5 s the summary's extremes still equal those of a run that
+    records every solver step, once the core tracks them (Simulation.extremes, issue #9)."""
+    mooring = ROOT / "scenarios" / "mooring_oscillating_fairlead.toml"
     coarse, fine = tmp_path / "coarse", tmp_path / "fine"
-    common = ["--duration", "4", "--no-plots", "--quiet", "--set", "solver.dt=0.02"]
-    assert run_main("run", RELEASE, *common, "--set", "solver.output_interval=1", "--out", coarse) == 0
-    assert run_main("run", RELEASE, *common, "--set", "solver.output_interval=0.02", "--out", fine) == 0
+    common = ["--duration", "13", "--no-plots", "--quiet", "--set", "solver.dt=0.05"]
+    assert run_main("run", mooring, *common, "--set", "solver.output_interval=5", "--out", coarse) == 0
+    assert run_main("run", mooring, *common, "--set", "solver.output_interval=0.05", "--out", fine) == 0
     summary = read_summary(coarse)
     if summary["extremes_over"] != "every solver step":
         pytest.skip("the core does not track extremes yet (Simulation.extremes, issue #9)")
     header, data = read_csv(fine / "timeseries.csv")
-    for name in ("tension_top", "tension_bottom", "body_depth"):
+    for name in ("tension_top", "tension_bottom", "tension_min", "tension_max"):
         values = column(header, data, name)
         assert summary["extremes"][name]["max"] == pytest.approx(values.max(), rel=1e-6), name
         assert summary["extremes"][name]["min"] == pytest.approx(values.min(), rel=1e-6), name
-    coarse_csv = column(*read_csv(coarse / "timeseries.csv"), "tension_top")
-    assert summary["tension_top_max"] > coarse_csv.max()        # the rows alone would miss the peak
+    coarse_rows = column(*read_csv(coarse / "timeseries.csv"), "tension_top")
+    assert summary["tension_top_max"] > 1.2 * coarse_rows.max()        # the rows alone miss the peak
+    assert summary["time_of_tension_top_max"] < 5.0
+
+
+def test_summary_extremes_take_the_cores_every_step_values():
+    """Simulation.extremes (every solver step) wins over the recorded rows where it is more extreme;
+    the rows still count (they are states the solver passed through)."""
+    from types import SimpleNamespace
+    from cable_core import cli
+    from cable_core.results import Recorder
+    rec = Recorder(1.0)
+    rec.rows = [{"time": 0.0, "tension_top": 10.0, "body_depth": 5.0},
+                {"time": 1.0, "tension_top": 12.0, "body_depth": 4.0}]
+    sim = SimpleNamespace(extremes={"tension_top": {"min": 9.0, "time_of_min": 0.5, "max": 11.0,
+                                                    "time_of_max": 0.7},
+                                    "slack_length": {"min": 0.0, "time_of_min": 0.0, "max": 2.5,
+                                                     "time_of_max": 0.4}})
+    ext, over = cli.extremes(sim, rec)
+    assert over == "every solver step"
+    assert ext["tension_top"] == {"min": 9.0, "time_of_min": 0.5, "max": 12.0, "time_of_max": 1.0}
+    assert ext["body_depth"] == {"min": 4.0, "time_of_min": 1.0, "max": 5.0, "time_of_max": 0.0}
+    assert ext["slack_length"]["max"] == 2.5
+    assert cli.extremes(SimpleNamespace(), rec)[1] == "recorded rows"
 
 
 # ----------------------------------------------------------------------------------------------
