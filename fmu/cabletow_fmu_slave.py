@@ -1,11 +1,15 @@
 """pythonfmu slave ``CableTow``: FMI 2.0 co-simulation wrapper of ``cable_core.Simulation``.
 
-This file is copied into the FMU's resources/ by ``fmu.build.build_fmu`` together with ``cable_core``,
-the bundled scenarios and ``cabletow_build.json`` (the default scenario's name). Its module name is
-unique to this project because pythonfmu imports the slave by module name.
+This file is copied into the FMU's resources/ by ``fmu.build.build_fmu`` as ``cabletow_slave_<tag>.py``
+together with ``cable_core`` (as ``cabletow_core_<tag>``), the bundled scenarios and
+``cabletow_build.json`` (the default scenario's name and the tag); <tag> is unique to the build, because
+pythonfmu imports modules by name into the process-wide sys.modules.
 
 Parameters are dotted scenario keys (``cable.EA`` -> override ``cable.EA``); only the parameters the
-master actually sets override the chosen scenario. The model is built in ``exit_initialization_mode``.
+master sets to a value other than their start value override the chosen scenario. Ranges come from the
+scenario schema. The model is built in ``exit_initialization_mode``. Refused parameters and states are
+logged with status error and the call returns normally: the FMU's loader binary (fmu/shim) then returns
+fmi2Error (an exception would be pythonfmu's fmi2Fatal).
 Units: SI (m, s, kg, N); world frame x, y horizontal, z up; depth positive down.
 """
 import dataclasses

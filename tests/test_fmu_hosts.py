@@ -3,6 +3,7 @@ release manoeuvre on fmpy, OSP libcosim and ecos (identical results), and a plai
 empty environment, an odd unpack folder, clean exits and reloads."""
 import shutil
 import subprocess
+import sys
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -181,3 +182,43 @@ def test_c_host_exits_cleanly_every_time_and_reloads(c_host):
     cycles = _run_c_host(c_host, steps=2, cycles=3)   # dlopen, run, free, dlclose, three times
     assert cycles.returncode == 0, cycles.stderr
     assert cycles.stdout == runs[0].stdout * 3
+
+
+def _ecos_cli(tmp_path):
+    """The ecos command line from the ecospy wheel, made runnable in tmp_path (the wheel installs it
+    without the execute bit; its libtbb.so.12 comes from the tbb wheel in sys.prefix/lib), or None."""
+    try:
+        import ecospy
+    except (ImportError, OSError):
+        return None
+    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    tbb = sorted(Path(sys.prefix, "lib").glob("libtbb.so.12*"))
+    if not exe.is_file() or not tbb:
+        return None
+    folder = tmp_path / "ecos_cli"
+    folder.mkdir()
+    shutil.copy2(exe, folder / "ecos")
+    (folder / "ecos").chmod(0o755)
+    for lib in tbb:
+        shutil.copy2(lib, folder / lib.name)
+    return folder
+
+
+def test_ecos_command_line_runs_the_fmu_with_an_empty_environment(fmus, tmp_path):
+    """The ecos CLI (a C++ host without Python; issue 11: exit 139, no output) in an odd folder. Its own
+    libtbb is the only thing on its library path; the FMU needs no environment."""
+    folder = _ecos_cli(tmp_path)
+    if folder is None:
+        pytest.skip("the ecos command line (ecospy + tbb wheels) is not installed")
+    work = tmp_path / ODD_FOLDER
+    work.mkdir()
+    shutil.copy2(fmus[0], work / "CableTow.fmu")
+    run = subprocess.run(["env", "-i", f"LD_LIBRARY_PATH={folder}", str(folder / "ecos"), "simulate", "--path",
+                          "CableTow.fmu", "--stopTime", "2", "--stepSize", "0.1"], cwd=work, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    rows = (work / "CableTow.csv").read_text().splitlines()
+    header = [h.strip() for h in rows[0].split(",")]
+    depth = header.index("instance::vehicle.depth[REAL]")
+    assert len(rows) >= 20
+    assert float(rows[-1].split(",")[depth]) == pytest.approx(60.0, rel=1e-3)
