@@ -308,12 +308,17 @@ def plots_or_note(write, *args) -> list[Path]:
         return []
 
 
-def finish_files(attempt, writer: RunWriter, recorder: Recorder, sim, status: str) -> list[str]:
-    """Close the streamed files (and the last good state of a failed run, if reached after the last
-    row); returns the data file names written."""
+def finish_files(writer: RunWriter, recorder: Recorder, sim, status: str, errors: list) -> list[str]:
+    """Close the streamed files (with the last good state of a failed run, if reached after the last
+    row); returns the data file names written, appends write errors to ``errors``."""
     if status == "failed" and sim is not None and recorder.rows and sim.time > recorder.rows[-1]["time"]:
-        attempt(lambda: recorder.record(sim, force_snapshot=True))   # the last good state, between outputs
-    return attempt(lambda: writer.finish(recorder)) or []
+        try:
+            recorder.record(sim, force_snapshot=True)     # the last good state, between outputs
+        except OutputError as exc:
+            errors.append(exc)
+    names, failed = writer.finish(recorder)
+    errors.extend(failed)
+    return names
 
 
 def cmd_run(args) -> int:
@@ -354,21 +359,22 @@ def cmd_run(args) -> int:
             except OutputError as exc:
                 write_errors.append(exc)
                 return None
-        files = finish_files(attempt, writer, recorder, sim, status)
+        files = finish_files(writer, recorder, sim, status, write_errors)
         writer.close()
         if not args.no_plots:
             files += [p.name for p in attempt(lambda: plots_or_note(write_run_plots, out, recorder, sc)) or []]
         if write_errors and code == EXIT_OK:
             status, reason, code = "failed", str(write_errors[0]), EXIT_OUTPUT
         summary_written = attempt(lambda: summary.update(
-            status=status, reason=reason, error=reason, write_errors=[str(e) for e in write_errors],
+            status=status, reason=reason, error=reason, write_errors=list(dict.fromkeys(map(str, write_errors))),
             **run_summary(sim, recorder, wall, files)) or True)
     if not summary_written and code == EXIT_OK:
         status, reason, code = "failed", str(write_errors[-1]), EXIT_OUTPUT
-    for exc in write_errors:
-        print(f"error: {exc}", file=sys.stderr)
+    messages = list(dict.fromkeys(str(e) for e in write_errors))     # a file failing twice is said once
+    for message in messages:
+        print(f"error: {message}", file=sys.stderr)
     if code != EXIT_OK:
-        if reason not in [str(e) for e in write_errors]:
+        if reason not in messages:
             print(f"error: {reason}", file=sys.stderr)
         reached = f" up to t = {recorder.rows[-1]['time']:.6g} s" if recorder.rows else " (none computed)"
         state = (f"summary.json status {status!r}" if summary_written else

@@ -83,18 +83,20 @@ class Recorder:
     def record(self, sim, force_snapshot: bool = False) -> None:
         """Append the current outputs; take a snapshot if one is due (or forced)."""
         row = dict(sim.outputs())
-        self.rows.append(row)
-        if self.sink is not None:
-            self.sink.row(row)
         t = sim.time
+        pos = None
         if force_snapshot or t >= self.next_snapshot - 1e-9 * max(1.0, abs(t)):
             if not self.snapshot_times or t > self.snapshot_times[-1]:
                 pos = np.array(sim.node_positions(), dtype=float)
-                self.snapshot_times.append(t)
-                self.snapshots.append(pos)
-                if self.sink is not None:
-                    self.sink.snapshot(t, pos)
             self.next_snapshot = t + self.snapshot_interval
+        self.rows.append(row)                   # in memory first: a failing sink loses neither
+        if pos is not None:
+            self.snapshot_times.append(t)
+            self.snapshots.append(pos)
+        if self.sink is not None:
+            self.sink.row(row)
+            if pos is not None:
+                self.sink.snapshot(t, pos)
 
     def columns(self) -> list[str]:
         """Output names: those of OUTPUT_UNITS first (time first), then any others the core gives."""
@@ -258,7 +260,11 @@ class RunWriter:
                 self._fh.flush()
             self._csv(open_csv)
         line = [repr(float(row.get(n, np.nan))) for n in self._columns]
-        self._csv(lambda: (self._writer.writerow(line), self._fh.flush()))
+
+        def write_line():
+            self._writer.writerow(line)
+            self._fh.flush()
+        self._csv(write_line)
         self.rows_written += 1
         if self._pending and wallclock.monotonic() - self._last_chunk >= self.chunk_seconds:
             self.flush_snapshots()
@@ -284,18 +290,25 @@ class RunWriter:
         self._pending = []
         self._last_chunk = wallclock.monotonic()
 
-    def finish(self, recorder: Recorder) -> list[str]:
-        """Close the CSV and write snapshots.npz (all snapshots) in place of the chunks; returns the
-        names written. Safe to call after an error (what is already on disk stays)."""
-        names = []
+    def finish(self, recorder: Recorder) -> tuple[list[str], list[OutputError]]:
+        """Close the CSV and write snapshots.npz (all snapshots) in place of the chunks. Each step is
+        tried even when another failed (the chunks stay unless snapshots.npz was written); returns
+        the names written and the write errors."""
+        names, errors = [], []
         if self._fh is not None:
-            self._csv(self._fh.close)
-            names.append(TIMESERIES)
-        write_npz(self.folder / SNAPSHOTS, snapshot_arrays(recorder.snapshot_times, recorder.snapshots))
-        names.append(SNAPSHOTS)
-        self._pending = []
-        shutil.rmtree(self.parts, ignore_errors=True)
-        return names
+            try:
+                self._csv(self._fh.close)
+                names.append(TIMESERIES)
+            except OutputError as exc:
+                errors.append(exc)
+        try:
+            write_npz(self.folder / SNAPSHOTS, snapshot_arrays(recorder.snapshot_times, recorder.snapshots))
+            names.append(SNAPSHOTS)
+            self._pending = []
+            shutil.rmtree(self.parts, ignore_errors=True)
+        except OutputError as exc:
+            errors.append(exc)
+        return names, errors
 
     def close(self) -> None:
         """Close the CSV file if still open (no error: used on the way out of a failure)."""

@@ -501,8 +501,11 @@ def test_full_disk_while_streaming_fails_the_run_naming_the_csv(tmp_path, monkey
     err = capsys.readouterr().err
     assert code == 4, err
     assert f"cannot write {out / 'timeseries.csv'}: No space left on device" in err and "Traceback" not in err
+    assert err.count("timeseries.csv: No space left on device") == 1          # said once
     summary = read_summary(out)
     assert summary["status"] == "failed" and "timeseries.csv" in summary["reason"]
+    with np.load(out / "snapshots.npz") as z:        # the other files are still written
+        assert z["times"][0] == 0.0
 
 
 def test_failed_static_start_writes_a_failed_summary(tmp_path, monkeypatch, capsys):
