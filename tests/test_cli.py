@@ -641,3 +641,23 @@ def test_a_plotting_failure_is_a_note_not_a_lost_run(tmp_path, monkeypatch, caps
     summary = read_summary(out)
     assert summary["status"] == "completed" and "timeseries.csv" in summary["files"]
     assert "tension_top.png" not in summary["files"]
+
+
+def test_signals_outside_the_computation_are_deferred_not_lost():
+    """A SIGTERM while the folder is being set up is raised when the computation starts; one while
+    the results are written is only remembered, so the files are finished."""
+    from cable_core import cli
+    before = signal.getsignal(signal.SIGTERM)
+    with cli.SignalGuard() as guard:
+        os.kill(os.getpid(), signal.SIGTERM)          # not armed: remembered
+        with pytest.raises(cli.Interrupted) as info:
+            guard.arm()
+        assert info.value.signum == signal.SIGTERM and info.value.exit_code == 143
+    with cli.SignalGuard() as guard:
+        guard.arm()
+        with pytest.raises(cli.Interrupted):
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(1.0)                           # the handler runs at the next bytecode
+        os.kill(os.getpid(), signal.SIGTERM)          # during the writing: no exception
+        time.sleep(0.05)
+    assert signal.getsignal(signal.SIGTERM) == before             # the handlers are put back
