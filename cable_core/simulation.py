@@ -205,6 +205,8 @@ class Simulation:
         from .validation import duration as checked_duration
         sv = self.scenario.solver
         duration = sv.duration if duration is None else checked_duration("duration", duration)
+        if progress is not None and not callable(progress):
+            raise InputError("progress", f"must be a function of the fraction done, got {type(progress).__name__}")
         recorder = Recorder(sv.snapshot_interval)
         on_row = None if progress is None else (lambda k, n: progress(k / n) if k else None)
         try:

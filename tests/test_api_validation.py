@@ -208,3 +208,13 @@ def test_state_is_tagged_and_restores_across_run_lengths():
     longer.set_state(blob)
     assert longer.time == s.time
     assert np.array_equal(longer.node_positions(), s.node_positions())
+
+
+def test_run_refuses_a_progress_that_is_not_callable(sim):
+    before = fingerprint_of(sim)
+    with pytest.raises(cable_core.InputError, match="progress"):
+        sim.run(1.0, progress=0.5)
+    assert fingerprint_of(sim) == before
+    seen = []
+    cable_core.Simulation(release()).run(1.0, progress=seen.append)
+    assert seen == [0.5, 1.0]
