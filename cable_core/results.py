@@ -99,22 +99,16 @@ class Recorder:
                 self.sink.snapshot(t, pos)
 
     def columns(self) -> list[str]:
-        """Output names: those of OUTPUT_UNITS first (time first), then any others the core gives."""
-        from .simulation import OUTPUT_UNITS
-        names = list(self.rows[0]) if self.rows else []
-        ordered = [n for n in OUTPUT_UNITS if n in names]
-        return ordered + [n for n in names if n not in ordered]
+        """Output names in the order the core gives them (Simulation.outputs(): time first)."""
+        return list(self.rows[0]) if self.rows else []
 
     def array(self, name: str) -> np.ndarray:
         """One output over the recorded steps (nan where a row lacks it)."""
         return np.array([row.get(name, np.nan) for row in self.rows], dtype=float)
 
-    def result(self):
-        """The recording as a `simulation.Result`."""
-        from .simulation import Result
-        outputs = {k: self.array(k) for k in self.columns()}
-        return Result(time=outputs.get("time", np.array([])), outputs=outputs,
-                      snapshot_times=np.array(self.snapshot_times), snapshots=list(self.snapshots))
+    def outputs(self) -> dict[str, np.ndarray]:
+        """Every output over the recorded steps: name -> (k,) array."""
+        return {k: self.array(k) for k in self.columns()}
 
 
 def record_run(sim, duration: float, output_interval: float, recorder: Recorder, on_row=None) -> None:
@@ -249,9 +243,7 @@ class RunWriter:
     def row(self, row: dict) -> None:
         """Append one CSV row and flush it to the file."""
         if self._fh is None:
-            from .simulation import OUTPUT_UNITS
-            ordered = [n for n in OUTPUT_UNITS if n in row]
-            self._columns = ordered + [n for n in row if n not in ordered]
+            self._columns = list(row)           # the core's order, time first
 
             def open_csv():
                 self._fh = open(self.csv_path, "w", newline="", encoding="utf-8")

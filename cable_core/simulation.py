@@ -209,12 +209,17 @@ class Simulation:
             raise InputError("progress", f"must be a function of the fraction done, got {type(progress).__name__}")
         recorder = Recorder(sv.snapshot_interval)
         on_row = None if progress is None else (lambda k, n: progress(k / n) if k else None)
+
+        def result() -> Result:
+            out = recorder.outputs()
+            return Result(time=out["time"], outputs=out, snapshot_times=np.array(recorder.snapshot_times),
+                          snapshots=list(recorder.snapshots))
         try:
             record_run(self, duration, sv.output_interval, recorder, on_row)
         except (SolverDivergence, ReelInLimitError) as err:
-            err.result = recorder.result()
+            err.result = result()
             raise
-        return recorder.result()
+        return result()
 
     # ----------------------------------------------------------------- state
     def checkpoint(self) -> dict:
