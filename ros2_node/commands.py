@@ -113,7 +113,7 @@ class CommandTimeline:
         return got_odom
 
     def _stale(self, t_command: float, now: float) -> bool:
-        return now - t_command > self.timeout + 1e-12
+        return now - t_command >= self.timeout - 1e-12
 
     def decelerating(self) -> bool:
         return (self.source == "timeout" and self.action == "stop"
@@ -136,8 +136,8 @@ def advance_ship(ship: ShipState, commands: CommandTimeline, ta: float, tb: floa
     """Move ``ship`` from ROS time ta to tb under the commands; returns the mean payout rate (m/s).
 
     The interval is cut at every event and at the time-out, and into pieces no longer than
-    ``max_piece`` s while decelerating (each piece at its mid-interval twist, which is exact for a
-    constant deceleration). Odometry poses are handed to ``ship.set_target`` when they become due
+    ``max_piece`` s (each piece at its mid-interval twist, which is exact for a constant deceleration;
+    a turn is integrated to the midpoint rule's accuracy whatever the lengths of the calls). Odometry poses are handed to ``ship.set_target`` when they become due
     (``on_odom(error_m)`` is then called with the position error).
     """
     t, payout_integral = ta, 0.0
@@ -146,9 +146,7 @@ def advance_ship(ship: ShipState, commands: CommandTimeline, ta: float, tb: floa
             error = ship.set_target(*commands.odom_target)
             if on_odom is not None:
                 on_odom(error)
-        end = min(tb, commands.next_time(t))
-        if commands.decelerating():
-            end = min(end, t + max_piece)
+        end = min(tb, commands.next_time(t), t + max_piece)
         h = end - t
         if commands.decelerating():
             commands.decelerate(0.5 * h)

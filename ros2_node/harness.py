@@ -1,6 +1,6 @@
 """Start the node as a separate process and talk to it from an in-process rclpy client.
 
-Used by tests/test_ros_node.py and ros2_node/measure_period.py. DDS stays on this machine:
+Used by tests/test_ros_*.py, ros2_node/measure_period.py and bench/ros_rates.py. DDS stays on this machine:
 every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the given ROS_DOMAIN_ID and a ROS_LOG_DIR
 in a temporary folder. Waits are on conditions (matched subscriptions, received messages) with a
 steady-clock time-out, never fixed sleeps.
@@ -15,7 +15,10 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+
+import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -41,6 +44,19 @@ def isolate_environment(domain_id: int, log_dir: str | Path, env: dict | None = 
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_LOG_DIR"] = str(log_dir)
     return env
+
+
+@contextmanager
+def isolated(domain_id: int, log_dir: str | Path):
+    """This process's ROS clients stay on this machine (isolate_environment on os.environ) until the
+    end of the block; the previous variables are restored afterwards."""
+    saved = dict(os.environ)
+    isolate_environment(domain_id, log_dir)
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
 
 
 def write_params(path: Path, params: dict) -> Path:
@@ -199,3 +215,84 @@ def diagnostic_values(msg: DiagnosticArray) -> dict:
     values = {kv.key: kv.value for kv in status.values}
     values["level"], values["message"] = status.level[0], status.message
     return values
+
+
+def tow_and_body(msg):
+    return (np.array([msg.poses[0].position.x, msg.poses[0].position.y, msg.poses[0].position.z]),
+            np.array([msg.poses[-1].position.x, msg.poses[-1].position.y, msg.poses[-1].position.z]))
+
+
+def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
+    """Values of the first newly received diagnostics message for which predicate(values) holds."""
+    seen = len(client.received["/diagnostics"])
+
+    def matching():
+        return [v for v in (diagnostic_values(m) for _, m in client.received["/diagnostics"][seen:]) if predicate(v)]
+    client.spin_until(matching, timeout, what)
+    return matching()[0]
+
+
+@contextmanager
+def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/poses", stamped=False):
+    """A node process in namespace ns and a client beside it (TwistStamped commands if ``stamped``);
+    both stopped at the end."""
+    proc = NodeProcess(workdir, domain_id, params, ns=ns)
+    client = Client(domain_id, ns=ns, stamped=stamped)
+    try:
+        client.wait_ready(proc, sim_time=sim_time, first_topic=None if sim_time else first_topic)
+        yield proc, client
+    finally:
+        client.close()
+        if proc.proc.poll() is None:
+            proc.stop()
+
+
+class Lockstep:
+    """Drives a use_sim_time node: publish /clock one physics step at a time, wait for its state."""
+
+    def __init__(self, client, dt=0.05, t=100.0):
+        self.client, self.dt, self.t = client, dt, t
+        self.since = 0          # index of the first cable/poses message of the current time line
+
+    def latest_stamp(self):
+        poses = self.client.received["cable/poses"][self.since:]
+        return stamp_seconds(poses[-1][1].header) if poses else -math.inf
+
+    def restart(self, t):
+        """Restart the clock at t (behind the node's time): advance it until a new state comes."""
+        self.since, self.t = len(self.client.received["cable/poses"]), t
+        deadline = time.monotonic() + 20.0
+        while self.latest_stamp() == -math.inf:
+            assert time.monotonic() < deadline, "timed out waiting for a state on the restarted clock"
+            self.client.send_clock(self.t)
+            self.client.spin_for(0.05)
+            self.t = round(self.t + self.dt, 9)
+
+    def _wait(self, done, what):
+        start = time.monotonic()
+        resent = start
+        while not done():                            # /clock is best effort: re-send while waiting
+            now = time.monotonic()
+            assert now - start < 20.0, f"timed out waiting for {what} (latest state {self.latest_stamp():.3f} s)"
+            if now - resent > 0.2:
+                self.client.send_clock(self.t)
+                resent = now
+            self.client.executor.spin_once(timeout_sec=0.005)
+
+    def start(self):
+        self.client.send_clock(self.t)
+        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, "the first state")
+
+    def run(self, seconds, surge=0.0, payout=0.0, odom=None):
+        """Advance the clock by `seconds` with the given commands (re-sent every step; surge None:
+        no cmd_vel); odom(t) -> (position, yaw) also sends ship/odom."""
+        for _ in range(round(seconds / self.dt)):
+            self.t = round(self.t + self.dt, 9)
+            if surge is not None:   # stamped: applies from this clock on, i.e. from the next step (a step
+                self.client.send_twist(surge, stamp=self.t)   # is simulated with what has arrived before it)
+            self.client.send_payout(payout)
+            if odom is not None:
+                self.client.send_odom(*odom(self.t))
+            self.client.send_clock(self.t)
+            self._wait(lambda: self.latest_stamp() >= self.t - self.dt - 1e-9, f"the state at {self.t:g} s")
+        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, f"the state at {self.t:g} s")

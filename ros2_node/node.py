@@ -2,8 +2,8 @@
 
 Run: ``cable-ros --ros-args --params-file FILE -r __ns:=/tow`` (see docs/ros2.md). This module imports
 only the standard library at the top so that it can take over SIGINT and SIGTERM before the slow
-imports (rclpy, numba) and the node's start-up: a signal at any moment after that gives exit code 0
-and one line ``cable-ros: stopped by SIGxxx``. Bad parameters or a bad scenario: exit code 2, one line.
+imports (rclpy, numba) and the node's start-up (it prints ``cable-ros: starting`` once they are in place): a signal at any
+moment after that gives exit code 0 and one line ``cable-ros: stopped by SIGxxx``. Bad parameters or a bad scenario: exit code 2, one line.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ def __getattr__(name):
 def main(args=None) -> int:
     """Run the node until SIGINT/SIGTERM (exit 0); 2 on bad parameters or a bad scenario."""
     signals = _Signals()
+    print("cable-ros: starting", file=sys.stderr, flush=True)
     node = None
     rclpy = None
     try:

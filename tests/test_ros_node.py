@@ -9,7 +9,6 @@ import math
 import os
 import signal
 import time
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -19,8 +18,9 @@ pytest.importorskip("rclpy")
 import cable_core  # noqa: E402
 from cable_core import kernels  # noqa: E402
 from ros2_node.config import DEFAULT_SCENARIO  # noqa: E402
-from ros2_node.harness import (Client, NodeProcess, diagnostic_values, isolate_environment,  # noqa: E402
-                               stamp_seconds)
+from ros2_node.harness import (Client, Lockstep, NodeProcess, diagnostic_values,  # noqa: E402
+                               isolated, stamp_seconds, tow_and_body, wait_diagnostics)
+from ros2_node.harness import running as running_in  # noqa: E402
 
 DOMAIN = 60 + os.getpid() % 40
 # the paper's release scenario, shortened to 30 m in six 5 m elements to be quick
@@ -32,48 +32,20 @@ WET_WEIGHT_PER_M = (MASS_PER_M - RHO * math.pi * DIAMETER ** 2 / 4) * G
 TOW_POINT = np.array([5.0, 0.0, 0.0])   # initial_ship_pose [10, 0, 0] with tow_point_offset [-5, 0, 0]
 
 
+def running(workdir, ns, params, sim_time=False, first_topic="cable/poses"):
+    return running_in(workdir, DOMAIN, ns, params, sim_time=sim_time, first_topic=first_topic)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def local_dds(tmp_path_factory):
     """This process's ROS clients stay on this machine too; the variables are restored afterwards."""
-    saved = dict(os.environ)
-    isolate_environment(DOMAIN, tmp_path_factory.mktemp("ros_log"))
-    yield
-    os.environ.clear()
-    os.environ.update(saved)
-
-
-@contextmanager
-def running(workdir, ns, params, sim_time=False, first_topic="cable/poses"):
-    """A node process in namespace ns and a client beside it; both stopped at the end."""
-    proc = NodeProcess(workdir, DOMAIN, params, ns=ns)
-    client = Client(DOMAIN, ns=ns)
-    try:
-        client.wait_ready(proc, sim_time=sim_time, first_topic=None if sim_time else first_topic)
-        yield proc, client
-    finally:
-        client.close()
-        if proc.proc.poll() is None:
-            proc.stop()
-
-
-def tow_and_body(msg):
-    return (np.array([msg.poses[0].position.x, msg.poses[0].position.y, msg.poses[0].position.z]),
-            np.array([msg.poses[-1].position.x, msg.poses[-1].position.y, msg.poses[-1].position.z]))
+    with isolated(DOMAIN, tmp_path_factory.mktemp("ros_log")):
+        yield
 
 
 def polyline_length(msg):
     p = np.array([[q.position.x, q.position.y, q.position.z] for q in msg.poses])
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
-
-
-def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
-    """Latest diagnostics values once predicate(values) holds for a newly received message."""
-    seen = len(client.received["/diagnostics"])
-
-    def ok():
-        return any(predicate(diagnostic_values(m)) for _, m in client.received["/diagnostics"][seen:])
-    client.spin_until(ok, timeout, what)
-    return diagnostic_values(client.latest("/diagnostics"))
 
 
 # ------------------------------------------------------------------ real time (wall clock)
@@ -181,56 +153,6 @@ def test_sigterm_exits_cleanly(realtime):
 
 
 # ------------------------------------------------------------------ simulated time (/clock)
-class Lockstep:
-    """Drives a use_sim_time node: publish /clock one physics step at a time, wait for its state."""
-
-    def __init__(self, client, dt=0.05, t=100.0):
-        self.client, self.dt, self.t = client, dt, t
-        self.since = 0          # index of the first cable/poses message of the current time line
-
-    def latest_stamp(self):
-        poses = self.client.received["cable/poses"][self.since:]
-        return stamp_seconds(poses[-1][1].header) if poses else -math.inf
-
-    def restart(self, t):
-        """Restart the clock at t (behind the node's time): advance it until a new state comes."""
-        self.since, self.t = len(self.client.received["cable/poses"]), t
-        deadline = time.monotonic() + 20.0
-        while self.latest_stamp() == -math.inf:
-            assert time.monotonic() < deadline, "timed out waiting for a state on the restarted clock"
-            self.client.send_clock(self.t)
-            self.client.spin_for(0.05)
-            self.t = round(self.t + self.dt, 9)
-
-    def _wait(self, done, what):
-        start = time.monotonic()
-        resent = start
-        while not done():                            # /clock is best effort: re-send while waiting
-            now = time.monotonic()
-            assert now - start < 20.0, f"timed out waiting for {what} (latest state {self.latest_stamp():.3f} s)"
-            if now - resent > 0.2:
-                self.client.send_clock(self.t)
-                resent = now
-            self.client.executor.spin_once(timeout_sec=0.005)
-
-    def start(self):
-        self.client.send_clock(self.t)
-        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, "the first state")
-
-    def run(self, seconds, surge=0.0, payout=0.0, odom=None):
-        """Advance the clock by `seconds` with the given commands (re-sent every step);
-        odom(t) -> (position, yaw) also sends ship/odom."""
-        for _ in range(round(seconds / self.dt)):
-            self.t = round(self.t + self.dt, 9)
-            self.client.send_twist(surge)
-            self.client.send_payout(payout)
-            if odom is not None:
-                self.client.send_odom(*odom(self.t))
-            self.client.send_clock(self.t)
-            self._wait(lambda: self.latest_stamp() >= self.t - self.dt - 1e-9, f"the state at {self.t:g} s")
-        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, f"the state at {self.t:g} s")
-
-
 @pytest.fixture(scope="module")
 def simtime(tmp_path_factory):
     params = {"scenario_overrides": COARSE, "use_sim_time": True, "publish_rate": 20.0,

@@ -129,3 +129,90 @@ def test_every_parameter_is_documented():
     doc = (DEFAULT_SCENARIO.parents[1] / "docs" / "ros2.md").read_text()
     missing = [s.name for s in SPECS if f"| `{s.name}` |" not in doc]
     assert not missing, f"parameters missing from docs/ros2.md: {missing}"
+
+
+# ------------------------------------------------------------------ input time line and status (no DDS)
+def _timeline(timeout=1.0, action="stop", decel=0.5, yaw_decel=0.1):
+    from ros2_node.commands import CommandTimeline
+    return CommandTimeline(timeout, action, decel, yaw_decel)
+
+
+def _drive(chunks, events):
+    """Ship x, y (m) at t = 10 s, the time line advanced in pieces of the given lengths (s)."""
+    from ros2_node.commands import advance_ship
+    ship, commands = ShipState(0.0, 0.0, 0.0, (-5.0, 0.0, 0.0)), _timeline(timeout=3.0)
+    for t, surge, yaw_rate in events:
+        commands.add(t, "cmd_vel", np.array([surge, 0.0, 0.0]), np.array([0.0, 0.0, yaw_rate]))
+    t = 0.0
+    for h in chunks:
+        advance_ship(ship, commands, t, t + h, 0.02)
+        t += h
+    assert t == pytest.approx(10.0)
+    return ship.p[:2]
+
+
+def test_late_computation_replays_the_same_track():
+    # commands at their own times; advanced in 500 steps of 20 ms or in four late lumps: the same pose
+    # (to 0.1 mm after 10 s and two turns; the lumps are integrated on a grid shifted by 10 ms)
+    events = [(0.5, 1.0, 0.0), (2.03, 1.5, 0.05), (4.71, 1.5, -0.02), (7.0, 0.5, 0.0)]
+    fine = _drive([0.02] * 500, events)
+    lumps = _drive([2.5, 0.01, 4.99, 2.5], events)
+    np.testing.assert_allclose(lumps, fine, atol=1e-4)
+    np.testing.assert_allclose(_drive([2.5] * 4, events), fine, atol=1e-9)   # the same grid: identical
+    # straight: 1 m/s from 0.5 s, timed out at 3.5 s (3 s time-out), 0.5 m/s^2 to rest at 5.5 s (1 m),
+    # 0.5 m/s from 7 s: 3 + 1 + 1.5 m
+    straight = _drive([1.0] * 10, [(0.5, 1.0, 0.0), (7.0, 0.5, 0.0)])
+    np.testing.assert_allclose(straight, [5.5, 0.0], atol=1e-12)
+
+
+def test_time_out_decelerates_at_the_configured_rate():
+    from ros2_node.commands import advance_ship
+    ship, commands = ShipState(0.0, 0.0, 0.0, (0.0, 0.0, 0.0)), _timeline(timeout=1.0, decel=0.5)
+    commands.add(0.0, "cmd_vel", np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]))
+    xs = {}
+    for k in range(1, 81):                      # 8 s in steps of 0.1 s
+        advance_ship(ship, commands, (k - 1) * 0.1, k * 0.1, 0.1)
+        xs[round(k * 0.1, 6)] = ship.p[0]
+    # 2 m/s until the 1 s time-out, then -0.5 m/s^2: at rest after 4 s more, 4 m further
+    assert xs[1.0] == pytest.approx(2.0, abs=1e-12) and commands.source == "timeout"
+    assert xs[3.0] == pytest.approx(2.0 + 2.0 * 2.0 - 0.25 * 4.0, abs=1e-12)
+    assert xs[5.0] == pytest.approx(6.0, abs=1e-12) and xs[8.0] == pytest.approx(6.0, abs=1e-12)
+    hold = _timeline(timeout=1.0, action="hold")
+    hold.add(0.0, "cmd_vel", np.array([2.0, 0.0, 0.0]), np.zeros(3))
+    ship = ShipState(0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+    advance_ship(ship, hold, 0.0, 5.0, 0.1)
+    assert ship.p[0] == pytest.approx(10.0) and hold.source == "timeout"
+
+
+def test_fresh_odometry_overrides_cmd_vel_then_falls_back():
+    commands = _timeline(timeout=1.0)
+    commands.add(0.0, "cmd_vel", np.array([3.0, 0.0, 0.0]), np.zeros(3))
+    commands.add(0.1, "odom", np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), np.zeros(3))
+    assert commands.apply_due(0.2) and commands.source == "odom" and commands.linear[0] == 1.0
+    commands.add(0.6, "cmd_vel", np.array([3.0, 0.0, 0.0]), np.zeros(3))
+    commands.apply_due(0.9)
+    assert commands.source == "odom"             # odometry still fresh
+    commands.apply_due(1.2)
+    assert commands.source == "cmd_vel" and commands.linear[0] == 3.0
+    commands.apply_due(1.7)
+    assert commands.source == "timeout"
+
+
+@pytest.mark.parametrize("facts, level, words", [
+    ({}, 0, "running"),
+    ({"failure": "Newton failed"}, 2, "diverged"),
+    ({"waiting_for_clock": True}, 3, "waiting for /clock"),
+    ({"clock_stalled_s": 2.5}, 3, "/clock stalled"),
+    ({"behind": True, "lag_s": 0.3}, 1, "0.3 s behind"),
+    ({"catching_up": True, "lag_s": 0.6}, 1, "catching up"),
+    ({"dropped_s": 1.2}, 1, "1.2 s dropped"),
+    ({"command_timeout": True, "cmd_age_s": 3.0}, 1, "ship commands stale (last 3.0 s ago)"),
+    ({"rejected": {"ship/cmd_vel": "non-finite value"}}, 1, "rejected ship/cmd_vel: non-finite"),
+    ({"slack_length": 4.5, "slack_fraction": 0.15}, 1, "cable slack: 4.5 m (15 %"),
+    ({"snap": (5300.0, 61.25)}, 1, "snap load 5300 N at t = 61.25 s"),
+    ({"slack_length": 1.0, "command_timeout": True}, 1, "ship commands stale; cable slack"),
+])
+def test_diagnostics_verdict(facts, level, words):
+    from ros2_node.status import Facts, verdict
+    got_level, message = verdict(Facts(**facts))
+    assert got_level == level and words in message, message
