@@ -5,7 +5,8 @@
 Builds the FMU, unpacks it into a folder whose path has a space, 'ø', '#' and '%', compiles
 fmu/c_host/cabletow_host.c (which returns from main and dlcloses the FMU's binary) and runs it under
 `env -i` --runs times (one load, one instance each), then once with --cycles load / instantiate / run /
-free / unload cycles in one process. Prints how many exits were clean (status 0, nothing on stderr
+free / unload cycles in one process, and --fmpy-runs fresh Python processes that run the FMU with
+fmpy.simulate_fmu from the same folder and exit normally. Prints how many exits were clean (status 0, nothing on stderr
 but the FMU's own log lines, the expected CSV) and the figures; never asserts (tests/test_fmu_hosts.py
 has a short version).
 """
@@ -56,6 +57,7 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=int, default=100)
     parser.add_argument("--cycles", type=int, default=20)
     parser.add_argument("--steps", type=int, default=5)
+    parser.add_argument("--fmpy-runs", type=int, default=30)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="cabletow_exits_") as tmp:
         exe, unzip, guid, vr = prepare(Path(tmp))
@@ -81,6 +83,16 @@ def main(argv=None) -> int:
         print(f"{args.cycles} load/instantiate/free/unload cycles in one process: exit status {run.returncode}, "
               f"{'clean' if clean(run, rows * args.cycles) else 'NOT clean'}, every cycle's output "
               f"{'identical' if same else 'DIFFERENT'}")
+        script = ("import sys, fmpy; r = fmpy.simulate_fmu(sys.argv[1], stop_time=1.0, output_interval=0.2, "
+                  "start_values={'cable.elements': 4}, output=['cable.tension_top']); print(repr(r[-1][1]))")
+        outs, fmpy_statuses = set(), {}
+        for _ in range(args.fmpy_runs):
+            run = subprocess.run([sys.executable, "-c", script, str(unzip)], capture_output=True, text=True,
+                                 timeout=300)
+            fmpy_statuses[run.returncode] = fmpy_statuses.get(run.returncode, 0) + 1
+            outs.add(run.stdout.strip() if run.returncode == 0 else f"status {run.returncode}: {run.stderr[-200:]}")
+        print(f"{fmpy_statuses.get(0, 0)} of {args.fmpy_runs} fmpy.simulate_fmu processes exited cleanly "
+              f"(exit statuses {fmpy_statuses}; {len(outs)} distinct result(s))")
     return 0
 
 

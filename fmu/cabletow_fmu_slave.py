@@ -403,7 +403,8 @@ class CableTow(Fmi2Slave):
         self._sim = cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
         evaluation = self._sim.model.evaluation
         self.log(f"CableTow: cable core {cable_core.__name__} ({Path(cable_core.__file__).parent}) on {evaluation}"
-                 + (" (CABLE_CORE_JIT=1 for the numba kernel)" if evaluation == "numpy" else ""))
+                 + (" (CABLE_CORE_JIT=1 for the numba kernel)" if evaluation == "numpy" else "")
+                 + f"; resources {self._resources}")
         self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
         self._raw = raw

@@ -222,3 +222,38 @@ def test_ecos_command_line_runs_the_fmu_with_an_empty_environment(fmus, tmp_path
     depth = header.index("instance::vehicle.depth[REAL]")
     assert len(rows) >= 20
     assert float(rows[-1].split(",")[depth]) == pytest.approx(60.0, rel=1e-3)
+
+
+def test_ssp_package_runs_in_libcosim_like_the_coupled_example(fmus, tmp_path):
+    """fmu/ssp.py packs ship + cable, their connections and parameters into CableTowShip.ssp; libcosim runs it
+    and gives exactly the coupled example's results on libcosim for the same constant payout."""
+    pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    from fmu.cosim_example import CABLE_OUTPUTS, SHIP_OUTPUTS
+    from fmu.ssp import build_ssp
+
+    m = Manoeuvre(stop_time=10.0, step=0.2, payout_start=-100.0, payout_stop=1e6, rate=0.5, ramp=1.0,
+                  cable=RELEASE.cable, ship=SHIP)                  # 0.5 m/s all the way
+    ssp = build_ssp(tmp_path, *fmus, cable=m.cable, ship=m.ship, payout_rate=m.rate, stop_time=m.stop_time)
+    expected = HOSTS["libcosim"](*fmus, m)
+
+    log_output_level(CosimLogLevel.WARNING)
+    ex = CosimExecution.from_ssp_file(str(ssp), step_size=int(round(m.step * 1e9)))
+    observer = CosimObserver.create_last_value()
+    ex.add_observer(observer)
+    index = {name: ex.slave_index_from_instance_name(name) for name in ("cable", "ship")}
+    vrs = {name: {v.name: v.valueReference for v in fmpy.read_model_description(str(f)).modelVariables}
+           for name, f in zip(("cable", "ship"), fmus)}
+    rows = {key: [] for key in [*CABLE_OUTPUTS, *SHIP_OUTPUTS]}
+    for _ in range(m.steps):
+        assert ex.step()
+        for name, outputs in (("cable", CABLE_OUTPUTS), ("ship", SHIP_OUTPUTS)):
+            values = observer.last_real_values(index[name], [vrs[name][v] for v in outputs.values()])
+            for key, value in zip(outputs, values):
+                rows[key].append(value)
+    for key, values in rows.items():
+        assert np.array_equal(np.array(values), expected[key]), key
+    assert rows["cable_length"][-1] == pytest.approx(60.0 + 0.5 * m.stop_time, abs=1e-9)

@@ -631,3 +631,22 @@ def test_instantiate_free_cycles_leave_no_python_objects_behind(fmu_dir):
     gc.collect()
     assert len(gc.get_objects()) - objects < 20          # issue 11 measured +136 per cycle before
     assert sys.path == path
+
+
+def test_fmpy_in_an_unpack_folder_with_odd_characters(fmu_dir, tmp_path):
+    """fmpy percent-encodes the resource URI (%20, %C3%B8, %23, %25): the FMU decodes all of it."""
+    path, _ = fmu_dir
+    odd = tmp_path / "unpack a b ø#%" / "CableTow"
+    fmpy.extract(str(path), unzipdir=str(odd))
+    inst = Instance((path, str(odd)), "odd")
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    reference = Instance(fmu_dir, "plain")
+    reference.inputs(U, 0.0)
+    reference.step(0.2)
+    assert inst.outputs() == reference.outputs()
+    # messages are printf formats with every '%' doubled: this raw ctypes logger sees '%%' (fmpy's own
+    # logger proxy, used by simulate_fmu, formats them back to '%')
+    assert any(f"resources {odd}/resources".replace("%", "%%") in m for _s, m in inst.messages)
+    inst.close()
+    reference.close()
