@@ -1,12 +1,13 @@
 """Example vessel beside the cable node: a scripted manoeuvre sent as ship commands and winch payout.
 
-    python -m ros2_node.vessel_example [--odom] [--duration 60] --ros-args -r __ns:=/tow
+    python -m ros2_node.vessel_example [--odom | --stamped] [--duration 60] --ros-args -r __ns:=/tow
 
 Schedule (s): surge ramps 0 -> 1.543 m/s over 0-5 and holds; a 0.03 rad/s port turn over 30-50;
-payout 1 m/s over 10-30 (20 m more cable). Without --odom it publishes ``ship/cmd_vel`` (Twist,
-ship frame) and the node integrates the ship's pose; with --odom it integrates the pose itself and
-publishes ``ship/odom`` (Odometry, pose in ``world``, twist in the ship frame), as a vessel
-simulator would. Either way it prints the cable's pull on the ship and the body depth once a second.
+payout 1 m/s over 10-30 (20 m more cable). By default it publishes ``ship/cmd_vel`` (Twist, ship
+frame) and the node integrates the ship's pose; with --stamped the same as TwistStamped (stamped with
+this node's clock: the node applies each command from its stamp); with --odom it integrates the pose
+itself and publishes ``ship/odom`` (Odometry, stamped, pose in ``world``, twist in the ship frame), as a
+vessel simulator would. Either way it prints the cable's pull on the ship and the body depth once a second.
 Commands go out at 20 Hz, faster than the node's command_timeout (0.5 s by default).
 """
 
@@ -18,7 +19,7 @@ import sys
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import Twist, WrenchStamped
+from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -42,12 +43,12 @@ def manoeuvre(t: float) -> tuple[float, float, float]:
 class Vessel(Node):
     """Publishes the manoeuvre; with use_odom it also integrates and publishes the ship pose."""
 
-    def __init__(self, use_odom: bool, duration: float):
+    def __init__(self, use_odom: bool, duration: float, stamped: bool = False):
         super().__init__("vessel_example")
-        self.use_odom, self.duration = use_odom, duration
+        self.use_odom, self.duration, self.stamped = use_odom, duration, stamped
         self.ship = ShipState(0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
         self.t = 0.0
-        self.cmd = self.create_publisher(Twist, "ship/cmd_vel", 10)
+        self.cmd = self.create_publisher(TwistStamped if stamped else Twist, "ship/cmd_vel", 10)
         self.odom = self.create_publisher(Odometry, "ship/odom", 10)
         self.payout = self.create_publisher(Float64, "winch/payout_rate", 10)
         self.tension = self.depth = None
@@ -76,12 +77,18 @@ class Vessel(Node):
                 float(v) for v in self.ship.q)
             msg.twist.twist.linear.x, msg.twist.twist.angular.z = surge, yaw_rate
             self.odom.publish(msg)
+        elif self.stamped:
+            msg = TwistStamped()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = "base_link"
+            msg.twist.linear.x, msg.twist.angular.z = surge, yaw_rate
+            self.cmd.publish(msg)
         else:
             twist = Twist()
             twist.linear.x, twist.angular.z = surge, yaw_rate
             self.cmd.publish(twist)
         self.payout.publish(Float64(data=payout))
-        if int(self.t * RATE) % int(RATE) == 0 and self.tension is not None:
+        if int(self.t * RATE) % int(RATE) == 0 and self.tension is not None and self.depth is not None:
             f = self.tension
             self.get_logger().info(
                 f"t = {self.t:5.1f} s  surge {surge:5.3f} m/s  yaw rate {yaw_rate:4.2f} rad/s  "
@@ -96,10 +103,11 @@ def main(argv=None) -> int:
     argv = sys.argv if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--odom", action="store_true", help="publish ship/odom instead of ship/cmd_vel")
+    parser.add_argument("--stamped", action="store_true", help="publish ship/cmd_vel as TwistStamped")
     parser.add_argument("--duration", type=float, default=60.0, help="length of the manoeuvre (s)")
     args = parser.parse_args(remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
-    node = Vessel(args.odom, args.duration)
+    node = Vessel(args.odom, args.duration, args.stamped)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException, SystemExit):
