@@ -650,3 +650,18 @@ def test_fmpy_in_an_unpack_folder_with_odd_characters(fmu_dir, tmp_path):
     assert any(f"resources {odd}/resources".replace("%", "%%") in m for _s, m in inst.messages)
     inst.close()
     reference.close()
+
+
+def test_logging_off_still_reports_warnings_discards_and_errors(fmu_dir):
+    inst = Instance(fmu_dir, init=False)
+    inst.s.setDebugLogging(False, [])
+    inst.initialise()
+    assert not [m for _s, m in inst.messages if "cable core" in m]      # an OK message: logging is off
+    inst.set("winch.payout_rate", math.nan)
+    assert_discarded(inst, 0.0, 0.2, "winch.payout_rate = nan")
+    inst.s.setDebugLogging(True, ["logStatusError"])                  # only that category (and >= warning)
+    inst.s.reset()
+    inst.messages.clear()
+    inst.initialise()
+    assert not [m for _s, m in inst.messages if "cable core" in m]
+    inst.close()

@@ -85,6 +85,8 @@ typedef struct {
     fmi2CallbackFunctions host;        /* the host's callbacks */
     fmi2CallbackFunctions mine;        /* what pythonfmu gets: our logger, env = this struct */
     int logging_on;
+    char **categories;                 /* fmi2SetDebugLogging's list (NULL: all categories) */
+    size_t n_categories;
     fmi2Status worst;                  /* worst status the slave logged during the current call */
     char *name;
 } Shim;
@@ -254,6 +256,14 @@ out:
 }
 
 /* ---- logging ----------------------------------------------------------------------------------- */
+static void clear_categories(Shim *s)
+{
+    for (size_t i = 0; i < s->n_categories; i++) free(s->categories[i]);
+    free(s->categories);
+    s->categories = NULL;
+    s->n_categories = 0;
+}
+
 static const char *category_of(fmi2Status status)
 {
     static const char *names[] = {"logAll", "logStatusWarning", "logStatusDiscard", "logStatusError",
@@ -284,10 +294,14 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Statu
     Shim *s = env;
     if (!s) return;
     if ((status == fmi2Warning || status == fmi2Error) && status > s->worst) s->worst = status;
-    if (s->host.logger && (s->logging_on || status >= fmi2Warning)) {
+    const char *cat = category && *category ? category : category_of(status);
+    int wanted = status >= fmi2Warning;                  /* warnings and errors always reach the host */
+    for (size_t i = 0; !wanted && s->logging_on && i <= s->n_categories; i++)
+        wanted = s->n_categories == 0 || (i < s->n_categories && strcmp(s->categories[i], cat) == 0);
+    if (s->host.logger && wanted) {
         char *text = as_format(message ? message : "");
-        s->host.logger(s->host.componentEnvironment, name ? name : s->name, status,
-                       category && *category ? category : category_of(status), text ? text : "(out of memory)");
+        s->host.logger(s->host.componentEnvironment, name ? name : s->name, status, cat,
+                       text ? text : "(out of memory)");
         free(text);
     }
 }
@@ -519,6 +533,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     Shim *s = c;
     if (!s) return;
     ((void (*)(fmi2Component))inner_fmi2FreeInstance)(s->inner);
+    clear_categories(s);
     free(s->name);
     free(s);
 }
@@ -526,8 +541,16 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
 EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                       const fmi2String categories[])
 {
-    (void)nCategories; (void)categories;
-    ((Shim *)c)->logging_on = loggingOn;     /* pythonfmu keeps logging everything to us */
+    Shim *s = c;                             /* pythonfmu keeps logging everything to us: we filter */
+    if (!s) return fmi2Error;
+    clear_categories(s);
+    s->logging_on = loggingOn;
+    if (nCategories > 0 && categories) {
+        s->categories = calloc(nCategories, sizeof *s->categories);
+        if (!s->categories) return fmi2Error;
+        for (size_t i = 0; i < nCategories; i++) s->categories[i] = strdup(categories[i] ? categories[i] : "");
+        s->n_categories = nCategories;
+    }
     return fmi2OK;
 }
 
