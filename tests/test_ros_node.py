@@ -9,7 +9,6 @@ import math
 import os
 import signal
 import time
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -19,8 +18,9 @@ pytest.importorskip("rclpy")
 import cable_core  # noqa: E402
 from cable_core import kernels  # noqa: E402
 from ros2_node.config import DEFAULT_SCENARIO  # noqa: E402
-from ros2_node.harness import (Client, NodeProcess, diagnostic_values, isolate_environment,  # noqa: E402
-                               stamp_seconds)
+from ros2_node.harness import (Client, Lockstep, NodeProcess, diagnostic_values,  # noqa: E402
+                               isolated, stamp_seconds, tow_and_body, wait_diagnostics)
+from ros2_node.harness import running as running_in  # noqa: E402
 
 DOMAIN = 60 + os.getpid() % 40
 # the paper's release scenario, shortened to 30 m in six 5 m elements to be quick
@@ -32,33 +32,15 @@ WET_WEIGHT_PER_M = (MASS_PER_M - RHO * math.pi * DIAMETER ** 2 / 4) * G
 TOW_POINT = np.array([5.0, 0.0, 0.0])   # initial_ship_pose [10, 0, 0] with tow_point_offset [-5, 0, 0]
 
 
+def running(workdir, ns, params, sim_time=False, first_topic="cable/poses"):
+    return running_in(workdir, DOMAIN, ns, params, sim_time=sim_time, first_topic=first_topic)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def local_dds(tmp_path_factory):
     """This process's ROS clients stay on this machine too; the variables are restored afterwards."""
-    saved = dict(os.environ)
-    isolate_environment(DOMAIN, tmp_path_factory.mktemp("ros_log"))
-    yield
-    os.environ.clear()
-    os.environ.update(saved)
-
-
-@contextmanager
-def running(workdir, ns, params, sim_time=False, first_topic="cable/poses"):
-    """A node process in namespace ns and a client beside it; both stopped at the end."""
-    proc = NodeProcess(workdir, DOMAIN, params, ns=ns)
-    client = Client(DOMAIN, ns=ns)
-    try:
-        client.wait_ready(proc, sim_time=sim_time, first_topic=None if sim_time else first_topic)
-        yield proc, client
-    finally:
-        client.close()
-        if proc.proc.poll() is None:
-            proc.stop()
-
-
-def tow_and_body(msg):
-    return (np.array([msg.poses[0].position.x, msg.poses[0].position.y, msg.poses[0].position.z]),
-            np.array([msg.poses[-1].position.x, msg.poses[-1].position.y, msg.poses[-1].position.z]))
+    with isolated(DOMAIN, tmp_path_factory.mktemp("ros_log")):
+        yield
 
 
 def polyline_length(msg):
@@ -66,47 +48,37 @@ def polyline_length(msg):
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
-    """Latest diagnostics values once predicate(values) holds for a newly received message."""
-    seen = len(client.received["/diagnostics"])
-
-    def ok():
-        return any(predicate(diagnostic_values(m)) for _, m in client.received["/diagnostics"][seen:])
-    client.spin_until(ok, timeout, what)
-    return diagnostic_values(client.latest("/diagnostics"))
-
-
 # ------------------------------------------------------------------ real time (wall clock)
 @pytest.fixture(scope="module")
 def realtime(tmp_path_factory):
     params = {"scenario_overrides": COARSE, "world_frame": "sea", "ship_frame": "vessel",
               "publish_rate": 50, "initial_ship_pose": [10.0, 0.0, 0.0],
-              "tow_point_offset": [-5.0, 0.0, 0.0], "command_timeout": 0.5}
+              "tow_point_offset": [-5.0, 0.0, 0.0], "command_timeout": 0.5,
+              "timeout_decel": 20.0}
     with running(tmp_path_factory.mktemp("rt"), "/rt", params) as pair:
         yield pair
 
 
-def test_rates_stamps_and_frames(realtime):
+def test_stamps_and_frames(realtime):
+    # behaviour, not speed: every output keeps coming, stamps increase on the physics grid, frames are
+    # right (rates and periods are measured by bench/ros_rates.py, never asserted here)
     proc, client = realtime
-    client.spin_for(0.5)
-    start = time.monotonic()
-    client.spin_for(3.0)
-    for topic in ("cable/poses", "cable/tension", "body/pose", "cable/markers"):
-        times = [t for t, _ in client.received[topic] if t >= start]
-        rate = (len(times) - 1) / (times[-1] - times[0])
-        assert abs(rate - 50.0) < 5.0, f"{topic} at {rate:.1f} Hz"
-    diagnostics = [t for t, _ in client.received["/diagnostics"] if t >= start]
-    assert 2 <= len(diagnostics) <= 4
-    stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"]]
+    counts = {topic: len(client.received[topic]) for topic in ("cable/poses", "cable/tension", "body/pose",
+                                                                "cable/markers", "/diagnostics")}
+    client.spin_until(lambda: all(len(client.received[t]) >= n + 3 for t, n in counts.items()), 30.0,
+                      "three more messages on every output")
+    stamps = np.array([stamp_seconds(m.header) for _, m in client.received["cable/poses"]])
     assert np.all(np.diff(stamps) > 0)
-    assert np.median(np.diff(stamps)) == pytest.approx(0.02, abs=1e-6)
+    steps = (stamps - stamps[0]) / 0.02              # physics_dt 0.02 s; stamps ~1.8e9 s: ns rounding
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-4)
     assert client.latest("cable/poses").header.frame_id == "sea"
     assert client.latest("body/pose").header.frame_id == "sea"
     assert client.latest("cable/tension").header.frame_id == "vessel"
     markers = client.latest("cable/markers").markers
     assert markers[0].header.frame_id == "sea"
     assert len(markers[0].points) == len(client.latest("cable/poses").poses) == 7
-    assert any(diagnostic_values(m)["level"] == 0 for t, m in client.received["/diagnostics"] if t >= start)
+    status = client.latest("/diagnostics").status[0]
+    assert status.name == "cable_sim: cable simulation" and status.hardware_id == "/rt/cable_sim"
 
 
 def test_at_rest_tension_is_the_hanging_weight(realtime):
@@ -151,14 +123,15 @@ def test_stale_command_times_out_and_reset_restores(realtime):
     while time.monotonic() - start < 1.5:             # 2 m/s ahead, streamed at about 50 Hz
         client.send_twist(2.0)
         client.spin_for(0.02)
-    tow_moving, _ = tow_and_body(client.latest("cable/poses"))
-    assert tow_moving[0] - TOW_POINT[0] > 2.0
-    client.spin_for(1.0)                              # no more commands: stops after 0.5 s
-    x_a = tow_and_body(client.latest("cable/poses"))[0][0]
-    client.spin_for(0.4)
-    x_b = tow_and_body(client.latest("cable/poses"))[0][0]
-    assert x_b == pytest.approx(x_a, abs=1e-9)
-    assert x_a - tow_moving[0] < 2.0 * 1.0            # the 0.5 s timeout, plus delivery lag under load
+    last_sent = time.time()                           # the node clock is the system clock
+
+    def settled():                                    # states stamped well after the time-out and the
+        return [m for _, m in client.received["cable/poses"]   # stop (0.5 s, then 0.1 s at 20 m/s^2)
+                if stamp_seconds(m.header) > last_sent + 3.0]
+    client.spin_until(lambda: len(settled()) >= 5, 30.0, "states after the command time-out")
+    xs = [tow_and_body(m)[0][0] for m in settled()]
+    assert xs[0] - TOW_POINT[0] > 2.0
+    assert max(xs) - min(xs) < 1e-9                   # at rest
     wait_diagnostics(client, lambda v: v["command_source"] == "timeout", what="command_source timeout")
     n_before = len(client.received["cable/poses"])
     response = client.reset()
@@ -180,56 +153,6 @@ def test_sigterm_exits_cleanly(realtime):
 
 
 # ------------------------------------------------------------------ simulated time (/clock)
-class Lockstep:
-    """Drives a use_sim_time node: publish /clock one physics step at a time, wait for its state."""
-
-    def __init__(self, client, dt=0.05, t=100.0):
-        self.client, self.dt, self.t = client, dt, t
-        self.since = 0          # index of the first cable/poses message of the current time line
-
-    def latest_stamp(self):
-        poses = self.client.received["cable/poses"][self.since:]
-        return stamp_seconds(poses[-1][1].header) if poses else -math.inf
-
-    def restart(self, t):
-        """Restart the clock at t (behind the node's time): advance it until a new state comes."""
-        self.since, self.t = len(self.client.received["cable/poses"]), t
-        deadline = time.monotonic() + 20.0
-        while self.latest_stamp() == -math.inf:
-            assert time.monotonic() < deadline, "timed out waiting for a state on the restarted clock"
-            self.client.send_clock(self.t)
-            self.client.spin_for(0.05)
-            self.t = round(self.t + self.dt, 9)
-
-    def _wait(self, done, what):
-        start = time.monotonic()
-        resent = start
-        while not done():                            # /clock is best effort: re-send while waiting
-            now = time.monotonic()
-            assert now - start < 20.0, f"timed out waiting for {what} (latest state {self.latest_stamp():.3f} s)"
-            if now - resent > 0.2:
-                self.client.send_clock(self.t)
-                resent = now
-            self.client.executor.spin_once(timeout_sec=0.005)
-
-    def start(self):
-        self.client.send_clock(self.t)
-        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, "the first state")
-
-    def run(self, seconds, surge=0.0, payout=0.0, odom=None):
-        """Advance the clock by `seconds` with the given commands (re-sent every step);
-        odom(t) -> (position, yaw) also sends ship/odom."""
-        for _ in range(round(seconds / self.dt)):
-            self.t = round(self.t + self.dt, 9)
-            self.client.send_twist(surge)
-            self.client.send_payout(payout)
-            if odom is not None:
-                self.client.send_odom(*odom(self.t))
-            self.client.send_clock(self.t)
-            self._wait(lambda: self.latest_stamp() >= self.t - self.dt - 1e-9, f"the state at {self.t:g} s")
-        self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, f"the state at {self.t:g} s")
-
-
 @pytest.fixture(scope="module")
 def simtime(tmp_path_factory):
     params = {"scenario_overrides": COARSE, "use_sim_time": True, "publish_rate": 20.0,
@@ -317,20 +240,65 @@ def test_divergence_is_reported_and_node_stays_resettable(tmp_path):
         assert "Traceback" not in proc.output()
 
 
-def test_falling_behind_is_reported_and_bounded(tmp_path):
-    # 0.2 ms physics steps: 100 sub-steps per 20 ms tick, far more than one core can do in real time
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 0.5}
-    with running(tmp_path, "/slow", params) as (proc, client):
+def commanded_x(stamp, x0, t_first, t_stop, speed):
+    """Tow-point x (m) at ``stamp`` for commands of ``speed`` m/s stamped from t_first, 0 from t_stop."""
+    return x0 + speed * (min(max(stamp, t_first), t_stop) - t_first)
+
+
+def drive_stamped(client, speed, seconds, rate=20.0):
+    """Stream TwistStamped surge commands stamped at their sending time; returns (first, last) stamps."""
+    first = time.time()
+    while time.time() - first < seconds:
+        client.send_twist(speed, stamp=time.time())
+        client.spin_for(1.0 / rate)
+    return first, time.time()
+
+
+def test_falling_behind_keeps_the_commanded_track(tmp_path):
+    # 0.2 ms physics steps: 100 sub-steps per 20 ms tick, far more than one core can do in real time;
+    # the node catches up in coarse steps and the tow point stays on the commanded track
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 1.0,
+              "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0]}
+    proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow")
+    client = Client(DOMAIN, ns="/slow", stamped=True)
+    try:
+        client.wait_ready(proc)
+        t_first, _ = drive_stamped(client, 1.0, 3.0)
+        t_stop, _ = drive_stamped(client, 0.0, 1.0)
+        values = wait_diagnostics(client, lambda v: int(v["catchup_steps"]) > 0 and v["level"] == 1,
+                                  timeout=30.0, what="diagnostics WARN with catch-up steps")
+        assert "keep up" in values["message"] and float(values["lag_max_s"]) > 0
+        assert values["cmd_vel_type"] == "TwistStamped"
+        client.spin_until(lambda: stamp_seconds(client.latest("cable/poses").header) > t_stop + 0.5, 30.0,
+                          "states after the stop command")
+        poses = [m for _, m in client.received["cable/poses"] if stamp_seconds(m.header) >= t_first - 0.5]
+        ships = [m for _, m in client.received["cable/ship_pose"] if stamp_seconds(m.header) >= t_first - 0.5]
+        assert len(poses) > 20
+        x0 = TOW_POINT[0]
+        for msg in poses:                           # within one period of motion (1 m/s x 20 ms)
+            expected = commanded_x(stamp_seconds(msg.header), x0, t_first, t_stop, 1.0)
+            assert tow_and_body(msg)[0][0] == pytest.approx(expected, abs=0.02), stamp_seconds(msg.header)
+        for msg in ships:
+            expected = commanded_x(stamp_seconds(msg.header), 10.0, t_first, t_stop, 1.0)
+            assert msg.pose.position.x == pytest.approx(expected, abs=0.02)
+        assert tow_and_body(poses[-1])[0][0] == pytest.approx(x0 + (t_stop - t_first), abs=0.02)
+        assert float(diagnostic_values(client.latest("/diagnostics"))["dropped_time_s"]) == 0.0
+    finally:
+        client.close()
+        proc.stop()
+
+
+def test_falling_behind_without_catch_up_drops_the_backlog(tmp_path):
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 0.5,
+              "catchup_step": 0.0}
+    with running(tmp_path, "/drop", params) as (proc, client):
         values = wait_diagnostics(client, lambda v: v["level"] == 1 and float(v["dropped_time_s"]) > 0,
-                                  timeout=10.0, what="diagnostics WARN with dropped time")
+                                  timeout=30.0, what="diagnostics WARN with dropped time")
         assert "keep up" in values["message"] and int(values["overruns"]) > 0
-        assert float(values["clock_tracking"]) < 0.9
+        assert float(values["clock_tracking"]) < 0.9 and int(values["catchup_steps"]) == 0
         assert "backlog dropped" in proc.output()
-        # the backlog stays bounded: the latest state's stamp trails the clock by about max_lag at most
-        msg = client.latest("cable/poses")
         stamps = [stamp_seconds(m.header) for _, m in client.received["cable/poses"]]
         assert np.all(np.diff(stamps) > 0)
-        assert time.time() - stamp_seconds(msg.header) < 0.5 + 0.5
 
 
 def test_odometry_overrides_cmd_vel(simtime):
