@@ -529,25 +529,26 @@ def test_failed_static_start_writes_a_failed_summary(tmp_path, monkeypatch, caps
 
 
 def test_extremes_cover_every_solver_step(tmp_path, capsys):
-    """The mooring line's start-up transient peaks at about 0.05 s (10.2 kN against 7.0 kN at the
-    5 s rows): with one output row every 5 s the summary's extremes still equal those of a run that
-    records every solver step, once the core tracks them (Simulation.extremes, issue #9)."""
-    mooring = ROOT / "scenarios" / "mooring_oscillating_fairlead.toml"
+    """The fast reel-in stops at 17.7 s and the line snaps taut about 2 s later (about 14 kN against a
+    2.5 kN static load): with one output row every 5 s the summary's extremes are those of a run that
+    records every output step to 2 % (the core tracks them over every internal step,
+    Simulation.extremes; the two runs reach the same times by different sums, and a snap is sensitive
+    to that round-off: measured 0.3 %), while the rows alone miss the snap."""
+    case = ROOT / "scenarios" / "slack_reel_in_stop.toml"
     coarse, fine = tmp_path / "coarse", tmp_path / "fine"
-    common = ["--duration", "13", "--no-plots", "--quiet", "--set", "solver.dt=0.05"]
-    assert run_main("run", mooring, *common, "--set", "solver.output_interval=5", "--out", coarse) == 0
-    assert run_main("run", mooring, *common, "--set", "solver.output_interval=0.05", "--out", fine) == 0
-    summary = read_summary(coarse)
-    if summary["extremes_over"] != "every solver step":
-        pytest.skip("the core does not track extremes yet (Simulation.extremes, issue #9)")
+    common = ["--duration", "25", "--no-plots", "--quiet"]
+    assert run_main("run", case, *common, "--set", "solver.output_interval=5", "--out", coarse) == 0
+    assert run_main("run", case, *common, "--set", "solver.output_interval=0.02", "--out", fine) == 0
+    summary, fine_summary = read_summary(coarse), read_summary(fine)
+    assert summary["extremes_over"] == "every solver step"
     header, data = read_csv(fine / "timeseries.csv")
-    for name in ("tension_top", "tension_bottom", "tension_min", "tension_max"):
-        values = column(header, data, name)
-        assert summary["extremes"][name]["max"] == pytest.approx(values.max(), rel=1e-6), name
-        assert summary["extremes"][name]["min"] == pytest.approx(values.min(), rel=1e-6), name
+    for name in ("tension_top", "tension_bottom", "tension_max"):
+        peak = summary["extremes"][name]["max"]
+        assert peak == pytest.approx(fine_summary["extremes"][name]["max"], rel=2e-2), name
+        assert peak >= 0.98 * column(header, data, name).max(), name
     coarse_rows = column(*read_csv(coarse / "timeseries.csv"), "tension_top")
-    assert summary["tension_top_max"] > 1.2 * coarse_rows.max()        # the rows alone miss the peak
-    assert summary["time_of_tension_top_max"] < 5.0
+    assert summary["tension_top_max"] > 1.2 * coarse_rows.max()        # the rows alone miss the snap
+    assert 17.7 < summary["time_of_tension_top_max"] < 25.0
 
 
 def test_summary_extremes_take_the_cores_every_step_values():

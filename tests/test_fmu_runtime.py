@@ -373,14 +373,15 @@ def test_parameter_change_after_initialisation_is_ignored_with_a_warning(fmu_dir
 
 
 def test_diverging_solve_is_discarded_and_a_smaller_step_succeeds(fmu_dir):
-    # explicit RK4 on 5 m elements with EA = 2e7 N is stable only below ~1.5 ms (wave speed 4.5 km/s)
+    # explicit RK4 on 5 m elements with EA = 2e7 N (wave speed 4.5 km/s) and the default axial damping
+    # (critical per element) is stable only below ~0.2 ms (docs/model.md)
     params = {"solver.integrator": "rk4", "solver.dt": 0.5, "cable.elements": 12}
     inst = Instance(fmu_dir, params=params)
     inst.inputs(U, 0.0)
     before = inst.outputs()
     assert_discarded(inst, 0.0, 1.0, "diverged")             # back at t = 0, not at t = 0.5
     for _ in range(5):
-        inst.step(0.001)
+        inst.step(0.0002)
     assert all(math.isfinite(v) for v in inst.outputs().values())
     assert inst.get("cable.tension_top") == pytest.approx(before["cable.tension_top"], rel=0.05)
     inst.close()

@@ -324,7 +324,9 @@ def test_reel_in_stops_at_the_minimum_length(simtime):
     assert min_length <= float(values["cable_length_m"]) < min_length + 0.5
     assert lock.latest_stamp() == pytest.approx(lock.t, abs=1e-9)   # still advancing
     lock.run(1.0, payout=1.0)                       # paying out again lifts the block
-    values = wait_diagnostics(client, lambda v: v["level"] == 0, what="diagnostics OK")
+    # (the status may stay WARN for another reason: paying out after a fast reel-in slackens the line)
+    values = wait_diagnostics(client, lambda v: "reel-in stopped" not in v["message"],
+                              what="diagnostics without the reel-in block")
     assert float(values["cable_length_m"]) > min_length + 0.9
     assert "reel-in stopped" in proc.output()
 
