@@ -97,8 +97,9 @@ def python_runtime() -> dict:
             "version": version, "include": paths["include"]}
 
 
-def compile_shim(out: Path, runtime: dict | None = None) -> Path:
-    """Compile fmu/shim/cabletow_shim.c into ``out`` (a .so) for this Python; needs gcc (or $CC)."""
+def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "CableTow") -> Path:
+    """Compile fmu/shim/cabletow_shim.c into ``out`` (a .so) for this Python and the slave class
+    ``class_name`` (the FMU's model identifier); needs gcc (or $CC)."""
     runtime = runtime or python_runtime()
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if not cc:
@@ -106,7 +107,8 @@ def compile_shim(out: Path, runtime: dict | None = None) -> Path:
     header = out.with_suffix(".h")
     header.write_text("".join(f"#define CT_{name} {json.dumps(runtime[key], ensure_ascii=False)}\n" for name, key in
                               [("LIBPYTHON", "libpython"), ("PYTHONHOME", "home"), ("SEARCH_PATH", "search_path"),
-                               ("PY_VERSION", "version")]) + f'#define CT_INNER "{INNER_BINARY}"\n',
+                               ("PY_VERSION", "version")]) + f'#define CT_INNER "{INNER_BINARY}"\n'
+                      + f"#define CT_CLASS {json.dumps(class_name)}\n",
                       encoding="utf-8")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", runtime["include"], "-include", str(header),
            "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lpthread"]
@@ -174,9 +176,10 @@ def build_ship_fmu(out_dir=".", stop_time=480.0) -> Path:
         stage = Path(tmp) / "stage"
         stage.mkdir()
         built = _pythonfmu_build(SHIP_SCRIPT, stage, [], Path(tmp) / "out")
+        shim = compile_shim(Path(tmp) / "ShipSurge.so", class_name="ShipSurge")
         return _rewrite(built, Path(out_dir) / "ShipSurge.fmu", lambda xml: patch_model_description(
             xml, variables, start_time=0.0, stop_time=stop_time, step_size=COMMUNICATION_STEP,
-            can_handle_state=True))
+            can_handle_state=True), linux_binary=shim)
 
 
 def main(argv=None) -> int:

@@ -52,8 +52,9 @@ def _parameters(parent, variables, values: dict, set_name: str):
 
 
 def system_structure(cable_fmu: Path, ship_fmu: Path, cable: dict, ship: dict, start_time: float = 0.0,
-                     stop_time: float = 700.0, set_name: str = "initial") -> bytes:
-    """The SystemStructure.ssd text (the FMUs are referenced as resources/<file name>)."""
+                     stop_time: float = 700.0, set_name: str = "initial", proxy: bool = False) -> bytes:
+    """The SystemStructure.ssd text (the FMUs are referenced as resources/<file name>; with ``proxy``
+    as ``proxyfmu://localhost?file=resources/<file name>``, which ecos runs each in a process of its own)."""
     for prefix, uri in (("ssd", SSD), ("ssc", SSC), ("ssv", SSV)):
         ET.register_namespace(prefix, uri)
     root = ET.Element(f"{{{SSD}}}SystemStructureDescription", name="CableTowShip", version="1.0")
@@ -61,7 +62,9 @@ def system_structure(cable_fmu: Path, ship_fmu: Path, cable: dict, ship: dict, s
                            description="ShipSurge towing CableTow: ship velocity to the tow point, tow force back")
     elements = ET.SubElement(system, f"{{{SSD}}}Elements")
     for name, fmu, values in (("cable", cable_fmu, cable), ("ship", ship_fmu, ship)):
-        component = ET.SubElement(elements, f"{{{SSD}}}Component", name=name, source=f"resources/{fmu.name}",
+        source = f"resources/{fmu.name}"
+        component = ET.SubElement(elements, f"{{{SSD}}}Component", name=name,
+                                  source=f"proxyfmu://localhost?file={source}" if proxy else source,
                                   type="application/x-fmu-sharedlibrary")
         names = [c[1] for c in CONNECTIONS if c[0] == name] + [c[3] for c in CONNECTIONS if c[2] == name]
         variables = _connectors(component, fmu, names)
@@ -78,9 +81,10 @@ def system_structure(cable_fmu: Path, ship_fmu: Path, cable: dict, ship: dict, s
 
 
 def build_ssp(out_dir=".", cable_fmu=None, ship_fmu=None, cable: dict | None = None, ship: dict | None = None,
-              payout_rate: float = 0.0, stop_time: float = 700.0) -> Path:
+              payout_rate: float = 0.0, stop_time: float = 700.0, proxy: bool = False) -> Path:
     """Write ``out_dir/CableTowShip.ssp``; returns its path. ``cable``/``ship``: parameter values by FMU
-    variable name; ``payout_rate`` (m/s) is the winch input's initial value, held for the whole run."""
+    variable name; ``payout_rate`` (m/s) is the winch input's initial value, held for the whole run.
+    ``proxy``: ecos's out-of-process ``proxyfmu://`` sources (libcosim does not read them)."""
     from .build import build_fmu, build_ship_fmu
 
     out_dir = Path(out_dir)
@@ -90,7 +94,7 @@ def build_ssp(out_dir=".", cable_fmu=None, ship_fmu=None, cable: dict | None = N
     with tempfile.TemporaryDirectory(prefix="cabletow_ssp_") as tmp:
         cable_fmu = Path(cable_fmu) if cable_fmu else build_fmu(out_dir=tmp)
         ship_fmu = Path(ship_fmu) if ship_fmu else build_ship_fmu(out_dir=tmp)
-        ssd = system_structure(cable_fmu, ship_fmu, cable, ship, stop_time=stop_time)
+        ssd = system_structure(cable_fmu, ship_fmu, cable, ship, stop_time=stop_time, proxy=proxy)
         target = out_dir / SSP_NAME
         with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr("SystemStructure.ssd", ssd)
@@ -103,8 +107,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m fmu.ssp", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=".", help="output folder (default: .)")
     parser.add_argument("--payout-rate", type=float, default=0.0, help="constant winch payout rate, m/s")
+    parser.add_argument("--proxy", action="store_true", help="ecos proxyfmu:// sources (out of process)")
     args = parser.parse_args(argv)
-    print(build_ssp(args.out, payout_rate=args.payout_rate))
+    print(build_ssp(args.out, payout_rate=args.payout_rate, proxy=args.proxy))
     return 0
 
 

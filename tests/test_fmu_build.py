@@ -63,6 +63,8 @@ def test_fmu_contents_bundle_core_and_scenarios(built):
     assert f"from cabletow_slave_{tag} import CableTow" in zipfile.ZipFile(built[0]).read(
         f"resources/{module}.py").decode()
     assert not any("__pycache__" in n for n in names)
+    ship = set(zipfile.ZipFile(built[1]).namelist())                    # the example ship has the loader too
+    assert {"binaries/linux64/ShipSurge.so", "binaries/linux64/cabletow_pythonfmu.so"} <= ship
 
 
 def test_every_build_has_its_own_namespace(built, tmp_path):

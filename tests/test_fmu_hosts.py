@@ -191,14 +191,15 @@ def _ecos_cli(tmp_path):
         import ecospy
     except (ImportError, OSError):
         return None
-    exe = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    binaries = Path(ecospy.__file__).parent / "binaries"
     tbb = sorted(Path(sys.prefix, "lib").glob("libtbb.so.12*"))
-    if not exe.is_file() or not tbb:
+    if not (binaries / "ecos").is_file() or not (binaries / "proxyfmu").is_file() or not tbb:
         return None
     folder = tmp_path / "ecos_cli"
     folder.mkdir()
-    shutil.copy2(exe, folder / "ecos")
-    (folder / "ecos").chmod(0o755)
+    for name in ("ecos", "proxyfmu"):
+        shutil.copy2(binaries / name, folder / name)
+        (folder / name).chmod(0o755)
     for lib in tbb:
         shutil.copy2(lib, folder / lib.name)
     return folder
@@ -257,3 +258,27 @@ def test_ssp_package_runs_in_libcosim_like_the_coupled_example(fmus, tmp_path):
     for key, values in rows.items():
         assert np.array_equal(np.array(values), expected[key]), key
     assert rows["cable_length"][-1] == pytest.approx(60.0 + 0.5 * m.stop_time, abs=1e-9)
+
+
+def test_ecos_command_line_runs_the_ssp_package_out_of_process(fmus, tmp_path):
+    """The SSP package with ecos's proxyfmu:// sources: each FMU in a process of its own (proxyfmu, no Python
+    in it), parameters from the package's parameter set; the winch pays out 0.5 m/s for 10 s."""
+    from fmu.ssp import build_ssp
+
+    folder = _ecos_cli(tmp_path)
+    if folder is None:
+        pytest.skip("the ecos command line (ecospy + tbb wheels) is not installed")
+    ssp = build_ssp(tmp_path / ODD_FOLDER, *fmus, cable=RELEASE.cable, ship=SHIP, payout_rate=0.5, stop_time=10.0,
+                    proxy=True)
+    # ecos finds proxyfmu on PATH and unpacks with the system's unzip (/usr/bin)
+    env = ["env", "-i", f"PATH={folder}:/usr/bin:/bin", f"LD_LIBRARY_PATH={folder}"]
+    run = subprocess.run([*env, str(folder / "ecos"), "simulate", "--path", str(ssp), "--stopTime", "10",
+                          "--stepSize", "0.1", "--parameterSet", "initial"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    assert "External process for instance 'cable' returned with status 0" in run.stdout + run.stderr
+    rows = (tmp_path / "CableTowShip.csv").read_text().splitlines()
+    header = [h.strip() for h in rows[0].split(",")]
+    last = rows[-1].split(",")
+    assert float(last[header.index("cable::cable.unstretched_length[REAL]")]) == pytest.approx(65.0, abs=1e-6)
+    assert float(last[header.index("ship::velocity_x[REAL]")]) > 0.1          # the ship got going
