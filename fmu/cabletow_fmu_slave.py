@@ -216,6 +216,14 @@ def _finite(value) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
 
 
+def _is_start_value(value, start) -> bool:
+    """``value`` is the XML start value: ``start`` itself or as pythonfmu writes it (16 significant
+    digits, which does not round-trip every double, e.g. 5.1000000000000005 -> 5.100000000000001)."""
+    if value == start:
+        return True
+    return isinstance(start, float) and isinstance(value, float) and value == float(f"{start:.16g}")
+
+
 def range_text(var: Var) -> str:
     """``[lo, hi]`` (``(`` / ``)`` for an open end) with the unit, as the messages print it."""
     unit = f" {var.unit}" if var.unit and var.unit != "1" else ""
@@ -294,7 +302,7 @@ class CableTow(Fmi2Slave):
                 self.log(f"CableTow: parameter {problem}; the value is refused", Fmi2Status.error)
                 return
             self._params[var.name] = value
-            if var.name in self._start and value == self._start[var.name]:
+            if var.name in self._start and _is_start_value(value, self._start[var.name]):
                 self._set.discard(var.name)   # its start value: the chosen scenario's value applies
             else:
                 self._set.add(var.name)

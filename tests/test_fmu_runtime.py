@@ -441,6 +441,26 @@ def test_a_host_writing_every_start_value_gets_the_chosen_scenario(fmu_dir, scen
     inst.close()
 
 
+def test_start_values_as_written_in_the_xml_count_as_start_values(tmp_path):
+    """pythonfmu writes 16 significant digits: paper_flume's winch.min_length 0.18300000000000002 reads back
+    as 0.183 from the XML; a host writing that still gets the chosen scenario's values."""
+    path = build_fmu(DEFAULT_SCENARIO.parent / "paper_flume.toml", tmp_path)
+    unzip = fmpy.extract(str(path))
+    inst = Instance((path, unzip), init=False)
+    starts = {v.name: v.start for v in fmpy.read_model_description(str(path)).modelVariables
+              if v.causality == "parameter"}
+    assert starts["winch.min_length"] == "0.183"
+    inst.s.setupExperiment(startTime=0.0)
+    inst.s.enterInitializationMode()
+    _set_all(inst, {**starts, "scenario": "paper_release_1p543"})
+    inst.s.exitInitializationMode()
+    sc = cable_core.load_scenario(DEFAULT_SCENARIO)
+    assert inst.get("cable.unstretched_length") == sc.cable.length
+    assert inst.get("winch.min_length") == sc.winch.min_length
+    inst.close()
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
 def test_a_value_other_than_the_start_value_still_overrides(fmu_dir):
     inst = Instance(fmu_dir, params={"scenario": "rov_umbilical", "cable.length": 90.0})
     assert inst.get("cable.unstretched_length") == 90.0
