@@ -112,7 +112,10 @@ def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "Cabl
                       encoding="utf-8")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", runtime["include"], "-include", str(header),
            "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lpthread"]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    try:
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except OSError as exc:
+        raise RuntimeError(f"building CableTow.fmu needs a C compiler (gcc) for its loader: {exc}") from None
     if run.returncode != 0:
         raise RuntimeError(f"compiling the FMU's loader failed ({' '.join(cmd)}):\n{run.stderr}")
     return out
@@ -196,6 +199,9 @@ def main(argv=None) -> int:
     except cable_core.ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:          # no C compiler, no shared libpython, the loader did not compile
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

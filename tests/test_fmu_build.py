@@ -1,5 +1,6 @@
 """FMU build and modelDescription.xml patch: validation, units, structure, GUID, start values."""
 import json
+import os
 import re
 import subprocess
 import sys
@@ -284,3 +285,11 @@ def test_slack_outputs_are_declared(built):
     for name, unit in [("cable.slack_length", "m"), ("cable.slack_fraction", "1"), ("cable.tension_min_s", "m")]:
         assert v[name].get("causality") == "output"
         assert v[name].find("Real").get("unit") == unit
+
+
+def test_missing_compiler_is_a_clear_error(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "fmu.build", "--out", str(tmp_path)], cwd=REPO,
+                         env={**os.environ, "CC": str(tmp_path / "no-such-gcc")}, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 1 and "needs a C compiler" in run.stderr, run.stderr
+    assert not (tmp_path / "CableTow.fmu").exists()
