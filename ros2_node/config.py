@@ -67,8 +67,8 @@ SPECS = (
     Spec("cmd_vel_type", "auto", "str",
          "message type of ship/cmd_vel: 'Twist', 'TwistStamped', or 'auto' (follow the publishers)"),
     Spec("catchup_step", 0.1, "float",
-         "physics step (s) used to catch up when more than max_lag / 2 behind; 0 = drop the backlog "
-         "beyond max_lag instead", 0.0, 1.0),
+         "longest physics step (s) used to catch up when more than two periods behind (ramped by x2); "
+         "0 = drop the backlog beyond max_lag instead", 0.0, 1.0),
     Spec("max_speed", 10.0, "float",
          "ship speed limit (m/s); faster commands are rejected", 0.0, 50.0, lo_open=True),
     Spec("max_yaw_rate", 1.0, "float",

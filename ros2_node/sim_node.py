@@ -4,9 +4,10 @@ The inputs become events on the node's ROS time line (``commands.CommandTimeline
 at their header stamp, unstamped ones when received. Each control tick advances the cable to the clock
 in physics sub-steps; the ship's pose over a sub-step is integrated from the commands in force over that
 interval of ROS time, and the cable's top end is driven to the tow point of that pose, so a node that
-computes late still follows the commanded track. More than ``max_lag / 2`` behind, it catches up in
-coarse steps of ``catchup_step`` (a second Simulation of the same scenario, state handed over with
-checkpoint / rollback); beyond ``max_lag`` the backlog is dropped. See docs/ros2.md.
+computes late still follows the commanded track. More than two periods behind, it catches up in
+coarse steps of up to ``catchup_step`` on a second Simulation of the same scenario (state handed over with
+checkpoint / rollback; the step length ramps up and down by at most a factor 2 per step); beyond
+``max_lag`` the backlog is dropped. See docs/ros2.md.
 """
 
 from __future__ import annotations
@@ -44,6 +45,10 @@ LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=R
 WARN_THROTTLE = 2.0      # s between repeats of the same warning
 CLOCK_STALL = 1.0        # s (steady) without a /clock advance before diagnostics say STALE
 STAMP_WINDOW = 10.0      # s: header stamps further than this from the node clock are not trusted
+CATCHUP_LAG = 2.0        # catch up in coarse steps when more than this many periods (or physics steps) behind
+RAMP = 2.0               # catch-up step lengths change by at most this factor from one step to the next:
+                         # jumping the generalized-alpha integrator between steps 500x (or 10x four times
+                         # over) apart diverged at rest; a factor 2 (or 4) held for 300 ramps up and down
 CMD_VEL_TYPES = {"Twist": Twist, "TwistStamped": TwistStamped}
 TYPE_NAMES = {"Twist": "geometry_msgs/msg/Twist", "TwistStamped": "geometry_msgs/msg/TwistStamped"}
 INPUT_TYPES = {"ship/odom": "nav_msgs/msg/Odometry", "winch/payout_rate": "std_msgs/msg/Float64"}
@@ -89,7 +94,8 @@ class CableNode(Node):
         self.sim = cable_core.Simulation(self.sc)
         self.dt = float(self.sc.solver.dt)
         self.period = 1.0 / self.cfg.publish_rate
-        self._coarse = None
+        self._fine, self._coarse, self._coarse_mode = self.sim, None, False
+        self._h_prev = self.dt          # length of the last catch-up step (s)
         if self.cfg.catchup_step > self.dt * (1 + 1e-9):
             self._coarse = cable_core.Simulation(build_scenario(self.cfg, dt=self.cfg.catchup_step))
         self._initial_state = self.sim.get_state()
@@ -218,7 +224,6 @@ class CableNode(Node):
         self.commands.clear()
         self._failure = None
         self._reel_in_blocked = False
-        self._catching_up = False
         self._t0_ros = None
         self._t0_sim = None
         self._ship_t = None     # ROS time the ship state (self.ship) is at
@@ -349,9 +354,11 @@ class CableNode(Node):
         self._last_now = now
         start = time.perf_counter()
         sim_before = self.sim.time
-        if now - self._sim_ros() > 0.5 * self.cfg.max_lag and self._coarse is not None:
+        if self._coarse_mode or (self._coarse is not None
+                                 and now - self._sim_ros() > CATCHUP_LAG * max(self.period, self.dt)):
             self._catch_up(now, start)
-        while now - self._sim_ros() >= self.dt * (1 - 1e-6) and time.perf_counter() - start <= self.period:
+        while (not self._coarse_mode and now - self._sim_ros() >= self.dt * (1 - 1e-6)
+               and time.perf_counter() - start <= self.period):
             if not self._advance(self.sim, self.dt):
                 break
         lag = now - self._sim_ros()
@@ -370,29 +377,40 @@ class CableNode(Node):
             window["overruns"] += 1
 
     def _catch_up(self, now: float, start: float):
-        """Coarse steps of up to catchup_step on the second Simulation until within a period of the
-        clock or out of this tick's time; the state goes over and back by checkpoint / rollback."""
-        if not self._catching_up:
+        """Coarse steps on the second Simulation (it becomes self.sim) within this tick's time: lengths
+        ramp up by RAMP per step to catchup_step, never beyond half the remaining lag, so they ramp down
+        again as the clock comes near; back on the fine Simulation once within a period of the clock
+        with a step of at most RAMP physics steps. The state goes over by checkpoint / rollback."""
+        if not self._coarse_mode:
             self.get_logger().warning(f"simulation {now - self._sim_ros():.3g} s behind the clock: catching up "
                                       f"in steps of up to {self.cfg.catchup_step:g} s",
                                       throttle_duration_sec=WARN_THROTTLE)
-        self._catching_up = True
-        coarse = self._coarse
-        coarse.rollback(self.sim.checkpoint())
+            self._coarse.rollback(self.sim.checkpoint())
+            self.sim, self._coarse_mode, self._h_prev = self._coarse, True, self.dt
         steps = 0
-        while time.perf_counter() - start <= self.period:
-            lag = now - (self._t0_ros + (coarse.time - self._t0_sim))
-            if lag <= self.period:
-                self._catching_up = False
+        while self._coarse_mode and time.perf_counter() - start <= self.period:
+            lag = now - self._sim_ros()
+            if lag <= self.period and self._h_prev <= RAMP * self.dt * (1 + 1e-9):
+                self._leave_coarse()
                 break
-            n = min(math.floor(lag / self.dt + 1e-6), math.floor(self.cfg.catchup_step / self.dt + 1e-6))
-            if not self._advance(coarse, n * self.dt):
+            n = min(math.floor(RAMP * self._h_prev / self.dt + 1e-6), math.floor(self.cfg.catchup_step / self.dt + 1e-6),
+                    math.floor(0.5 * lag / self.dt + 1e-6))
+            if n < 1:
+                if lag < self.dt * (1 - 1e-6):
+                    break                                   # wait for the clock
+                n = 1
+            if not self._advance(self.sim, n * self.dt):
                 break
+            self._h_prev = n * self.dt
             steps += 1
-        if steps:
-            self.sim.rollback(coarse.checkpoint())
-            self._catchup_steps += steps
-            self._diag_window["catchup"] += steps
+        self._catchup_steps += steps
+        self._diag_window["catchup"] += steps
+
+    def _leave_coarse(self):
+        """Back to the fine Simulation with the coarse one's state."""
+        if self._coarse_mode:
+            self._fine.rollback(self._coarse.checkpoint())
+            self.sim, self._coarse_mode = self._fine, False
 
     def _drop(self, now: float, lag: float):
         """Drop the backlog: the ship still moves as commanded over it, the cable's top end follows at
@@ -434,9 +452,10 @@ class CableNode(Node):
                 sim.set_inputs(payout_rate=max(payout, 0.0))
                 sim.step(h)
         except cable_core.SolverDivergence as err:
-            if sim is self._coarse:   # catching up failed: drop the backlog instead from now on
+            if self._coarse_mode:   # catching up failed: drop the backlog instead from now on
                 self.get_logger().warning(f"catch-up step of {h:g} s failed ({err.cause}): catch-up disabled, "
                                           f"the backlog will be dropped beyond max_lag")
+                self._leave_coarse()
                 self._coarse = None
                 return False
             self._failure = f"{err.cause} (t = {err.time:g} s, element {err.element})"
@@ -481,6 +500,7 @@ class CableNode(Node):
 
     # ---------------------------------------------------------------- services and diagnostics
     def _on_reset(self, request, response):
+        self._leave_coarse()
         self.sim.set_state(self._initial_state)
         self._reset_run_state()
         self.get_logger().info(f"reset to the initial state (t = {self.sim.time:g} s)")
@@ -535,7 +555,7 @@ class CableNode(Node):
             clock_stalled_s=stalled,
             behind=(window["overruns"] > 0.1 * len(window["compute"]) or keep_up < 0.9
                     or window["lag_max"] > max(2 * self.period, 2 * self.dt)),
-            lag_s=max(window["lag_max"], self._lag), catching_up=self._catching_up or window["catchup"] > 0,
+            lag_s=max(window["lag_max"], self._lag), catching_up=self._coarse_mode or window["catchup"] > 0,
             dropped_s=window["dropped"], command_timeout=self.commands.source == "timeout", cmd_age_s=cmd_age,
             rejected=window["rejected"], reel_in_blocked=self._reel_in_blocked,
             slack_length=float(out.get("slack_length", 0.0)), slack_fraction=float(out.get("slack_fraction", 0.0)),
