@@ -31,6 +31,7 @@ import numpy as np
 
 from .axial import axial_force, element_damping
 from .hydro import EYE3, added_mass_blocks, morison_drag
+from .seabed import contact_load
 from .spline import evaluate_element, shape_functions
 
 
@@ -158,12 +159,14 @@ def element_state(quad: ElementQuadrature, X: np.ndarray, props: "CablePropertie
 
 
 def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc: np.ndarray,
-                   props: CableProperties, current_velocity: np.ndarray, torque: float, want_jacobian: bool):
+                   props: CableProperties, current_velocity: np.ndarray, torque: float, want_jacobian: bool,
+                   seabed=None):
     """Generalized element forces G (ne, 4, 3) of eq. 19 (N) and the Jacobians (dG/dX, dG/dV, dG/dA),
     each None unless asked for.
 
     V, Acc: element velocity / acceleration DOFs (ne, 4, 3) (nodal values and curvature rates);
-    current_velocity: water velocity at the Gauss points (ne, ng, 3); torque: Q = GJ tau (N m).
+    current_velocity: water velocity at the Gauss points (ne, ng, 3); torque: Q = GJ tau (N m);
+    seabed: the contact parameters of seabed.SeabedPlane.parameters(), or None.
     want_jacobian: False, True (all Jacobians) or "mass" (only dG/dA, for the explicit integrator).
     Jacobians are (ne, 4, 4, 3, 3): [element, weight group j, DOF group m, component, component].
     """
@@ -182,6 +185,9 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     mass = added_mass_blocks(st.t, props.ca_n * props.rho_area, props.ca_t * props.rho_area)
     mass = mass + props.mass_per_length * EYE3                            # (ne, ng, 3, 3), kg/m
     q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
+    if seabed is not None:
+        contact, dc_dr, dc_dv, dc_dt = contact_load(st.r, v, st.t, *seabed)         # seabed.py
+        q = q + contact
     G = (np.matmul(quad.w_phi_T, q) - np.matmul(quad.w_dphi_T, F)
          - EI * np.matmul(quad.w_d2phi_T, st.rpp))                                    # eq. 22
     if not want_jacobian:
@@ -197,6 +203,8 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     if torque != 0.0:
         K_pp = K_pp - torque * skew(st.rpp)
         K_pq = K_pq + torque * skew(st.p)
+    if seabed is not None:
+        dh_dt = dh_dt + dc_dt                                             # and so does friction
     dq_dp = dh_dt @ ((eye - ttT) * inv_l)                                 # drag turns with t
     a = st.a
     aa = a[:, :, None, :, None] * a[:, None, :, None, :]
@@ -209,4 +217,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     H_X -= EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
     H_V = (-integrate_blocks(quad.w_phi_phi, dh_dv)
            - c_L * aa)                                                    # axial damping
+    if seabed is not None:
+        H_X = H_X + integrate_blocks(quad.w_phi_phi, dc_dr)
+        H_V = H_V + integrate_blocks(quad.w_phi_phi, dc_dv)
     return G, H_X, H_V, H_A

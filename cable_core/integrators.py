@@ -154,7 +154,7 @@ class GeneralizedAlpha:
             if not np.isfinite(f.sum()):
                 raise StepFailure("non-finite residual in Newton iteration", int(np.argmax(~np.isfinite(f).all(1))))
             H = ev.H_X + (gamma_p / beta_p) * ev.H_V + ev.H_A / beta_p
-            D = -(gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
+            D = -ev.nodal_dq - (gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
             try:
                 dq = model.newton_solve(H, D, f, fixed)
             except np.linalg.LinAlgError:

@@ -18,8 +18,9 @@ import time
 
 import numpy as np
 
-from .axial import axial_force, element_damping
+from .axial import axial_force, axial_tension, element_damping
 from .hydro import SPEED_EPS
+from .seabed import CONTACT_BLEND
 
 try:
     import numba
@@ -27,6 +28,9 @@ except ImportError:            # the package works without numba, on the numpy p
     numba = None
 
 ENABLED = numba is not None and os.environ.get("CABLE_CORE_JIT", "1") != "0"
+
+# the kernel's seabed arguments when there is none (normal, point, k, c, mu_axial, mu_lateral, v_s)
+NO_SEABED = (np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0, 0.0, 0.0, 0.0, 1.0)
 
 # want_jacobian of CableModel.evaluate -> the kernel's integer mode
 JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
@@ -37,7 +41,83 @@ def _njit(function):
 
 
 _axial_force = _njit(axial_force)         # the axial law of axial.py, compiled for the element loop
+_axial_tension = _njit(axial_tension)
 _element_damping = _njit(element_damping)
+
+
+@_njit
+def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force, dF_dr, dF_dv, dF_dt):
+    """seabed.contact_load at one point (the scalar twin, same law and arguments): fills the force per
+    length (3,) and its r, v and t derivatives (3, 3); returns whether the point touches the seabed."""
+    delta = 0.0
+    vn = 0.0
+    tn = 0.0
+    for i in range(3):
+        delta += (point[i] - r[i]) * normal[i]
+        vn += v[i] * normal[i]
+        tn += t[i] * normal[i]
+    spring, stiffness = _axial_tension(delta, k, CONTACT_BLEND)         # k delta, C1 at the surface
+    f_n = spring - c * vn
+    if not (delta > 0.0 and f_n > 0.0):
+        force[:] = 0.0
+        dF_dr[:, :] = 0.0
+        dF_dv[:, :] = 0.0
+        dF_dt[:, :] = 0.0
+        return False
+    e = np.empty(3)
+    va = np.empty(3)
+    vl = np.empty(3)
+    direction = np.empty(3)
+    for i in range(3):
+        e[i] = t[i] - tn * normal[i]
+    elen = max(np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]), 1e-12)
+    vp = np.empty(3)
+    for i in range(3):
+        vp[i] = v[i] - vn * normal[i]
+    va_mag = 0.0
+    for i in range(3):
+        e[i] /= elen
+        va_mag += (v[i] - vn * normal[i]) * e[i]
+    for i in range(3):
+        va[i] = va_mag * e[i]
+        vl[i] = v[i] - vn * normal[i] - va[i]
+    sa = np.sqrt(va[0] * va[0] + va[1] * va[1] + va[2] * va[2] + v_s * v_s)
+    sl = np.sqrt(vl[0] * vl[0] + vl[1] * vl[1] + vl[2] * vl[2] + v_s * v_s)
+    for i in range(3):
+        direction[i] = mu_axial * va[i] / sa + mu_lateral * vl[i] / sl
+        force[i] = f_n * (normal[i] - direction[i])
+    for i in range(3):
+        for m in range(3):
+            dF_dr[i, m] = -(normal[i] - direction[i]) * stiffness * normal[m]
+            s_a = 0.0
+            s_l = 0.0
+            for l in range(3):             # G_a P_a and G_l P_l
+                d_il = 1.0 if i == l else 0.0
+                p_a = e[l] * e[m]
+                p_l = (1.0 if l == m else 0.0) - normal[l] * normal[m] - p_a
+                s_a += (d_il - va[i] * va[l] / (sa * sa)) / sa * p_a
+                s_l += (d_il - vl[i] * vl[l] / (sl * sl)) / sl * p_l
+            dF_dv[i, m] = -(normal[i] - direction[i]) * c * normal[m] - f_n * (mu_axial * s_a + mu_lateral * s_l)
+    # the split turns with t: dF/dt = -f_n (mu_a G_a - mu_l G_l) (e vp^T + (e.vp) I) (Pi - e e^T) / |t_p|
+    A = np.empty((3, 3))
+    AB = np.empty((3, 3))
+    for i in range(3):
+        for m in range(3):
+            d_im = 1.0 if i == m else 0.0
+            A[i, m] = (mu_axial * (d_im - va[i] * va[m] / (sa * sa)) / sa
+                       - mu_lateral * (d_im - vl[i] * vl[m] / (sl * sl)) / sl)
+    for i in range(3):
+        for m in range(3):
+            AB[i, m] = 0.0
+            for l in range(3):
+                AB[i, m] += A[i, l] * (e[l] * vp[m] + (va_mag if l == m else 0.0))
+    for i in range(3):
+        for m in range(3):
+            s_t = 0.0
+            for l in range(3):
+                s_t += AB[i, l] * ((1.0 if l == m else 0.0) - normal[l] * normal[m] - e[l] * e[m])
+            dF_dt[i, m] = -f_n * s_t / elen
+    return True
 
 
 @_njit
@@ -74,7 +154,8 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 @_njit
 def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L, weights, phi, dphi, d2phi, dphi_ends, bending,
                   EA, slack_width, damping_ratio, EI, torque, mass_per_length, m_n, m_t, half_rho_d, cd_n, cd_t, weight,
-                  current, current_z, current_u, speed_eps, payout_rate, mode,
+                  current, current_z, current_u, speed_eps, payout_rate,
+                  has_seabed, sb_normal, sb_point, sb_k, sb_c, sb_mu_a, sb_mu_l, sb_vs, mode,
                   f, tension, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
     by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3), which
@@ -101,9 +182,12 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
     # scratch: element DOFs (4, 3), 3x3 blocks and 3-vectors of one Gauss point
     dofs = np.empty((5, 4, 3))
     X, Vd, Ad, a, bt = dofs[0], dofs[1], dofs[2], dofs[3], dofs[4]
-    blocks = np.empty((9, 3, 3))
+    blocks = np.empty((12, 3, 3))
     mass, dh_dv, dq_dp, K_pp, K_pq = blocks[0], blocks[1], blocks[2], blocks[3], blocks[4]
     Jn, Jt, B, dh_dt = blocks[5], blocks[6], blocks[7], blocks[8]
+    dc_dr, dc_dv, dc_dt = blocks[9], blocks[10], blocks[11]
+    contact = np.zeros(3)
+    touching = False
     vectors = np.empty((12, 3))
     r, p, rpp, vel, ac, t = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4], vectors[5]
     u, vrel, v_n, v_t, F, load = vectors[6], vectors[7], vectors[8], vectors[9], vectors[10], vectors[11]
@@ -189,6 +273,12 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                 load[i] = half_rho_d * (cd_n * speed_n * v_n[i] + cd_t * speed_t * v_t[i]) + weight[i]
                 for k in range(3):
                     load[i] -= mass[i, k] * ac[k]
+            if has_seabed:                                       # seabed contact (seabed.py)
+                touching = _contact_load(r, vel, t, sb_normal, sb_point, sb_k, sb_c, sb_mu_a, sb_mu_l, sb_vs,
+                                         contact, dc_dr, dc_dv, dc_dt)
+                if touching:
+                    for i in range(3):
+                        load[i] += contact[i]
             # G_j = int(phi_j q - phi_j' F - EI phi_j'' r'') ds  (eq. 22)
             for j in range(4):
                 cq, cF, cb = w * phi[e, g, j], w * dphi[e, g, j], w * EI * d2phi[e, g, j]
@@ -227,7 +317,7 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                         st += Jt[i, l] * tt
                         sb += B[i, l] * (t[l] * vrel[k] + vt_mag * dl)      # d v_t / d t
                     dh_dv[i, k] = half_rho_d * (cd_n * sn + cd_t * st)
-                    dh_dt[i, k] = sb
+                    dh_dt[i, k] = sb + (dc_dt[i, k] if touching else 0.0)  # drag and friction turn with t
                     K_pp[i, k] = lam / stretch * (d - t[i] * t[k])        # d(lambda t)/dr' at fixed T_i
                     K_pq[i, k] = -2.0 * EI * t[i] * rpp[k]                # d(lambda t)/dr''
             for i in range(3):
@@ -260,6 +350,9 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                             H_V[e, j, m, i, k] -= c_v * dh_dv[i, k]
                             H_X[e, j, m, i, k] += (c_qp * dq_dp[i, k] - c_pp * K_pp[i, k]
                                                    - c_pq * K_pq[i, k])
+                            if touching:
+                                H_X[e, j, m, i, k] += c_v * dc_dr[i, k]
+                                H_V[e, j, m, i, k] += c_v * dc_dv[i, k]
         if mode == 2:
             k_L = dT_deps / L[e]                                 # ~0 when slack
             c_L = dT_drate / L[e]                                # axial damping
@@ -293,11 +386,12 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                     f[col, c] += C_bands[2 + o, k] * G_M[k, c]
 
 
-def cable_forces(spline, b, quad, props, current, q, v, acc, torque, payout_rate, want_jacobian):
+def cable_forces(spline, b, quad, props, current, seabed, q, v, acc, torque, payout_rate, want_jacobian):
     """Generalized nodal forces f (N), element tensions (N), nodal unit tangents and the element
     Jacobians (None unless asked for; as element.element_forces) from nodal positions q (m),
     velocities v (m/s) and accelerations acc (m/s^2), all (N+1, 3); spline: the CurvatureSystem
-    (three or more nodes), b its boundary vector of eq. 31; torque Q in N m."""
+    (three or more nodes), b its boundary vector of eq. 31; seabed: the contact parameters of
+    seabed.SeabedPlane.parameters() or None; torque Q in N m; payout_rate (m/s) as element.element_state."""
     n, ne = q.shape[0], q.shape[0] - 1
     mode = JACOBIAN_MODE[want_jacobian]
     f = np.empty((n, 3))
@@ -314,7 +408,7 @@ def cable_forces(spline, b, quad, props, current, q, v, acc, torque, payout_rate
                   float(props.ca_n * props.rho_area), float(props.ca_t * props.rho_area),
                   float(props.half_rho_d), float(props.cd_n), float(props.cd_t),
                   np.asarray(props.weight, dtype=float), current.uniform, current.z, current.u,
-                  SPEED_EPS, float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A)
+                  SPEED_EPS, float(payout_rate), seabed is not None, *(seabed or NO_SEABED), mode, f, tension, p_nodes, H_X, H_V, H_A)
     tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
     return (f, tension, tangents, H_X if mode == 2 else None, H_V if mode == 2 else None,
             H_A if mode >= 1 else None)

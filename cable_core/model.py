@@ -29,6 +29,7 @@ from .axial import axial_energy
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
 from .hydro import EYE3, CurrentField, added_mass_blocks
+from .seabed import BODY_CONTACT_LENGTH, GROUNDED_BAND, SeabedPlane, contact_load
 from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces,
                      shape_functions)
 from .torsion import torque
@@ -45,6 +46,7 @@ class Evaluation:
     tangents: np.ndarray     # nodal unit tangents (N+1, 3)
     torque: float            # Q = GJ tau, N m
     end_forces: tuple        # cable-only generalized forces on the end nodes (top, bottom), N
+    nodal_dq: np.ndarray     # d f / d q of the forces applied at nodes (body on the seabed) (N+1, 3, 3)
     nodal_dv: np.ndarray     # d f / d v of the forces applied at nodes (body drag) (N+1, 3, 3)
     nodal_da: np.ndarray     # d f / d q_tt of the forces applied at nodes (body inertia) (N+1, 3, 3)
     H_X: np.ndarray | None = None   # dG/dX (ne, 4, 4, 3, 3), element Jacobians
@@ -81,6 +83,7 @@ class CableModel:
         self.top_motion = EndMotion(sc.top, t0) if sc.top.type in ("fixed", "prescribed") else None
         self.bottom_motion = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
         self.body = TowedBody(sc.body, env.water_density) if sc.bottom.type == "body" else None
+        self.seabed = SeabedPlane(sc.seabed) if sc.seabed is not None else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
         self._band_pattern = None       # BandedPattern of the Newton matrix, kept across equal-size meshes
         # rate (m/s) at which the first element's unstretched length grows (payout), set by the
@@ -132,9 +135,11 @@ class CableModel:
         p = self.props
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
         forces = kernels.cable_forces if self.evaluation == "numba" else self._cable_forces
-        f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current,
+        contact = self.seabed.parameters() if self.seabed is not None else None
+        f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current, contact,
                                                      q, v, acc, Q, self.payout_rate, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
+        nodal_dq = np.zeros((self.n_nodes, 3, 3))
         nodal_dv = np.zeros((self.n_nodes, 3, 3))
         nodal_da = np.zeros((self.n_nodes, 3, 3))
         for k_bottom, load in self.point_loads:
@@ -145,18 +150,27 @@ class CableModel:
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv
             nodal_da[-1] -= self.body.mass * EYE3
+            if self.seabed is not None:          # the body as a point on the seabed (seabed.py); it has no
+                sb = self.seabed                 # axis: the normal as its "tangent" makes all sliding lateral
+                fc, dc_dq, dc_dv, _ = contact_load(q[-1], v[-1], sb.normal, sb.normal, sb.point,
+                                                   sb.body_stiffness, sb.damping * BODY_CONTACT_LENGTH,
+                                                   sb.mu_axial, sb.mu_lateral, sb.slip_velocity)
+                f[-1] += fc
+                nodal_dq[-1] += dc_dq
+                nodal_dv[-1] += dc_dv
         return Evaluation(f=f, tension=tension, tangents=tangents, torque=Q, end_forces=end_forces,
-                          nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
+                          nodal_dq=nodal_dq, nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
     @staticmethod
-    def _cable_forces(spline, b, quad, p, current, q, v, acc, Q, payout_rate, want_jacobian):
+    def _cable_forces(spline, b, quad, p, current, seabed, q, v, acc, Q, payout_rate, want_jacobian):
         """The numpy twin of kernels.cable_forces (same arguments and results): element.py's
         vectorised element forces, assembled at the nodes through eq. 31."""
         M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
         X, V = gather_element_dofs(q, M), gather_element_dofs(v, Mv)
         st = element_state(quad, X, p, V, payout_rate)
         u = current.velocity(st.r[..., 2])
-        G, H_X, H_V, H_A = element_forces(quad, st, V, gather_element_dofs(acc, Ma), p, u, Q, want_jacobian)
+        G, H_X, H_V, H_A = element_forces(quad, st, V, gather_element_dofs(acc, Ma), p, u, Q, want_jacobian,
+                                          seabed)
         # nodal tangents from the spline's slope at the element ends
         p_ends = np.einsum("ekj,ejc->ekc", quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
@@ -171,6 +185,40 @@ class CableModel:
         xi = np.arange(points_per_element) / points_per_element
         phi = shape_functions(xi, self.L)[0]
         return np.concatenate([evaluate_element(X, phi).reshape(-1, 3), q[-1:]], axis=0)
+
+    def seabed_contact(self, q: np.ndarray, v: np.ndarray) -> dict:
+        """Where the cable lies on the seabed, from the quadrature points of state (q, v): touchdown_x,
+        touchdown_y (m, the first point from the top within GROUNDED_BAND diameters of the seabed,
+        interpolated between quadrature points; NaN if none), grounded_length (m of unstretched cable
+        within that band), seabed_force_total (N, magnitude of
+        the seabed's total force on cable and body) and body_altitude (m, the bottom end's height above
+        the seabed). Only for a model with a seabed."""
+        nan = float("nan")
+        sb = self.seabed
+        X = gather_element_dofs(q, self.curvatures(q))
+        r = evaluate_element(X, self.quad.phi)                                      # (ne, ng, 3)
+        vel = evaluate_element(gather_element_dofs(v, self.spline.rates(v)), self.quad.phi)
+        p = evaluate_element(X, self.quad.dphi)
+        t = p / np.linalg.norm(p, axis=-1, keepdims=True)
+        force = contact_load(r, vel, t, *sb.parameters())[0]
+        total = np.einsum("eg,egc->c", self.quad.weights, force)
+        if self.body is not None:
+            total = total + contact_load(q[-1], v[-1], sb.normal, sb.normal, sb.point, sb.body_stiffness,
+                                         sb.damping * BODY_CONTACT_LENGTH, sb.mu_axial, sb.mu_lateral,
+                                         sb.slip_velocity)[0]
+        points = np.concatenate([q[:1], r.reshape(-1, 3)])                         # top, then along s
+        heights = sb.height(points) - GROUNDED_BAND * self.props.diameter       # < 0: on the seabed
+        touching = np.flatnonzero(heights < 0.0)
+        if touching.size:
+            k = touching[0]
+            w = heights[k - 1] / (heights[k - 1] - heights[k]) if k > 0 else 0.0
+            touchdown = points[k - 1] + w * (points[k] - points[k - 1]) if k > 0 else points[k]
+        else:
+            touchdown = np.full(3, nan)
+        return {"touchdown_x": float(touchdown[0]), "touchdown_y": float(touchdown[1]),
+                "grounded_length": float(self.quad.weights[heights[1:].reshape(r.shape[:2]) < 0.0].sum()),
+                "seabed_force_total": float(np.linalg.norm(total)),
+                "body_altitude": float(sb.height(q[-1]))}
 
     def cable_mass(self) -> float:
         """Structural mass of the cable (kg): mass_per_length times the unstretched length."""

@@ -20,7 +20,7 @@ from typing import Any
 
 from .errors import ScenarioError
 
-__all__ = ["Environment", "Cable", "End", "Body", "Winch", "Initial", "Solver", "Scenario",
+__all__ = ["Environment", "Cable", "End", "Body", "Seabed", "Winch", "Initial", "Solver", "Scenario",
            "load_scenario", "schema_markdown", "TABLES"]
 
 
@@ -207,6 +207,31 @@ class Body:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Seabed:
+    """Flat (optionally sloped) seabed: z_b(x, y) = -depth + slope_x*x + slope_y*y. Contact acts on the
+    cable at its quadrature points and on the body (docs/model.md, "Seabed contact")."""
+
+    depth: float = _key("float", "m", "water depth at x = y = 0 (the seabed is at z = -depth there)", lo=0.0,
+                        lo_open=True, hi=1e5)
+    slope_x: float = _key("float", "-", "seabed gradient dz/dx (positive: shallower towards +x)", 0.0,
+                          lo=-1.0, hi=1.0)
+    slope_y: float = _key("float", "-", "seabed gradient dz/dy", 0.0, lo=-1.0, hi=1.0)
+    stiffness: float = _key("float", "N/m^2", "contact stiffness per metre of cable: normal force per length = "
+                            "stiffness*penetration", DERIVED, lo=0.0, lo_open=True, hi=1e12,
+                            default_doc="3e6 Pa/m * cable.diameter (MoorDyn's kBot)")
+    damping: float = _key("float", "N s/m^2", "contact damping per metre of cable, on the velocity into the "
+                          "seabed", DERIVED, lo=0.0, hi=1e12, default_doc="3e5 Pa s/m * cable.diameter (MoorDyn's cBot)")
+    friction_axial: float = _key("float", "-", "Coulomb friction coefficient for sliding along the cable", 0.0,
+                                 lo=0.0, hi=10.0)
+    friction_lateral: float = _key("float", "-", "Coulomb friction coefficient for sliding across the cable", 0.0,
+                                   lo=0.0, hi=10.0)
+    friction_velocity: float = _key("float", "m/s", "sliding speed below which friction is smoothed (ramps "
+                                    "linearly through zero)", 0.01, lo=1e-6, hi=10.0)
+    body_stiffness: float = _key("float", "N/m", "contact stiffness of the towed body (a point) on the seabed",
+                                 DERIVED, lo=0.0, lo_open=True, hi=1e12, default_doc="stiffness * 1 m")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Winch:
     """Payout / reel-in at the top end (positive rate = cable paid out)."""
 
@@ -260,7 +285,8 @@ class Solver:
 
 
 TABLES: dict[str, type] = {"environment": Environment, "cable": Cable, "top": End, "bottom": End,
-                           "body": Body, "winch": Winch, "initial": Initial, "solver": Solver}
+                           "body": Body, "winch": Winch, "initial": Initial, "solver": Solver, "seabed": Seabed}
+_OPTIONAL_TABLES = ("body", "seabed")     # a scenario without the table has no body / no seabed
 _REQUIRED_TABLES = ("cable", "top", "bottom")
 _TOP_KEYS = {"name": Spec("str", "-", "scenario name", "unnamed"),
              "description": Spec("str", "-", "free text", "")}
@@ -282,6 +308,7 @@ class Scenario:
     winch: Winch
     initial: Initial
     solver: Solver
+    seabed: Seabed | None = None
     source_path: str | None = dataclasses.field(default=None, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -516,6 +543,30 @@ def _resolve_body(v: dict[str, Any], given: set[str], env: Environment) -> Body:
     return Body(**v)
 
 
+def _resolve_seabed(v: dict[str, Any], given: set[str], cable: Cable, top: End, bottom: End) -> Seabed:
+    if v["stiffness"] is DERIVED:
+        v["stiffness"] = 3e6 * cable.diameter
+    if v["damping"] is DERIVED:
+        v["damping"] = 3e5 * cable.diameter
+    if v["body_stiffness"] is DERIVED:
+        v["body_stiffness"] = v["stiffness"] * 1.0
+    sb = Seabed(**v)
+    for which, end in (("top", top), ("bottom", bottom)):
+        if end.position is not None:
+            height = seabed_height(sb, end.position)
+            if height < -1e-3:
+                raise ScenarioError(f"{which}.position", f"is {_g(-height)} m below the seabed (seabed.depth = "
+                                    f"{_g(sb.depth)} m, slopes {_g(sb.slope_x)}, {_g(sb.slope_y)}); put it on "
+                                    "or above the seabed")
+    return sb
+
+
+def seabed_height(sb: Seabed, point) -> float:
+    """Height (m) of a world point above the seabed plane, measured along the plane's normal."""
+    x, y, z = (float(c) for c in point)
+    return (z + sb.depth - sb.slope_x * x - sb.slope_y * y) / math.sqrt(1.0 + sb.slope_x**2 + sb.slope_y**2)
+
+
 def _resolve_winch(v: dict[str, Any], cable: Cable, top: End) -> Winch:
     if v["min_length"] is DERIVED:
         v["min_length"] = 0.05 * cable.length
@@ -542,7 +593,7 @@ def _build(raw: dict[str, Any], source_path: str | None) -> Scenario:
         if t not in raw:
             raise ScenarioError(t, f"required table [{t}] missing")
     top_values = {k: (_convert(k, s, raw[k]) if k in raw else s.default) for k, s in _TOP_KEYS.items()}
-    read = {t: _read_table(raw, t) for t in TABLES if t != "body"}
+    read = {t: _read_table(raw, t) for t in TABLES if t not in _OPTIONAL_TABLES}
     env = _resolve_environment(read["environment"][0])
     cable = _resolve_cable(*read["cable"])
     top = _resolve_end("top", *read["top"])
@@ -557,7 +608,8 @@ def _build(raw: dict[str, Any], source_path: str | None) -> Scenario:
         body = _resolve_body(*_read_table(raw, "body"), env)
     elif "body" in raw:
         raise ScenarioError("body", f"[body] is only used when bottom.type = 'body' (it is {bottom.type!r})")
-    return Scenario(**top_values, environment=env, cable=cable, top=top, bottom=bottom, body=body,
+    seabed = _resolve_seabed(*_read_table(raw, "seabed"), cable, top, bottom) if "seabed" in raw else None
+    return Scenario(**top_values, environment=env, cable=cable, top=top, bottom=bottom, body=body, seabed=seabed,
                     winch=_resolve_winch(read["winch"][0], cable, top),
                     initial=Initial(**read["initial"][0]), solver=Solver(**read["solver"][0]),
                     source_path=source_path)
@@ -680,7 +732,8 @@ def schema_markdown() -> str:
     """Markdown tables of every key (type, unit, default, range, meaning), one per TOML table."""
     out = ["### Top level", "", "| key | type | unit | default | range | meaning |", "|---|---|---|---|---|---|"]
     out += [f"| `{k}` | {_spec_type(s)} | – | {_spec_default(s)} | | {s.doc} |" for k, s in _TOP_KEYS.items()]
-    titles = {"top": "[top] and [bottom] (ends)", "body": "[body] (only with bottom.type = \"body\")"}
+    titles = {"top": "[top] and [bottom] (ends)", "body": "[body] (only with bottom.type = \"body\")",
+              "seabed": "[seabed] (optional: no table, no seabed)"}
     for table, cls in TABLES.items():
         if table == "bottom":
             continue

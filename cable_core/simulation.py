@@ -26,6 +26,9 @@ OUTPUT_UNITS = {
     "payout_rate": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
     "twist_torque": "N m",
     "slack_length": "m", "slack_fraction": "-", "tension_min_s": "m",
+    # only with a [seabed] (touchdown NaN while the cable does not touch it):
+    "touchdown_x": "m", "touchdown_y": "m", "grounded_length": "m", "seabed_force_total": "N",
+    "body_altitude": "m",
 }
 
 # A failed step is retried with the step halved up to this many times before SolverDivergence; a step
@@ -65,6 +68,7 @@ def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate,
         "slack_length": slack_length,
         "slack_fraction": slack_length / float(model.L.sum()),
         "tension_min_s": float(model.L[:lowest].sum() + 0.5 * model.L[lowest]),
+        **(model.seabed_contact(q, v) if model.seabed is not None else {}),
     }
 
 

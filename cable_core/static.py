@@ -46,6 +46,37 @@ def _catenary_points(a_pos, b_pos, length, s):
     return a_pos + x[:, None] * e_h + z[:, None] * np.array([0.0, 0.0, 1.0])
 
 
+def _grounded_catenary_points(top, bottom, length, s):
+    """Inextensible catenary from ``top`` that meets the seabed tangentially and runs straight along it
+    to ``bottom`` (an anchor on the seabed), at arc lengths s from the top (m); None if the line is too
+    short to reach the seabed that way. The seabed is taken as horizontal at the anchor's height for the
+    shape (a start for Newton; initial_guess lifts any point left below a sloping seabed)."""
+    d = bottom - top
+    span, h = float(np.hypot(d[0], d[1])), float(-d[2])
+    if span < 1e-9 * length or h <= 0.0 or length >= span + h:
+        return None
+
+    def mismatch(a):          # horizontal extent of suspended + grounded parts minus the span
+        suspended = np.sqrt(h * h + 2.0 * a * h)
+        return a * np.arccosh(1.0 + h / a) + (length - suspended) - span
+
+    lo, hi = 1e-6 * length, 1e6 * length
+    if not (mismatch(lo) < 0.0 < mismatch(hi) and np.sqrt(h * h + 2.0 * lo * h) < length):
+        return None
+    a = brentq(mismatch, lo, hi)
+    suspended = np.sqrt(h * h + 2.0 * a * h)
+    if suspended > length:
+        return None
+    e_h = np.array([d[0], d[1], 0.0]) / span
+    touchdown = top + a * np.arccosh(1.0 + h / a) * e_h - np.array([0.0, 0.0, h])
+    u = np.clip(suspended - s, 0.0, None)                       # arc length above the touchdown point
+    xi = a * np.arcsinh(u / a)
+    points = touchdown - xi[:, None] * e_h + (a * (np.cosh(xi / a) - 1.0))[:, None] * np.array([0.0, 0.0, 1.0])
+    grounded = s > suspended
+    points[grounded] = touchdown + (s[grounded] - suspended)[:, None] * e_h
+    return points
+
+
 def _prestretched(model: CableModel, s: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """Distances (m) of the nodes from the top of a straight line hanging along ``direction``, each
     element stretched by the weight it carries (so that the start has tension and lateral stiffness)."""
@@ -59,7 +90,16 @@ def _prestretched(model: CableModel, s: np.ndarray, direction: np.ndarray) -> np
 
 
 def initial_guess(model: CableModel, sc) -> np.ndarray:
-    """Straight line (free bottom) or catenary (both ends placed) node positions at t_start (m)."""
+    """Straight line (free bottom) or catenary (both ends placed) node positions at t_start (m), lifted
+    onto the seabed where they would lie below it."""
+    q = _unconstrained_guess(model, sc)
+    if model.seabed is not None:
+        depth_below = np.minimum(model.seabed.height(q), 0.0)
+        q = q - depth_below[:, None] * model.seabed.normal
+    return q
+
+
+def _unconstrained_guess(model: CableModel, sc) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(model.L)])
     length = s[-1]
     direction = np.array(sc.initial.direction, dtype=float)
@@ -67,7 +107,13 @@ def initial_guess(model: CableModel, sc) -> np.ndarray:
     top = model.top_motion.position(t0) if model.top_motion else None
     bottom = model.bottom_motion.position(t0) if model.bottom_motion else None
     if top is not None and bottom is not None:
-        cat = _catenary_points(top, bottom, length, s)
+        # both catenaries drawn for the line lengthened by the strain its own weight gives, so that the
+        # start is taut (an unstretched element has no axial stiffness under the tension-only law)
+        stretch = 1.0 + float(np.linalg.norm(model.props.weight)) * length / model.props.EA
+        cat = _catenary_points(top, bottom, length * stretch, s * stretch)
+        if cat is not None and model.seabed is not None and model.seabed.height(cat).min() < 0.0:
+            grounded = _grounded_catenary_points(top, bottom, length * stretch, s * stretch)
+            cat = cat if grounded is None else grounded
         if cat is not None:
             return cat
         return top + (s / length)[:, None] * (bottom - top)
@@ -91,10 +137,9 @@ def _newton(model, q, v, t, fixed, tol_q, max_iterations):
     Unlike a residual test, this is not fooled by the large residual that a small rotation of a very
     stiff cable creates. Returns (q, iterations, converged)."""
     ev, f = _static_residual(model, q, v, t)
-    zero_d = np.zeros_like(ev.nodal_da)
     for it in range(1, max_iterations + 1):
         try:
-            dq = model.newton_solve(ev.H_X, zero_d, f, fixed)
+            dq = model.newton_solve(ev.H_X, -ev.nodal_dq, f, fixed)
         except np.linalg.LinAlgError:            # no stiffness yet, e.g. an unstretched chain
             return q, it, False
         if not np.all(np.isfinite(dq)):
@@ -106,7 +151,7 @@ def _newton(model, q, v, t, fixed, tol_q, max_iterations):
         for _ in range(6):
             ev_try, f_try = _static_residual(model, q + step * dq, v, t)
             if np.all(np.isfinite(f_try)):
-                dq_bar = model.newton_solve(ev.H_X, zero_d, f_try, fixed)
+                dq_bar = model.newton_solve(ev.H_X, -ev.nodal_dq, f_try, fixed)
                 if np.abs(dq_bar).max() <= (1.0 - 0.25 * step) * size:
                     break
             step *= 0.5
@@ -141,7 +186,8 @@ def _relax(model, q, v, t, fixed, tol_q, max_steps):
             f = ev.f
             f[fixed] = 0.0
             try:
-                dq = model.newton_solve(ev.H_X + k * ev.H_A, k * (regularisation - ev.nodal_da), f, fixed)
+                dq = model.newton_solve(ev.H_X + k * ev.H_A, k * (regularisation - ev.nodal_da) - ev.nodal_dq,
+                                        f, fixed)
             except np.linalg.LinAlgError:
                 break
             if not np.all(np.isfinite(dq)):

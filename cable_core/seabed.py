@@ -1,0 +1,100 @@
+"""Seabed contact (docs/model.md, "Seabed contact"): a penalty law on the cable's quadrature points and
+on the body, after MoorDyn v2's seabed model, with Coulomb friction smoothed at small sliding speeds.
+
+At a point r with velocity v and cable tangent t, with the seabed plane through p0 = (0, 0, -depth) and
+upward unit normal n, the penetration is delta = (p0 - r) . n. Where delta > 0, per unit length:
+
+    normal     f_n = max(k delta - c v.n, 0)                (N/m: stiffness k, damping c; never pulls down;
+                                                           k delta blended in over CONTACT_BLEND, C1)
+    friction   F_f = -f_n (mu_a g(v_a) + mu_l g(v_l)),  g(u) = u / sqrt(|u|^2 + v_s^2),
+
+with v_a the sliding velocity along the cable (the tangent projected on the seabed) and v_l the rest of
+the in-plane velocity. g is the smoothed direction of sliding: |g| -> 1 above v_s (Coulomb), linear
+below it, so that friction is a smooth function Newton can differentiate. The contact force is
+f_n n + F_f. Its derivatives in r, v and t are exact (the axial / lateral split turns with t).
+
+``contact_load`` works on arrays (..., 3), the numpy reference; kernels.py holds its scalar twin of the
+same name and arguments for the compiled element loop.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .axial import axial_tension
+from .hydro import EYE3
+
+BODY_CONTACT_LENGTH = 1.0   # m: the body's default contact stiffness is the cable's per metre times this
+# Penetration (m) over which the normal spring k delta is blended in (the C1 cubic of axial.py, exact
+# beyond it): a kink at the surface made statics with many touching points fail (80 elements)
+CONTACT_BLEND = 1e-4
+# Height (m) above the seabed, in cable diameters, within which a point counts as lying on it in the
+# outputs (grounded_length, touchdown): the spline between grounded nodes rings by a few mm
+GROUNDED_BAND = 0.1
+
+
+class SeabedPlane:
+    """The seabed of a scenario ([seabed] table) as the data the contact law needs (SI)."""
+
+    def __init__(self, spec):
+        norm = math.sqrt(1.0 + spec.slope_x**2 + spec.slope_y**2)
+        self.normal = np.array([-spec.slope_x, -spec.slope_y, 1.0]) / norm      # upward unit normal
+        self.point = np.array([0.0, 0.0, -spec.depth])                          # a point of the plane
+        self.stiffness, self.damping = spec.stiffness, spec.damping             # N/m^2, N s/m^2
+        self.mu_axial, self.mu_lateral = spec.friction_axial, spec.friction_lateral
+        self.slip_velocity = spec.friction_velocity                             # m/s
+        self.body_stiffness = spec.body_stiffness                               # N/m
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Height (m) of points (..., 3) above the plane, along its normal."""
+        return (np.asarray(points) - self.point) @ self.normal
+
+    def parameters(self) -> tuple:
+        """(normal, point, k, c, mu_axial, mu_lateral, v_s): the contact law's arguments."""
+        return (self.normal, self.point, float(self.stiffness), float(self.damping), float(self.mu_axial),
+                float(self.mu_lateral), float(self.slip_velocity))
+
+
+def _smoothed_direction(u: np.ndarray, v_s: float):
+    """g(u) = u / sqrt(|u|^2 + v_s^2) and its Jacobian (..., 3, 3)."""
+    s = np.sqrt(np.einsum("...c,...c->...", u, u) + v_s * v_s)[..., None]
+    g = u / s
+    return g, (EYE3 - g[..., :, None] * g[..., None, :]) / s[..., None]
+
+
+def contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s):
+    """Seabed force per unit length (N/m) at points r (..., 3) moving at v with cable tangent t, and its
+    derivatives in r, v and t (..., 3, 3); zero away from the seabed. ``k`` may also be a point stiffness
+    (N/m, the body) and then the force is in N."""
+    n = normal
+    delta = (point - r) @ n
+    vn = v @ n
+    spring, stiffness = axial_tension(delta, k, CONTACT_BLEND)           # k delta, C1 at the surface
+    f_n = spring - c * vn
+    touching = (delta > 0.0) & (f_n > 0.0)
+    f_n = np.where(touching, f_n, 0.0)
+    in_plane = EYE3 - np.outer(n, n)
+    t_p = t @ in_plane
+    t_len = np.sqrt(np.einsum("...c,...c->...", t_p, t_p))
+    e_a = t_p / np.maximum(t_len, 1e-12)[..., None]
+    P_a = e_a[..., :, None] * e_a[..., None, :]
+    P_l = in_plane - P_a
+    v_p = v @ in_plane
+    g_a, G_a = _smoothed_direction(np.einsum("...ab,...b->...a", P_a, v_p), v_s)
+    g_l, G_l = _smoothed_direction(np.einsum("...ab,...b->...a", P_l, v_p), v_s)
+    direction = mu_axial * g_a + mu_lateral * g_l                            # friction per unit f_n
+    force = f_n[..., None] * (n - direction)
+    on = touching[..., None]
+    dfn_dr = np.where(on, -stiffness[..., None] * n, 0.0)                     # d f_n / d r, (..., 3)
+    dfn_dv = np.where(on, -c * n, 0.0)
+    outer = (n - direction)[..., :, None]
+    dF_dr = outer * dfn_dr[..., None, :]
+    dF_dv = (outer * dfn_dv[..., None, :]
+             - f_n[..., None, None] * (mu_axial * G_a @ P_a + mu_lateral * G_l @ P_l))
+    # the split into axial and lateral sliding turns with the tangent: w = (e.v_p) e, e = t_p / |t_p|
+    ev = np.einsum("...c,...c->...", e_a, v_p)
+    dw_de = e_a[..., :, None] * v_p[..., None, :] + ev[..., None, None] * EYE3
+    de_dt = (in_plane - P_a) / np.maximum(t_len, 1e-12)[..., None, None]
+    dF_dt = -f_n[..., None, None] * ((mu_axial * G_a - mu_lateral * G_l) @ dw_de @ de_dt)
+    return force, dF_dr, dF_dv, dF_dt
