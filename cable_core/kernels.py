@@ -57,8 +57,10 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
         vn += v[i] * normal[i]
         tn += t[i] * normal[i]
     spring, stiffness = _axial_tension(delta, k, CONTACT_BLEND)         # k delta, C1 at the surface
-    f_n = spring - c * vn
-    if not (delta > 0.0 and f_n > 0.0):
+    tau = c / k
+    factor = 1.0 - tau * vn                                             # Hunt-Crossley damping
+    f_n = spring * factor
+    if not (delta > 0.0 and factor > 0.0):
         force[:] = 0.0
         dF_dr[:, :] = 0.0
         dF_dv[:, :] = 0.0
@@ -88,7 +90,7 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
         force[i] = f_n * (normal[i] - direction[i])
     for i in range(3):
         for m in range(3):
-            dF_dr[i, m] = -(normal[i] - direction[i]) * stiffness * normal[m]
+            dF_dr[i, m] = -(normal[i] - direction[i]) * stiffness * factor * normal[m]
             s_a = 0.0
             s_l = 0.0
             for l in range(3):             # G_a P_a and G_l P_l
@@ -97,7 +99,8 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
                 p_l = (1.0 if l == m else 0.0) - normal[l] * normal[m] - p_a
                 s_a += (d_il - va[i] * va[l] / (sa * sa)) / sa * p_a
                 s_l += (d_il - vl[i] * vl[l] / (sl * sl)) / sl * p_l
-            dF_dv[i, m] = -(normal[i] - direction[i]) * c * normal[m] - f_n * (mu_axial * s_a + mu_lateral * s_l)
+            dF_dv[i, m] = -(normal[i] - direction[i]) * tau * spring * normal[m] - f_n * (mu_axial * s_a
+                                                                                         + mu_lateral * s_l)
     # the split turns with t: dF/dt = -f_n (mu_a G_a - mu_l G_l) (e vp^T + (e.vp) I) (Pi - e e^T) / |t_p|
     A = np.empty((3, 3))
     AB = np.empty((3, 3))

@@ -219,14 +219,16 @@ class Seabed:
     stiffness: float = _key("float", "N/m^2", "contact stiffness per metre of cable: normal force per length = "
                             "stiffness*penetration", DERIVED, lo=0.0, lo_open=True, hi=1e12,
                             default_doc="3e6 Pa/m * cable.diameter (MoorDyn's kBot)")
-    damping: float = _key("float", "N s/m^2", "contact damping per metre of cable, on the velocity into the "
-                          "seabed", DERIVED, lo=0.0, hi=1e12, default_doc="3e5 Pa s/m * cable.diameter (MoorDyn's cBot)")
+    damping: float = _key("float", "N s/m^2", "contact damping per metre of cable (Hunt-Crossley: normal force "
+                          "stiffness*penetration*(1 - damping/stiffness*v_n), v_n the velocity out of the seabed)",
+                          DERIVED, lo=0.0, hi=1e12, default_doc="3e5 Pa s/m * cable.diameter (MoorDyn's cBot)")
     friction_axial: float = _key("float", "-", "Coulomb friction coefficient for sliding along the cable", 0.0,
                                  lo=0.0, hi=10.0)
     friction_lateral: float = _key("float", "-", "Coulomb friction coefficient for sliding across the cable", 0.0,
                                    lo=0.0, hi=10.0)
     friction_velocity: float = _key("float", "m/s", "sliding speed below which friction is smoothed (ramps "
-                                    "linearly through zero)", 0.01, lo=1e-6, hi=10.0)
+                                    "linearly through zero, like a damper; sharper than ~0.05 m/s stalls "
+                                    "Newton when the line nearly sticks at 20-50 ms steps)", 0.05, lo=1e-6, hi=10.0)
     body_stiffness: float = _key("float", "N/m", "contact stiffness of the towed body (a point) on the seabed",
                                  DERIVED, lo=0.0, lo_open=True, hi=1e12, default_doc="stiffness * 1 m")
 

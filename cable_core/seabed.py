@@ -4,7 +4,8 @@ on the body, after MoorDyn v2's seabed model, with Coulomb friction smoothed at 
 At a point r with velocity v and cable tangent t, with the seabed plane through p0 = (0, 0, -depth) and
 upward unit normal n, the penetration is delta = (p0 - r) . n. Where delta > 0, per unit length:
 
-    normal     f_n = max(k delta - c v.n, 0)                (N/m: stiffness k, damping c; never pulls down;
+    normal     f_n = k delta (1 - tau v.n),  tau = c / k     (N/m: stiffness k, damping c; Hunt-Crossley:
+                                                           continuous at first contact, never pulls;
                                                            k delta blended in over CONTACT_BLEND, C1)
     friction   F_f = -f_n (mu_a g(v_a) + mu_l g(v_l)),  g(u) = u / sqrt(|u|^2 + v_s^2),
 
@@ -71,9 +72,10 @@ def contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s):
     delta = (point - r) @ n
     vn = v @ n
     spring, stiffness = axial_tension(delta, k, CONTACT_BLEND)           # k delta, C1 at the surface
-    f_n = spring - c * vn
-    touching = (delta > 0.0) & (f_n > 0.0)
-    f_n = np.where(touching, f_n, 0.0)
+    tau = c / k
+    factor = 1.0 - tau * vn                                              # Hunt-Crossley damping
+    touching = (delta > 0.0) & (factor > 0.0)
+    f_n = np.where(touching, spring * factor, 0.0)
     in_plane = EYE3 - np.outer(n, n)
     t_p = t @ in_plane
     t_len = np.sqrt(np.einsum("...c,...c->...", t_p, t_p))
@@ -86,8 +88,8 @@ def contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s):
     direction = mu_axial * g_a + mu_lateral * g_l                            # friction per unit f_n
     force = f_n[..., None] * (n - direction)
     on = touching[..., None]
-    dfn_dr = np.where(on, -stiffness[..., None] * n, 0.0)                     # d f_n / d r, (..., 3)
-    dfn_dv = np.where(on, -c * n, 0.0)
+    dfn_dr = np.where(on, -(stiffness * factor)[..., None] * n, 0.0)          # d f_n / d r, (..., 3)
+    dfn_dv = np.where(on, -(tau * spring)[..., None] * n, 0.0)
     outer = (n - direction)[..., :, None]
     dF_dr = outer * dfn_dr[..., None, :]
     dF_dv = (outer * dfn_dv[..., None, :]

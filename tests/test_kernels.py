@@ -37,6 +37,12 @@ CASES = {
         top={"type": "fixed", "position": [0, 0, 0], "twist": "fixed"},
         bottom={"type": "fixed", "position": [20.0, 0.0, -20.0], "twist": "fixed", "rotation": 1.5},
         environment={"current": [0.5, -0.2, 0.0]}),
+    # a towed body on a sloping seabed with anisotropic friction (contact at the quadrature points)
+    "seabed_friction": dict(
+        cable={"length": 40.0, "diameter": 0.02, "mass_per_length": 1.2, "EA": 2e6, "EI": 20.0, "elements": 7},
+        top={"type": "prescribed", "position": [0, 0, 0]}, bottom={"type": "body"},
+        body={"mass": 50.0, "wet_weight": 300.0, "cda": 0.2},
+        seabed={"depth": 20.0, "slope_x": 0.1, "friction_axial": 0.5, "friction_lateral": 0.8}),
     # the smallest mesh the kernel takes (2 elements, natural ends)
     "two_elements": dict(
         cable={"length": 10.0, "diameter": 0.01, "mass_per_length": 0.3, "EA": 1e5, "EI": 1.0, "elements": 2},

@@ -59,7 +59,8 @@ def test_curvature_continuity_and_end_conditions():
     np.testing.assert_allclose(single.curvatures(r[:2], single.boundary_rhs(t0, tN)), 0.0, atol=1e-14)
 
 
-def _jacobian_case(GJ=0.0, ca=0.0):
+def _jacobian_case(GJ=0.0, ca=0.0, seabed=None):
+    extra = {"seabed": seabed} if seabed else {}
     return scenario(
         cable={"length": 30.0, "diameter": 0.02, "mass_per_length": 1.0, "EA": 1e5, "EI": 20.0, "GJ": GJ,
                "elements": 6, "cd_normal": 1.5, "cd_tangential": 0.03, "ca_normal": ca},
@@ -67,16 +68,24 @@ def _jacobian_case(GJ=0.0, ca=0.0):
              "twist": "fixed"},
         bottom={"type": "body", "twist": "fixed", "rotation": 0.5},
         body={"mass": 50.0, "wet_weight": 300.0, "cda": 0.2},
-        environment={"current": [0.7, 0.2, 0.0]})
+        environment={"current": [0.7, 0.2, 0.0]}, **extra)
 
 
-@pytest.mark.parametrize("GJ, ca, tol", [(0.0, 0.0, 1e-6), (0.0, 1.0, 2e-3), (5.0, 1.0, 5e-3)])
-def test_newton_matrix_matches_finite_differences(GJ, ca, tol):
+# a sloping seabed that the lower half of the random state lies in (up to ~10 m: stiffness lowered so
+# that the penetration forces stay of the size of the others), anisotropic friction
+SEABED = {"depth": 20.0, "slope_x": 0.1, "stiffness": 100.0, "friction_axial": 0.5, "friction_lateral": 0.8}
+
+
+@pytest.mark.parametrize("GJ, ca, seabed, tol", [(0.0, 0.0, None, 1e-6), (0.0, 1.0, None, 2e-3),
+                                                 (5.0, 1.0, None, 5e-3), (0.0, 0.0, SEABED, 1e-5)])
+def test_newton_matrix_matches_finite_differences(GJ, ca, seabed, tol):
     """(D - dF) dq = rhs solved by the banded augmented system equals the dense finite-difference
-    Jacobian of the force function. Exact up to FD noise (1e-6) without torque and added mass; the
-    lagged pieces (torque dQ/dq, the added mass turning with the tangent) are bounded by the looser
-    tolerances, which stay far below what would slow Newton down."""
-    m = CableModel(_jacobian_case(GJ, ca))
+    Jacobian of the force function. Exact up to FD noise (1e-6) without torque and added mass, and
+    with seabed contact and friction (measured 3e-6: the normal spring, Hunt-Crossley damping, the
+    friction in r, v and through the turning tangent are all exact); the lagged pieces (torque dQ/dq,
+    the added mass turning with the tangent) are bounded by the looser tolerances, which stay far below
+    what would slow Newton down."""
+    m = CableModel(_jacobian_case(GJ, ca, seabed))
     rng = np.random.default_rng(2)
     n = m.n_nodes
     s = np.concatenate([[0.0], np.cumsum(m.L)])
@@ -100,8 +109,8 @@ def test_newton_matrix_matches_finite_differences(GJ, ca, tol):
     cv, ca_ = 0.7, 0.4
     D = np.tile(3.0 * np.eye(3), (n, 1, 1))
     rhs = rng.normal(size=(n, 3))
-    dq = m.newton_solve(ev.H_X + cv * ev.H_V + ca_ * ev.H_A, D - cv * ev.nodal_dv - ca_ * ev.nodal_da,
-                        rhs, [0])
+    dq = m.newton_solve(ev.H_X + cv * ev.H_V + ca_ * ev.H_A,
+                        D - ev.nodal_dq - cv * ev.nodal_dv - ca_ * ev.nodal_da, rhs, [0])
     A = 3.0 * np.eye(3 * n) - JX - cv * JV - ca_ * JA
     residual = (A @ dq.ravel()).reshape(n, 3) - rhs
     residual[0] = dq[0]

@@ -1,0 +1,149 @@
+"""Seabed contact (issue 15) against independent references: the elastic catenary with a grounded
+section on a frictionless seabed, Coulomb friction on a line dragged along the bottom, a line lowered
+onto the bottom coming to rest, and the shipped seabed scenarios."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
+
+import cable_core
+from cable_core.seabed import GROUNDED_BAND
+from support import G, scenario, wet_weight_per_length
+
+ROOT = Path(__file__).resolve().parents[1]
+RHO = 1025.0
+# a 40 mm wire (6 kg/m, EA 7.5e7 N), 250 m from a fairlead at the surface to an anchor on the seabed at
+# 80 m depth, 220 m away: about 99 m of it lie on the bottom
+WIRE = {"length": 250.0, "diameter": 0.04, "mass_per_length": 6.0, "EA": 7.5e7, "EI": 30.0}
+SPAN, DEPTH = 220.0, 80.0
+
+
+def mooring(elements, **seabed):
+    return scenario(cable={**WIRE, "elements": elements},
+                    top={"type": "fixed", "position": [0.0, 0.0, 0.0]},
+                    bottom={"type": "fixed", "position": [SPAN, 0.0, -DEPTH]},
+                    seabed={"depth": DEPTH, **seabed})
+
+
+def grounded_catenary(w):
+    """Independent reference: the elastic catenary (Irvine, Cable Structures, 1981) from a touchdown
+    point with zero slope and horizontal tension H up to the fairlead, suspended length L_s, plus a
+    grounded straight part of L - L_s carrying H on a frictionless seabed. Returns H, V (N), L_s,
+    L_g and the touchdown's horizontal distance from the fairlead (m)."""
+    L, EA = WIRE["length"], WIRE["EA"]
+
+    def equations(u):
+        H, Ls = u
+        xs = H / w * np.arcsinh(w * Ls / H) + H * Ls / EA
+        zs = H / w * (np.sqrt(1.0 + (w * Ls / H) ** 2) - 1.0) + w * Ls**2 / (2.0 * EA)
+        return [xs + (L - Ls) * (1.0 + H / EA) - SPAN, zs - DEPTH]
+
+    H, Ls = fsolve(equations, [5000.0, 150.0], xtol=1e-13)
+    xs = H / w * np.arcsinh(w * Ls / H) + H * Ls / EA
+    return {"H": H, "V": w * Ls, "L_g": L - Ls, "touchdown": xs}
+
+
+def test_elastic_catenary_on_a_frictionless_seabed():
+    """Horizontal and vertical fairlead tension, touchdown point and grounded length against the closed
+    form at 10, 20 and 40 elements (25, 12.5, 6.25 m). Measured: H -0.26, -0.10, -0.04 %; touchdown
+    +14.8, +5.9, +1.2 m; grounded -27.6, -5.0, -1.9 m. The cubic spline cannot follow the curvature jump
+    at touchdown within an element, so the touchdown is resolved to about half an element: tolerances
+    0.6 L_e for the touchdown and 1.2 L_e for the grounded length, plus the bias of the 'on the seabed'
+    band (GROUNDED_BAND diameters: the catenary is that close to the seabed sqrt(2 H b / w) = 0.9 m
+    before touching); tensions 0.3 / 0.15 / 0.05 %. The touchdown error must at least halve per mesh
+    halving. The penetration w / k = 0.4 mm changes nothing at these tolerances."""
+    sc = mooring(10)
+    w = wet_weight_per_length(sc)
+    ref = grounded_catenary(w)
+    bias = np.sqrt(2.0 * ref["H"] * GROUNDED_BAND * WIRE["diameter"] / w)
+    errors = []
+    for n, tol in ((10, 3e-3), (20, 1.5e-3), (40, 5e-4)):
+        o = cable_core.solve_static(mooring(n)).outputs
+        element = WIRE["length"] / n
+        assert abs(o["force_top_x"]) == pytest.approx(ref["H"], rel=tol)
+        assert -o["force_top_z"] == pytest.approx(ref["V"], rel=tol)
+        assert abs(o["touchdown_x"] - ref["touchdown"]) <= 0.6 * element + bias
+        assert abs(o["grounded_length"] - ref["L_g"]) <= 1.2 * element + bias
+        assert abs(o["body_altitude"]) < 1e-3 and o["touchdown_y"] == pytest.approx(0.0, abs=1e-9)
+        errors.append(abs(o["touchdown_x"] - ref["touchdown"]))
+    assert errors[1] <= 0.5 * errors[0] and errors[2] <= 0.5 * errors[1], errors
+    # the seabed carries the grounded part's weight (the anchor and the fairlead the rest)
+    o = cable_core.solve_static(mooring(20)).outputs
+    assert o["seabed_force_total"] == pytest.approx(w * o["grounded_length"], rel=0.05)
+
+
+def dragged_line(velocity, mu_axial=0.5, mu_lateral=0.9):
+    """A 40 m line lying straight along +x on a 50 m deep seabed, both ends dragged at ``velocity`` (m/s,
+    world; ramped up over 5 s) at the line's resting penetration w / k, 0.1 % farther apart than its
+    length so that it stays straight; no hydrodynamic drag, so that the seabed is the only resistance."""
+    w = (3.0 - RHO * np.pi * 0.03**2 / 4.0) * G
+    z = -50.0 - w / (3e6 * 0.03)                               # the default stiffness, 3e6 Pa/m * d
+    ends = {"type": "prescribed", "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [5.0, *velocity]]}
+    return scenario(cable={"length": 40.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                           "elements": 8, "cd_normal": 0.0, "cd_tangential": 0.0},
+                    top={**ends, "position": [0.0, 0.0, z]},
+                    bottom={**ends, "position": [40.04, 0.0, z]},
+                    seabed={"depth": 50.0, "friction_axial": mu_axial, "friction_lateral": mu_lateral},
+                    solver={"dt": 0.05})
+
+
+@pytest.mark.parametrize("velocity, mu, component", [((-0.2, 0.0, 0.0), 0.5, 0), ((0.0, 0.2, 0.0), 0.9, 1)],
+                         ids=["axial", "lateral"])
+def test_friction_of_a_line_dragged_along_the_bottom(velocity, mu, component):
+    """Dragged at 0.2 m/s (4 x the smoothing speed v_s) along its axis or across it, the seabed holds
+    the line back with mu * (wet weight on the bottom) * 0.2 / sqrt(0.2^2 + v_s^2), which the two ends
+    carry: their forces sum to it within 2 %. Without friction the sum is nearly nothing: the test fails
+    if friction is switched off."""
+    def end_force_sum(sc):
+        sim = cable_core.Simulation(sc)
+        sim.step(40.0)
+        top, bottom = sim.model.evaluate(sim.state.q, sim.state.v, sim.state.acc, sim.time).end_forces
+        return abs(top[component] + bottom[component]), sim.outputs()["grounded_length"]
+
+    sc = dragged_line(velocity)
+    speed, smoothing = 0.2, sc.seabed.friction_velocity
+    expected = mu * wet_weight_per_length(sc) * 40.0 * speed / np.hypot(speed, smoothing)
+    pull, grounded = end_force_sum(sc)
+    assert pull == pytest.approx(expected, rel=2e-2)
+    assert grounded == pytest.approx(40.0, rel=1e-2)
+    assert end_force_sum(dragged_line(velocity, 0.0, 0.0))[0] < 0.02 * expected
+
+
+def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift():
+    """A 30 m line hanging at rest 5 m above a 40 m deep seabed is lowered 14 m at 0.5 m/s while its top
+    moves 11 m sideways (it is laid on the bottom) and is then held. Over the next 60 s its kinetic
+    energy falls below 2 % of its largest value (the hanging part's slow swing is damped by drag, and
+    the smoothed friction lets the grounded part creep with it at mm/s: there is no true sticking),
+    the line drifts less than 1 cm sideways (nothing pushes it in y), and the mechanical energy never
+    rises (within the contact springs' energy, w^2 L / (2k) = 0.01 J)."""
+    sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                         "elements": 10},
+                  top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
+                       "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [2.0, 0.4, 0.0, -0.5], [30.0, 0.4, 0.0, -0.5],
+                                             [30.5, 0.0, 0.0, 0.0]]},
+                  bottom={"type": "free"},
+                  seabed={"depth": 40.0, "friction_axial": 0.5, "friction_lateral": 0.9}, solver={"dt": 0.05})
+    sim = cable_core.Simulation(sc)
+    sim.step(31.0)
+    energies, kinetic = [], []
+    y0 = sim.state.q[:, 1].copy()
+    for _ in range(60):
+        sim.step(1.0)
+        kinetic.append(sim.model.kinetic_energy(sim.state.q, sim.state.v))
+        energies.append(kinetic[-1] + sim.model.potential_energy(sim.state.q))
+    assert sim.outputs()["grounded_length"] > 2.0       # 30 m from 21 m above the bottom (the rest piled, slack)
+    assert kinetic[-1] < 0.02 * max(kinetic)
+    assert np.abs(sim.state.q[:, 1] - y0).max() < 1e-2
+    assert max(energies) <= energies[0] + 0.05
+
+
+def test_scenarios_with_a_seabed_run_and_touch_it():
+    """The shipped seabed scenarios run 30 s, and each ends with cable (or the body) on the bottom."""
+    for name in ("mooring_catenary_seabed", "rov_touchdown", "towed_body_grounding"):
+        sc = cable_core.load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        sim = cable_core.Simulation(sc)
+        sim.step(30.0 if name != "towed_body_grounding" else sc.solver.duration)
+        o = sim.outputs()
+        assert o["grounded_length"] > 0.0 or o["body_altitude"] < 0.05, name
+        assert all(np.isfinite(o[k]) for k in ("tension_top", "seabed_force_total", "body_altitude")), name
