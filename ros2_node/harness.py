@@ -288,8 +288,8 @@ class Lockstep:
         no cmd_vel); odom(t) -> (position, yaw) also sends ship/odom."""
         for _ in range(round(seconds / self.dt)):
             self.t = round(self.t + self.dt, 9)
-            if surge is not None:   # stamped: applies from this clock on, i.e. from the next step (a step
-                self.client.send_twist(surge, stamp=self.t)   # is simulated with what has arrived before it)
+            if surge is not None:   # stamped: one step ahead of need, so that it has surely arrived before
+                self.client.send_twist(surge, stamp=round(self.t + self.dt, 9))   # the step that uses it
             self.client.send_payout(payout)
             if odom is not None:
                 self.client.send_odom(*odom(self.t))

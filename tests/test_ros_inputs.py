@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from ros2_node.harness import (Lockstep, NodeProcess, isolated, running,  # noqa: E402
+from ros2_node.harness import (Lockstep, NodeProcess, diagnostic_values, isolated, running,  # noqa: E402
                                stamp_seconds, tow_and_body, wait_diagnostics)
 
 DOMAIN = 100 + os.getpid() % 40
@@ -68,9 +68,9 @@ def test_twist_stamped_drives_the_ship(vessel):
     lock.run(0.5)
     x0 = tow_and_body(client.latest("cable/poses"))[0][0]
     assert x0 == pytest.approx(TOW_X, abs=1e-9)
-    lock.run(10.0, surge=2.0)            # stamped from the end of the first step on: 9.95 s at 2 m/s
+    lock.run(10.0, surge=2.0)            # stamped from two steps on (Lockstep): 9.9 s at 2 m/s
     tow, body = tow_and_body(client.latest("cable/poses"))
-    assert tow[0] - x0 == pytest.approx(2.0 * (10.0 - lock.dt), abs=1e-6)
+    assert tow[0] - x0 == pytest.approx(2.0 * (10.0 - 2 * lock.dt), abs=1e-6)
     assert body[0] < tow[0]                                    # trails astern
     values = wait_diagnostics(client, lambda v: True, timeout=10.0)
     assert values["cmd_vel_type"] == "TwistStamped" and values["command_source"] == "cmd_vel"
@@ -81,8 +81,8 @@ def test_twist_stamped_drives_the_ship(vessel):
 def test_timeout_decelerates_instead_of_stopping(vessel):
     proc, client, lock = vessel
     lock.run(2.0, surge=2.0)
-    t_last = lock.t                                            # stamp of the last command
-    x_last = ship_x_at(client, lock.t)
+    t_last = round(lock.t + lock.dt, 9)                        # stamp of the last command
+    x_last = ship_x_at(client, lock.t) + 2.0 * lock.dt
     lock.run(8.0, surge=None)                                  # no more commands
     # 2 m/s for the 1 s time-out, then 0.5 m/s^2 to rest: 2 s of coasting and 4 m more
     for dt_after, expected in ((0.5, 1.0), (TIMEOUT + 1.0, 2.0 + 1.75), (TIMEOUT + 4.0, 6.0), (7.0, 6.0)):
@@ -101,10 +101,17 @@ def test_paused_clock_is_stale_and_resumes(vessel):
     lock.run(0.5, surge=0.0)
     values = wait_diagnostics(client, lambda v: v["level"] == 3, timeout=10.0, what="diagnostics STALE")
     assert "/clock stalled" in values["message"] and values["clock"] == "stalled"
-    lock.run(2.0, surge=0.0)
-    values = wait_diagnostics(client, lambda v: v["level"] != 3 and v["clock"] == "ok", timeout=10.0,
-                              what="diagnostics after the clock resumed")
-    assert values["command_source"] == "cmd_vel"
+    seen = len(client.received["/diagnostics"])
+
+    def resumed():                                             # a report while the clock runs again
+        return [v for v in map(diagnostic_values, (m for _, m in client.received["/diagnostics"][seen:]))
+                if v["level"] != 3 and v["clock"] == "ok"]
+    for _ in range(40):
+        lock.run(0.5, surge=0.0)
+        if resumed():
+            break
+    assert resumed(), "no diagnostics without STALE after the clock resumed"
+    assert resumed()[0]["command_source"] == "cmd_vel"
 
 
 def test_start_up_parameters_are_refused_at_run_time(vessel):
@@ -224,4 +231,5 @@ def test_ship_pose_is_on_the_stamped_track(vessel):
     xs = np.array([m.pose.position.x for _, m in client.received["cable/ship_pose"][first:]])
     stamps = np.array([stamp_seconds(m.header) for _, m in client.received["cable/ship_pose"][first:]])
     speeds = np.diff(xs) / np.diff(stamps)
-    np.testing.assert_allclose(speeds[1:], 1.5, atol=1e-6)
+    np.testing.assert_allclose(speeds[:2], 0.0, atol=1e-9)      # the first command is stamped two steps on
+    np.testing.assert_allclose(speeds[2:], 1.5, atol=1e-6)

@@ -245,27 +245,30 @@ def commanded_x(stamp, x0, t_first, t_stop, speed):
     return x0 + speed * (min(max(stamp, t_first), t_stop) - t_first)
 
 
-def drive_stamped(client, speed, seconds, rate=20.0):
-    """Stream TwistStamped surge commands stamped at their sending time; returns (first, last) stamps."""
+def drive_stamped(client, speed, seconds, lead, rate=20.0):
+    """Stream TwistStamped surge commands stamped ``lead`` s after their sending time (so that they
+    arrive before the simulation reaches their stamps whatever the load); returns the first stamp."""
     first = time.time()
     while time.time() - first < seconds:
-        client.send_twist(speed, stamp=time.time())
+        client.send_twist(speed, stamp=time.time() + lead)
         client.spin_for(1.0 / rate)
-    return first, time.time()
+    return first + lead
 
 
 def test_falling_behind_keeps_the_commanded_track(tmp_path):
-    # 0.2 ms physics steps: 100 sub-steps per 20 ms tick, far more than one core can do in real time;
+    # 0.1 ms physics steps: 200 sub-steps per 20 ms tick, far more than one core can do in real time;
     # the node catches up in coarse steps (up to 0.1 s) and the tow point stays on the commanded track
     # (max_lag 5 s: no backlog is dropped even if the machine stalls the node for a while)
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 5.0,
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.0001, "publish_rate": 50.0, "max_lag": 5.0,
               "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0]}
     proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow")
     client = Client(DOMAIN, ns="/slow", stamped=True)
     try:
         client.wait_ready(proc)
-        t_first, _ = drive_stamped(client, 1.0, 3.0)
-        t_stop, _ = drive_stamped(client, 0.0, 1.0)
+        # commands stamped 0.5 s ahead of sending: a command that arrives after the simulation has passed its
+        # stamp (transport latency on a loaded machine) can only apply from the next step
+        t_first = drive_stamped(client, 1.0, 3.0, lead=0.5)
+        t_stop = drive_stamped(client, 0.0, 1.5, lead=0.5)
         values = wait_diagnostics(client, lambda v: int(v["catchup_steps"]) > 0 and v["level"] == 1,
                                   timeout=30.0, what="diagnostics WARN with catch-up steps")
         assert "keep up" in values["message"] and float(values["lag_max_s"]) > 0
