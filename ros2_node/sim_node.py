@@ -46,6 +46,7 @@ WARN_THROTTLE = 2.0      # s between repeats of the same warning
 CLOCK_STALL = 1.0        # s (steady) without a /clock advance before diagnostics say STALE
 STAMP_WINDOW = 10.0      # s: header stamps further than this from the node clock are not trusted
 CATCHUP_LAG = 2.0        # catch up in coarse steps when more than this many periods (or physics steps) behind
+SHIP_PIECE = 0.02        # s, longest piece of the ship's pose integration (midpoint rule)
 RAMP = 2.0               # catch-up step lengths change by at most this factor from one step to the next:
                          # jumping the generalized-alpha integrator between steps 500x (or 10x four times
                          # over) apart diverged at rest; a factor 2 (or 4) held for 300 ramps up and down
@@ -427,7 +428,7 @@ class CableNode(Node):
         commanded since it was last moved (the current one if it was already there: a retried step)."""
         if t <= self._ship_t + 1e-12:
             return self.commands.payout
-        payout = advance_ship(self.ship, self.commands, self._ship_t, t, self.dt, self._on_odom_applied)
+        payout = advance_ship(self.ship, self.commands, self._ship_t, t, max(self.dt, SHIP_PIECE), self._on_odom_applied)
         self._ship_t = t
         return payout
 

@@ -70,7 +70,8 @@ def test_twist_stamped_drives_the_ship(vessel):
     assert x0 == pytest.approx(TOW_X, abs=1e-9)
     lock.run(10.0, surge=2.0)            # stamped from two steps on (Lockstep): 9.9 s at 2 m/s
     tow, body = tow_and_body(client.latest("cable/poses"))
-    assert tow[0] - x0 == pytest.approx(2.0 * (10.0 - 2 * lock.dt), abs=1e-6)
+    # (best effort on a loaded machine may lose the first command: then it starts a step later)
+    assert tow[0] - x0 == pytest.approx(2.0 * (10.0 - 2 * lock.dt), abs=2.0 * lock.dt + 1e-6)
     assert body[0] < tow[0]                                    # trails astern
     values = wait_diagnostics(client, lambda v: True, timeout=10.0)
     assert values["cmd_vel_type"] == "TwistStamped" and values["command_source"] == "cmd_vel"
@@ -85,9 +86,11 @@ def test_timeout_decelerates_instead_of_stopping(vessel):
     x_last = ship_x_at(client, lock.t) + 2.0 * lock.dt
     lock.run(8.0, surge=None)                                  # no more commands
     # 2 m/s for the 1 s time-out, then 0.5 m/s^2 to rest: 2 s of coasting and 4 m more
+    # (to a step of motion, 0.1 m: best effort on a loaded machine may lose the last command; an instant
+    # stop would be 4 m short)
     for dt_after, expected in ((0.5, 1.0), (TIMEOUT + 1.0, 2.0 + 1.75), (TIMEOUT + 4.0, 6.0), (7.0, 6.0)):
         stamp = round(t_last + dt_after, 9)
-        assert ship_x_at(client, stamp) - x_last == pytest.approx(expected, abs=1e-6), dt_after
+        assert ship_x_at(client, stamp) - x_last == pytest.approx(expected, abs=2.0 * lock.dt + 1e-6), dt_after
     tow = tow_and_body(client.latest("cable/poses"))[0]
     assert tow[0] == pytest.approx(ship_x_at(client, lock.t) - 5.0, abs=1e-6)   # the cable follows the ship
     values = wait_diagnostics(client, lambda v: v["command_source"] == "timeout", timeout=10.0,
@@ -231,5 +234,7 @@ def test_ship_pose_is_on_the_stamped_track(vessel):
     xs = np.array([m.pose.position.x for _, m in client.received["cable/ship_pose"][first:]])
     stamps = np.array([stamp_seconds(m.header) for _, m in client.received["cable/ship_pose"][first:]])
     speeds = np.diff(xs) / np.diff(stamps)
-    np.testing.assert_allclose(speeds[:2], 0.0, atol=1e-9)      # the first command is stamped two steps on
-    np.testing.assert_allclose(speeds[2:], 1.5, atol=1e-6)
+    moving = int(np.argmax(speeds > 0.75))         # the first command is stamped two steps on (a step more
+    assert 2 <= moving <= 3                        # if best effort lost it on a loaded machine)
+    np.testing.assert_allclose(speeds[:moving], 0.0, atol=1e-9)
+    np.testing.assert_allclose(speeds[moving:], 1.5, atol=1e-6)

@@ -249,9 +249,11 @@ def drive_stamped(client, speed, seconds, lead, rate=20.0):
     """Stream TwistStamped surge commands stamped ``lead`` s after their sending time (so that they
     arrive before the simulation reaches their stamps whatever the load); returns the first stamp."""
     first = time.time()
+    for _ in range(3):              # the change of speed three times with one stamp: best effort may lose one
+        client.send_twist(speed, stamp=first + lead)
     while time.time() - first < seconds:
-        client.send_twist(speed, stamp=time.time() + lead)
         client.spin_for(1.0 / rate)
+        client.send_twist(speed, stamp=time.time() + lead)
     return first + lead
 
 
@@ -265,10 +267,10 @@ def test_falling_behind_keeps_the_commanded_track(tmp_path):
     client = Client(DOMAIN, ns="/slow", stamped=True)
     try:
         client.wait_ready(proc)
-        # commands stamped 0.5 s ahead of sending: a command that arrives after the simulation has passed its
+        # commands stamped 1 s ahead of sending: a command that arrives after the simulation has passed its
         # stamp (transport latency on a loaded machine) can only apply from the next step
-        t_first = drive_stamped(client, 1.0, 3.0, lead=0.5)
-        t_stop = drive_stamped(client, 0.0, 1.5, lead=0.5)
+        t_first = drive_stamped(client, 1.0, 3.0, lead=1.0)
+        t_stop = drive_stamped(client, 0.0, 2.0, lead=1.0)
         values = wait_diagnostics(client, lambda v: int(v["catchup_steps"]) > 0 and v["level"] == 1,
                                   timeout=30.0, what="diagnostics WARN with catch-up steps")
         assert "keep up" in values["message"] and float(values["lag_max_s"]) > 0
