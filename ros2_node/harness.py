@@ -174,9 +174,13 @@ class Client:
         self.payout.publish(Float64(data=float(rate)))
 
     def send_odom(self, position, yaw: float, surge: float = 0.0, yaw_rate: float = 0.0,
-                  frame_id: str = "world"):
-        """Odometry of a ship at position (m) heading yaw (rad), body-frame surge and yaw rate."""
+                  frame_id: str = "world", stamp: float | None = None):
+        """Odometry of a ship at position (m) heading yaw (rad), body-frame surge and yaw rate, stamped
+        ``stamp`` (s) if given (else unstamped: the node uses its arrival time)."""
         msg = Odometry()
+        if stamp is not None:
+            ns = int(round(stamp * 1e9))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
         msg.header.frame_id, msg.child_frame_id = frame_id, "base_link"
         msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = map(float, position)
         msg.pose.pose.orientation.w, msg.pose.pose.orientation.z = math.cos(yaw / 2), math.sin(yaw / 2)
@@ -291,8 +295,8 @@ class Lockstep:
             if surge is not None:   # stamped: one step ahead of need, so that it has surely arrived before
                 self.client.send_twist(surge, stamp=round(self.t + self.dt, 9))   # the step that uses it
             self.client.send_payout(payout)
-            if odom is not None:
-                self.client.send_odom(*odom(self.t))
+            if odom is not None:    # the pose at this clock, stamped with it
+                self.client.send_odom(*odom(self.t), stamp=self.t)
             self.client.send_clock(self.t)
             self._wait(lambda: self.latest_stamp() >= self.t - self.dt - 1e-9, f"the state at {self.t:g} s")
         self._wait(lambda: self.latest_stamp() >= self.t - 1e-9, f"the state at {self.t:g} s")
