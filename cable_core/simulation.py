@@ -26,10 +26,11 @@ OUTPUT_UNITS = {
     "payout_rate": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
     "twist_torque": "N m",
     "slack_length": "m", "slack_fraction": "-", "tension_min_s": "m",
-    # only with a [seabed] (touchdown NaN while the cable does not touch it):
+    # only with a [seabed] (SEABED_OUTPUTS; touchdown NaN while the cable does not touch it):
     "touchdown_x": "m", "touchdown_y": "m", "grounded_length": "m", "seabed_force_total": "N",
     "body_altitude": "m",
 }
+SEABED_OUTPUTS = ("touchdown_x", "touchdown_y", "grounded_length", "seabed_force_total", "body_altitude")
 
 # A failed step is retried with the step halved up to this many times before SolverDivergence; a step
 # in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped).

@@ -61,6 +61,7 @@ class Var:
     min: Optional[float] = None
     max: Optional[float] = None
     display_unit: Optional[str] = None
+    missing: float = 0.0        # an output's value when the core does not give it for this scenario
     lo_open: bool = False
     hi_open: bool = False
 
@@ -161,14 +162,27 @@ OUTPUTS = [
     Var("vehicle.y", "body_y", "m", "towed body position, world y"),
     Var("vehicle.z", "body_z", "m", "towed body position, world z (up)"),
     *[Var(f"ship.tow_point_{c}", f"top_{c}", "m", f"ship tow point position, world {c}") for c in "xyz"],
-    # from the core's slack outputs (0 until the core provides them)
+    # from the core's slack outputs
     Var("cable.slack_length", "slack_length", "m", "unstretched length of the cable carrying no tension",
         min=0),
     Var("cable.slack_fraction", "slack_fraction", "1", "fraction of the cable length carrying no tension",
         min=0, max=1),
     Var("cable.tension_min_s", "tension_min_s", "m", "arc length from the top where the tension is lowest",
         min=0),
+    # from the core's seabed outputs: a scenario without [seabed] has nothing on the bottom (0) and no
+    # touchdown or altitude (NaN)
+    Var("cable.grounded_length", "grounded_length", "m", "unstretched length of cable lying on the seabed", min=0),
+    Var("cable.seabed_force", "seabed_force_total", "N", "magnitude of the seabed's total force on cable and body",
+        min=0),
+    Var("cable.touchdown_x", "touchdown_x", "m", "first point of the cable on the seabed, world x (NaN: none)",
+        missing=math.nan),
+    Var("cable.touchdown_y", "touchdown_y", "m", "first point of the cable on the seabed, world y (NaN: none)",
+        missing=math.nan),
+    Var("vehicle.altitude", "body_altitude", "m", "height of the bottom end above the seabed (NaN: no seabed)",
+        missing=math.nan),
 ]
+# core outputs that are NaN by definition in some states (no touchdown yet, no seabed): not a divergence
+NAN_ALLOWED = frozenset(v.key for v in OUTPUTS if math.isnan(v.missing))
 
 START_TIME = Var("solver.t_start", "solver.t_start", "s", "start time given by the master (setup_experiment)")
 PARAMETER_BY_NAME = {v.name: v for v in [*PARAMETERS, START_TIME]}
@@ -327,7 +341,7 @@ class CableTow(Fmi2Slave):
                         self._build()
                 except (CableSimError, ValueError, OSError) as exc:
                     self._fail(exc)
-            return cast(self._out.get(var.key, 0))
+            return cast(self._out.get(var.key, var.missing))
         return getter
 
     def _fail(self, exc):
@@ -493,7 +507,7 @@ class CableTow(Fmi2Slave):
                                  payout_rate=self._inputs["winch.payout_rate"])
             self._sim.step(step_ns / NS)
             out = self._sim.outputs()
-            bad = [k for k, v in out.items() if not _finite(v)]
+            bad = [k for k, v in out.items() if not _finite(v) and k not in NAN_ALLOWED]
             if bad:
                 raise ArithmeticError(f"non-finite outputs {bad}")
         except (CableSimError, ArithmeticError, np.linalg.LinAlgError) as exc:

@@ -584,6 +584,11 @@ class CableNode(Node):
             "slack_length_m": float(out.get("slack_length", 0.0)),
             "slack_fraction": float(out.get("slack_fraction", 0.0)),
             "tension_min_s_m": float(out.get("tension_min_s", math.nan)),
+            # seabed (scenarios with a [seabed] only; NaN / 0 otherwise)
+            "body_altitude_m": float(out.get("body_altitude", math.nan)),
+            "grounded_length_m": float(out.get("grounded_length", 0.0)),
+            "touchdown_x_m": float(out.get("touchdown_x", math.nan)),
+            "touchdown_y_m": float(out.get("touchdown_y", math.nan)),
             "slack_events": len(getattr(self.sim, "slack_events", [])),
             "last_snap_tension_N": math.nan if latest_snap is None else latest_snap[0],
             "last_snap_time_s": math.nan if latest_snap is None else latest_snap[1],

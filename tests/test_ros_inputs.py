@@ -109,10 +109,9 @@ def test_paused_clock_is_stale_and_resumes(vessel):
     def resumed():                                             # a report while the clock runs again
         return [v for v in map(diagnostic_values, (m for _, m in client.received["/diagnostics"][seen:]))
                 if v["level"] != 3 and v["clock"] == "ok"]
-    for _ in range(40):
+    deadline = time.monotonic() + 20.0     # diagnostics come at 1 Hz of wall time: wait for them, do not count
+    while not resumed() and time.monotonic() < deadline:
         lock.run(0.5, surge=0.0)
-        if resumed():
-            break
     assert resumed(), "no diagnostics without STALE after the clock resumed"
     assert resumed()[0]["command_source"] == "cmd_vel"
 
