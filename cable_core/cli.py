@@ -491,7 +491,11 @@ def cmd_build_fmu(args) -> int:
         print(f"error: the FMU builder is not available ({exc}); install with: "
               f"pip install -e '.[fmu]' from a checkout that has fmu/", file=sys.stderr)
         return EXIT_INPUT
-    path = build.build_fmu(args.scenario, Path(args.out))
+    try:
+        path = build.build_fmu(args.scenario, Path(args.out))
+    except RuntimeError as exc:          # no C compiler, or the FMU's loader failed to compile
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
     print(path)
     return EXIT_OK
 
