@@ -247,6 +247,17 @@ def extremes(sim, recorder: Recorder) -> tuple[dict, str]:
     return out, "every solver step"
 
 
+def seabed_of(sc) -> tuple:
+    """(what plot_shapes draws as the seabed, its label): the scenario's [seabed] (depth, slopes), else
+    the depth of an anchored bottom end, else nothing."""
+    bed = getattr(sc, "seabed", None)
+    if bed is not None:
+        return (bed.depth, bed.slope_x, bed.slope_y), "seabed"
+    if sc.bottom.type == "fixed":
+        return -sc.bottom.position[2], "seabed (anchor depth)"
+    return None, "seabed"
+
+
 def write_run_plots(out: Path, recorder: Recorder, sc) -> list[Path]:
     """cable_shapes.png, tension_top.png and, when the bottom end moves freely, body_depth.png
     (paper Figs. 5-7). Shapes are drawn in world coordinates when an end is anchored, relative to
@@ -254,17 +265,21 @@ def write_run_plots(out: Path, recorder: Recorder, sc) -> list[Path]:
     plotting = load_plotting()
     if plotting is None or not recorder.rows:
         return []
-    ends = (sc.top.type, sc.bottom.type)
-    anchored = "fixed" in ends
-    seabed = -sc.bottom.position[2] if sc.bottom.type == "fixed" else None
+    anchored = "fixed" in (sc.top.type, sc.bottom.type)
+    seabed, label = seabed_of(sc)
     t = recorder.array("time")
     paths = [plotting.plot_shapes(recorder.snapshot_times, recorder.snapshots, out / "cable_shapes.png",
-                                  relative_to_top=not anchored, seabed_depth=seabed,
+                                  relative_to_top=not anchored, seabed_depth=seabed, seabed_label=label,
                                   title=f"{sc.name}: cable shape (dot = bottom end)")]
     if sc.bottom.type in ("free", "body"):
+        under = None
+        if getattr(sc, "seabed", None) is not None:     # the seabed depth under the bottom end
+            b = sc.seabed
+            under = b.depth - b.slope_x * recorder.array("body_x") - b.slope_y * recorder.array("body_y")
         paths.append(plotting.plot_timeseries(t, recorder.array("body_depth"), "body depth [m]",
                                               out / "body_depth.png", title=f"{sc.name}: bottom-end depth",
-                                              invert_y=True))
+                                              invert_y=True, reference=under,
+                                              reference_label="seabed under the bottom end"))
     paths.append(plotting.plot_timeseries(t, recorder.array("tension_top"), "top tension [N]",
                                           out / "tension_top.png", title=f"{sc.name}: tension at the top end"))
     return paths
@@ -405,9 +420,9 @@ def write_static_plot(out: Path, st, sc) -> list[Path]:
     plotting = load_plotting()
     if plotting is None:
         return []
-    seabed = -sc.bottom.position[2] if sc.bottom.type == "fixed" else None
+    seabed, label = seabed_of(sc)
     return [plotting.plot_shapes([sc.solver.t_start], [np.asarray(st.positions)], out / "static_shape.png",
-                                 relative_to_top=False, seabed_depth=seabed,
+                                 relative_to_top=False, seabed_depth=seabed, seabed_label=label,
                                  title=f"{sc.name}: static equilibrium (dot = bottom end)")]
 
 

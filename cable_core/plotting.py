@@ -46,14 +46,17 @@ def plain_ticks(ax) -> None:
 
 def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray], path,
                 max_curves: int = 8, relative_to_top: bool = True, title: str | None = None,
-                seabed_depth: float | None = None) -> Path:
+                seabed_depth: float | tuple[float, float, float] | None = None,
+                seabed_label: str = "seabed") -> Path:
     """Cable shapes in the x-depth plane at several times (paper Fig. 5), on equal axes.
 
     ``snapshots[i]`` is an (n_i, 3) array of node positions (m, world frame, node 0 = top) at
     ``snapshot_times[i]`` (s); node counts may differ between snapshots (payout). With
     ``relative_to_top`` the horizontal axis is x minus the top node's x at that time, so that shapes
     behind a moving ship overlay; use world x (False) when an end is anchored, so the anchor stays in
-    one place. ``seabed_depth`` (m, positive down) draws the seabed; the surface (depth 0) is drawn
+    one place. ``seabed_depth`` draws the seabed: a depth (m, positive down) or (depth at x = y = 0,
+    slope_x, slope_y) of a sloped one (scenario [seabed]), under the last drawn shape when x is
+    relative to the top; the surface (depth 0) is drawn
     when the cable comes within a quarter of its depth span of it. At most ``max_curves`` snapshots are
     drawn, evenly spread. Returns the written path.
     """
@@ -72,8 +75,18 @@ def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray]
         span = max(float(d.max() - d.min()), 1e-9)
         if d.min() <= 0.25 * span:
             ax.axhline(0.0, color="tab:blue", lw=0.8, ls="--", label="surface")
-    if seabed_depth is not None:
-        ax.axhline(seabed_depth, color="saddlebrown", lw=1.5, label="seabed (anchor depth)")
+    if seabed_depth is not None and chosen:
+        depth, sx, sy = ((float(seabed_depth), 0.0, 0.0) if np.ndim(seabed_depth) == 0
+                         else tuple(float(c) for c in seabed_depth))
+        if sx == 0.0 and sy == 0.0:
+            ax.axhline(depth, color="saddlebrown", lw=1.5, label=seabed_label)
+        else:
+            last = np.asarray(snapshots[chosen[-1]], dtype=float)
+            shift = last[0, 0] if relative_to_top else 0.0
+            lo, hi = ax.get_xlim()
+            xs = np.linspace(lo, hi, 50)
+            ax.plot(xs, depth - sx * (xs + shift) - sy * float(last[:, 1].mean()), color="saddlebrown",
+                    lw=1.5, label=seabed_label)
     ax.set_aspect("equal", adjustable="datalim")
     ax.invert_yaxis()
     plain_ticks(ax)
@@ -89,15 +102,22 @@ def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray]
 
 
 def plot_timeseries(time: Sequence[float], values: Sequence[float], ylabel: str, path,
-                    title: str | None = None, invert_y: bool = False, min_span: float = 1e-3) -> Path:
+                    title: str | None = None, invert_y: bool = False, min_span: float = 1e-3,
+                    reference: Sequence[float] | None = None, reference_label: str = "") -> Path:
     """One output against time (paper Figs. 6 and 7); ``ylabel`` should carry the unit, e.g.
     ``"top tension [N]"``. ``invert_y`` draws larger values lower (for depths). Tick labels are plain
     numbers (no offset notation), and the value axis spans at least ``min_span`` times the largest
-    magnitude, so that a ripple of 1e-8 of the value is drawn as the flat line it is. Returns the path."""
+    magnitude, so that a ripple of 1e-8 of the value is drawn as the flat line it is. ``reference`` is
+    a second curve over the same times (e.g. the seabed depth under the body). Returns the path."""
     t = np.asarray(time, dtype=float)
     v = np.asarray(values, dtype=float)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ax.plot(t, v, "-", lw=1.3)
+    if reference is not None:
+        ref = np.asarray(reference, dtype=float)
+        ax.plot(t, ref, "-", color="saddlebrown", lw=1.3, label=reference_label)
+        ax.legend(fontsize=8, loc="best")
+        v = np.concatenate([v, ref])
     finite = v[np.isfinite(v)]
     if finite.size:
         lo, hi = float(finite.min()), float(finite.max())

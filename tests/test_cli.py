@@ -596,10 +596,29 @@ def test_anchored_shapes_are_in_world_coordinates_on_equal_axes(figures):
     curves = [line for line in ax.lines if len(line.get_xdata()) == 11]
     assert {float(line.get_xdata()[-1]) for line in curves} == {60.0}      # the anchor stays in one place
     assert ax.get_aspect() == 1.0
-    flat = {round(float(line.get_ydata()[0]), 6) for line in ax.lines if line.get_label() in ("surface",
-                                                                                                "seabed (anchor depth)")}
+    flat = {round(float(line.get_ydata()[0]), 6) for line in ax.lines if line.get_label() in ("surface", "seabed")}
     assert flat == {0.0, 80.0}
     assert not ax.yaxis.get_major_formatter().get_useOffset()
+
+
+def test_a_sloped_seabed_is_drawn_with_its_slope(figures):
+    from cable_core import plotting
+    shape = [np.c_[np.linspace(0.0, 40.0, 9), np.zeros(9), np.linspace(0.0, -30.0, 9)]]
+    plotting.plot_shapes([0.0], shape, "unused.png", relative_to_top=False, seabed_depth=(30.0, 0.1, 0.0))
+    bed = [line for line in figures[0].axes[0].lines if line.get_label() == "seabed"]
+    assert len(bed) == 1
+    x, depth = np.asarray(bed[0].get_xdata(), float), np.asarray(bed[0].get_ydata(), float)
+    np.testing.assert_allclose(depth, 30.0 - 0.1 * x)       # z_b = -depth + slope_x x: shallower towards +x
+
+
+def test_seabed_scenarios_draw_the_seabed_under_the_body(tmp_path, figures):
+    """A body over a [seabed]: the depth plot shows the seabed under it, the shapes the seabed."""
+    out = tmp_path / "o"
+    assert run_main("run", ROOT / "scenarios" / "towed_body_grounding.toml", "--duration", "1", "--quiet",
+                    "--out", out) == 0
+    labels = [[line.get_label() for line in fig.axes[0].lines] for fig in figures]
+    assert "seabed" in labels[0]                                   # cable_shapes
+    assert "seabed under the bottom end" in labels[1]              # body_depth
 
 
 def test_deep_shapes_draw_no_surface(figures):
