@@ -2,19 +2,22 @@
 outputs, divergence handling and complete save / restore of the state."""
 from __future__ import annotations
 
-import io
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import validation
 from .ends import interp_rows
 from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
 from .monitor import RunMonitor
 from .payout import change_length
+from .results import Recorder, record_run
 from .static import initial_guess, solve_static
+from .validation import decode_state, encode_state
+from .validation import duration as checked_duration
 
 OUTPUT_UNITS = {
     "time": "s",
@@ -135,7 +138,6 @@ class Simulation:
 
         Both are checked (shape, type, the schema's range: scenario.input_limits()) before either is
         applied; InputError names the field and leaves the simulation unchanged."""
-        from . import validation
         v = None if ship_velocity is None else validation.ship_velocity(ship_velocity)
         p = None if payout_rate is None else validation.payout_rate(payout_rate)
         if v is not None and (self.model.top_motion is None or not self.model.top_motion.prescribed):
@@ -160,7 +162,6 @@ class Simulation:
         Raises SolverDivergence / ReelInLimitError; the simulation then stays at the state reached
         after the last successful internal step.
         """
-        from .validation import duration as checked_duration
         dt = checked_duration("dt", dt)
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
@@ -245,8 +246,6 @@ class Simulation:
         carries the partial ``Result`` as ``.result``. A duration that is not a positive finite number
         of seconds within the schema's solver.duration range raises InputError("duration", ...).
         """
-        from .results import Recorder, record_run
-        from .validation import duration as checked_duration
         sv = self.scenario.solver
         duration = sv.duration if duration is None else checked_duration("duration", duration)
         if progress is not None and not callable(progress):
@@ -306,7 +305,6 @@ class Simulation:
     def get_state(self) -> bytes:
         """Complete simulation state as bytes (numpy .npz, no pickle), tagged with a format, a version
         and the fingerprint of the scenario (validation.encode_state)."""
-        from .validation import encode_state
         return encode_state(self.checkpoint(), self.scenario)
 
     def set_state(self, blob: bytes) -> None:
@@ -314,7 +312,6 @@ class Simulation:
         output intervals may differ). Format, version, scenario fingerprint, node count and shapes are
         checked before anything changes (never unpickled); InputError("state", ...) on a mismatch,
         with the simulation left as it was."""
-        from .validation import decode_state
         d = decode_state(blob, self)
         saved = self.checkpoint()
         try:
@@ -322,8 +319,3 @@ class Simulation:
         except Exception as exc:   # a state the checks let through but this build cannot use
             self.rollback(saved)
             raise InputError("state", f"does not fit this simulation ({type(exc).__name__}: {exc})") from None
-
-
-def _result(rows, snap_t, snaps) -> Result:
-    outputs = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    return Result(time=outputs["time"], outputs=outputs, snapshot_times=np.array(snap_t), snapshots=snaps)
