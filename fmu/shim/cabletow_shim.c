@@ -195,13 +195,18 @@ static int start_python(void)
     config.write_bytecode = 0;               /* the FMU's folder may be read-only */
     st = py.Config_SetBytesString(&config, &config.home, CT_PYTHONHOME);
     if (!py.Status_Exception(st)) st = py.Config_SetBytesString(&config, &config.program_name, "CableTow.fmu");
-    char paths[] = CT_SEARCH_PATH;
+    /* the recorded path list lives whole in .rodata (a char[] initialised from it may be built from
+       immediate stores instead, split at any length); strtok_r works on a heap copy */
+    static const char search_path[] = CT_SEARCH_PATH;
+    char *paths = strdup(search_path);
+    if (!paths) { set_error("out of memory copying the search path"); py.Config_Clear(&config); return -1; }
     for (char *save = NULL, *p = strtok_r(paths, ":", &save); p && !py.Status_Exception(st); p = strtok_r(NULL, ":", &save)) {
         wchar_t *w = py.DecodeLocale(p, NULL);
-        if (!w) { set_error("cannot decode the path %s", p); py.Config_Clear(&config); return -1; }
+        if (!w) { set_error("cannot decode the path %s", p); free(paths); py.Config_Clear(&config); return -1; }
         st = py.WideStringList_Append(&config.module_search_paths, w);
         py.RawFree(w);
     }
+    free(paths);
     config.module_search_paths_set = 1;
     if (!py.Status_Exception(st)) st = py.InitializeFromConfig(&config);
     py.Config_Clear(&config);
