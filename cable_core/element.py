@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .axial import axial_force, element_damping
-from .hydro import EYE3, added_mass_blocks, morison_drag
+from .hydro import EYE3, added_mass_blocks, morison_drag, wet_fraction
 from .seabed import contact_load
 from .spline import evaluate_element, shape_functions
 
@@ -59,6 +59,7 @@ class CableProperties:
     ca_n: float               # normal added-mass coefficient
     ca_t: float               # tangential added-mass coefficient
     weight: tuple             # wet weight per length as a vector (weight - buoyancy), N/m, eq. 8
+    buoyancy: float           # rho_w A g, N/m: what a length loses of its wet weight above the water
 
     @property
     def area(self) -> float:
@@ -182,9 +183,13 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     drag = morison_drag(v_rel, st.t, props.half_rho_d, props.cd_n, props.cd_t, want_jacobian is True)
     if want_jacobian is True:
         drag, dh_dv, dh_dt = drag
-    mass = added_mass_blocks(st.t, props.ca_n * props.rho_area, props.ca_t * props.rho_area)
+    # the free surface: above the water no buoyancy, drag or added mass (wet fraction of each point)
+    wet, dwet_dz = wet_fraction(st.r[..., 2], props.diameter)
+    drag = wet[..., None] * drag
+    mass = wet[..., None, None] * added_mass_blocks(st.t, props.ca_n * props.rho_area, props.ca_t * props.rho_area)
     mass = mass + props.mass_per_length * EYE3                            # (ne, ng, 3, 3), kg/m
     q = drag + np.asarray(props.weight) - np.einsum("egab,egb->ega", mass, acc)   # eqs. 8-10, 25
+    q[..., 2] -= (1.0 - wet) * props.buoyancy
     if seabed is not None:
         contact, dc_dr, dc_dv, dc_dt = contact_load(st.r, v, st.t, *seabed)         # seabed.py
         q = q + contact
@@ -203,6 +208,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     if torque != 0.0:
         K_pp = K_pp - torque * skew(st.rpp)
         K_pq = K_pq + torque * skew(st.p)
+    dh_dv, dh_dt = wet[..., None, None] * dh_dv, wet[..., None, None] * dh_dt
     if seabed is not None:
         dh_dt = dh_dt + dc_dt                                             # and so does friction
     dq_dp = dh_dt @ ((eye - ttT) * inv_l)                                 # drag turns with t
@@ -217,6 +223,8 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
     H_X -= EI * quad.bending.reshape(-1, 4, 4)[:, :, :, None, None] * eye
     H_V = (-integrate_blocks(quad.w_phi_phi, dh_dv)
            - c_L * aa)                                                    # axial damping
+    # buoyancy fades out through the waterline (the wet fraction's effect on drag and added mass lagged)
+    H_X[..., 2, 2] += np.einsum("egq,eg->eq", quad.w_phi_phi, props.buoyancy * dwet_dz).reshape(-1, 4, 4)
     if seabed is not None:
         H_X = H_X + integrate_blocks(quad.w_phi_phi, dc_dr)
         H_V = H_V + integrate_blocks(quad.w_phi_phi, dc_dv)

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from .hydro import quadratic
+from .hydro import quadratic, wet_fraction
 
 # Relative speed (m/s) below which the constant-force body drag is smoothed out (keeps it differentiable).
 CONSTANT_DRAG_FADE = 0.05
@@ -90,16 +90,23 @@ class EndMotion:
 class TowedBody:
     """Point body at the bottom end: mass, added mass, wet weight, drag and thrust (world frame, SI)."""
 
-    def __init__(self, spec, water_density: float):
+    def __init__(self, spec, water_density: float, gravity: float):
         self.mass = spec.mass + spec.added_mass                     # kg (inertia incl. added mass)
-        self.weight = np.array([0.0, 0.0, -spec.wet_weight])        # N
+        self.weight = np.array([0.0, 0.0, -spec.wet_weight])        # N, in water
+        self.buoyancy = water_density * spec.volume * gravity       # N, lost above the water
+        # height (m) over which the body leaves the water: its volume's sphere diameter, at least 0.1 m
+        self.size = max((6.0 * spec.volume / math.pi) ** (1.0 / 3.0), 0.1)
         self.thrust = np.array(spec.thrust, dtype=float)            # N
         self.model = spec.drag_model
         self.half_rho_cda = 0.5 * water_density * spec.cda          # kg/m
         self.drag_force = spec.drag_force                           # N
 
-    def force(self, v_rel: np.ndarray):
-        """Total external force on the body (N) and its derivative with respect to the body velocity."""
+    def force(self, v_rel: np.ndarray, z: float = -math.inf):
+        """Total external force on the body (N) at height z (m), its derivative with respect to the
+        body velocity and d(force_z)/dz (above the water the body has no buoyancy and no drag; its
+        added mass is kept)."""
+        wet, dwet_dz = wet_fraction(z, self.size)
+        wet, dwet_dz = float(wet), float(dwet_dz)
         if self.model == "quadratic":
             q, J = quadratic(v_rel)
             drag, d_dv = self.half_rho_cda * q, -self.half_rho_cda * J
@@ -109,4 +116,5 @@ class TowedBody:
             d_dv = -self.drag_force * (np.eye(3) / speed - np.outer(v_rel, v_rel) / speed**3)
         else:
             drag, d_dv = np.zeros(3), np.zeros((3, 3))
-        return self.weight + self.thrust + drag, d_dv
+        lift = np.array([0.0, 0.0, -(1.0 - wet) * self.buoyancy])
+        return self.weight + lift + self.thrust + wet * drag, wet * d_dv, self.buoyancy * dwet_dz

@@ -78,3 +78,11 @@ def added_mass_blocks(t: np.ndarray, m_n: float, m_t: float) -> np.ndarray:
     """Added-mass 3x3 blocks m_n (I - t t^T) + m_t t t^T (kg/m) for unit tangents t (..., 3)."""
     ttT = t[..., :, None] * t[..., None, :]
     return m_n * (EYE3 - ttT) + m_t * ttT
+
+
+def wet_fraction(z, diameter: float):
+    """Submerged fraction of the cross-section at height z (m, surface z = 0): 1 below -d/2, 0 above
+    +d/2, linear in between (the free surface, docs/model.md), and its derivative d/dz (1/m)."""
+    wet = np.clip(0.5 - np.asarray(z) / diameter, 0.0, 1.0)
+    band = (wet > 0.0) & (wet < 1.0)
+    return wet, np.where(band, -1.0 / diameter, 0.0)

@@ -157,6 +157,7 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 @_njit
 def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L, weights, phi, dphi, d2phi, dphi_ends, bending,
                   EA, slack_width, damping_ratio, EI, torque, mass_per_length, m_n, m_t, half_rho_d, cd_n, cd_t, weight,
+                  buoyancy, diameter,
                   current, current_z, current_u, speed_eps, payout_rate,
                   has_seabed, sb_normal, sb_point, sb_k, sb_c, sb_mu_a, sb_mu_l, sb_vs, mode,
                   f, tension, p_nodes, H_X, H_V, H_A):
@@ -266,16 +267,20 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                 v_n[c] = vrel[c] - v_t[c]
             speed_n = np.sqrt(v_n[0] ** 2 + v_n[1] ** 2 + v_n[2] ** 2 + speed_eps ** 2)
             speed_t = np.sqrt(v_t[0] ** 2 + v_t[1] ** 2 + v_t[2] ** 2 + speed_eps ** 2)
+            # the free surface: wet fraction of the point (hydro.wet_fraction)
+            wet = min(max(0.5 - r[2] / diameter, 0.0), 1.0)
+            dwet_dz = -1.0 / diameter if 0.0 < wet < 1.0 else 0.0
             # consistent mass incl. added mass (eqs. 9, 25) and the distributed load q (eqs. 8-10)
             for i in range(3):
                 for k in range(3):
                     tt = t[i] * t[k]
-                    mass[i, k] = m_n * ((1.0 if i == k else 0.0) - tt) + m_t * tt
+                    mass[i, k] = wet * (m_n * ((1.0 if i == k else 0.0) - tt) + m_t * tt)
                 mass[i, i] += mass_per_length
             for i in range(3):
-                load[i] = half_rho_d * (cd_n * speed_n * v_n[i] + cd_t * speed_t * v_t[i]) + weight[i]
+                load[i] = wet * half_rho_d * (cd_n * speed_n * v_n[i] + cd_t * speed_t * v_t[i]) + weight[i]
                 for k in range(3):
                     load[i] -= mass[i, k] * ac[k]
+            load[2] -= (1.0 - wet) * buoyancy
             if has_seabed:                                       # seabed contact (seabed.py)
                 touching = _contact_load(r, vel, t, sb_normal, sb_point, sb_k, sb_c, sb_mu_a, sb_mu_l, sb_vs,
                                          contact, dc_dr, dc_dv, dc_dt)
@@ -319,8 +324,8 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                         sn += Jn[i, l] * (dl - tt)
                         st += Jt[i, l] * tt
                         sb += B[i, l] * (t[l] * vrel[k] + vt_mag * dl)      # d v_t / d t
-                    dh_dv[i, k] = half_rho_d * (cd_n * sn + cd_t * st)
-                    dh_dt[i, k] = sb + (dc_dt[i, k] if touching else 0.0)  # drag and friction turn with t
+                    dh_dv[i, k] = wet * half_rho_d * (cd_n * sn + cd_t * st)
+                    dh_dt[i, k] = wet * sb + (dc_dt[i, k] if touching else 0.0)  # drag and friction turn with t
                     K_pp[i, k] = lam / stretch * (d - t[i] * t[k])        # d(lambda t)/dr' at fixed T_i
                     K_pq[i, k] = -2.0 * EI * t[i] * rpp[k]                # d(lambda t)/dr''
             for i in range(3):
@@ -356,6 +361,7 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                             if touching:
                                 H_X[e, j, m, i, k] += c_v * dc_dr[i, k]
                                 H_V[e, j, m, i, k] += c_v * dc_dv[i, k]
+                    H_X[e, j, m, 2, 2] += c_v * buoyancy * dwet_dz       # buoyancy through the waterline
         if mode == 2:
             k_L = dT_deps / L[e]                                 # ~0 when slack
             c_L = dT_drate / L[e]                                # axial damping
@@ -410,7 +416,8 @@ def cable_forces(spline, b, quad, props, current, seabed, q, v, acc, torque, pay
                   float(props.EA), float(props.slack_width), float(props.damping_ratio), float(props.EI), float(torque), float(props.mass_per_length),
                   float(props.ca_n * props.rho_area), float(props.ca_t * props.rho_area),
                   float(props.half_rho_d), float(props.cd_n), float(props.cd_t),
-                  np.asarray(props.weight, dtype=float), current.uniform, current.z, current.u,
+                  np.asarray(props.weight, dtype=float), float(props.buoyancy), float(props.diameter),
+                  current.uniform, current.z, current.u,
                   SPEED_EPS, float(payout_rate), seabed is not None, *(seabed or NO_SEABED), mode, f, tension, p_nodes, H_X, H_V, H_A)
     tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
     return (f, tension, tangents, H_X if mode == 2 else None, H_V if mode == 2 else None,

@@ -66,13 +66,14 @@ class CableModel:
         self.scenario = sc
         self.compiled = kernels.ENABLED if compiled is None else bool(compiled) and kernels.numba is not None
         A = np.pi * c.diameter**2 / 4.0
-        wet = (c.mass_per_length - env.water_density * A) * env.gravity
+        rho = env.water_density if env.medium == "water" else 0.0       # in air: no fluid loads at all
+        wet = (c.mass_per_length - rho * A) * env.gravity
         self.props = CableProperties(
             EA=c.EA, slack_width=c.slack_smoothing if c.compression == "none" else 0.0,
             damping_ratio=c.axial_damping_ratio,
             EI=c.EI, GJ=c.GJ, mass_per_length=c.mass_per_length, diameter=c.diameter,
-            water_density=env.water_density, cd_n=c.cd_normal, cd_t=c.cd_tangential,
-            ca_n=c.ca_normal, ca_t=c.ca_tangential, weight=(0.0, 0.0, -wet))
+            water_density=rho, cd_n=c.cd_normal, cd_t=c.cd_tangential,
+            ca_n=c.ca_normal, ca_t=c.ca_tangential, weight=(0.0, 0.0, -wet), buoyancy=rho * A * env.gravity)
         self.n_gauss = sc.solver.gauss_points
         self.current = CurrentField(env.current, env.current_profile)
         self.top_clamped = sc.top.bending == "clamped"
@@ -82,7 +83,7 @@ class CableModel:
         t0 = sc.solver.t_start
         self.top_motion = EndMotion(sc.top, t0) if sc.top.type in ("fixed", "prescribed") else None
         self.bottom_motion = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
-        self.body = TowedBody(sc.body, env.water_density) if sc.bottom.type == "body" else None
+        self.body = TowedBody(sc.body, rho, env.gravity) if sc.bottom.type == "body" else None
         self.seabed = SeabedPlane(sc.seabed) if sc.seabed is not None else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
         self._band_pattern = None       # BandedPattern of the Newton matrix, kept across equal-size meshes
@@ -146,9 +147,10 @@ class CableModel:
             f[self.n_nodes - 1 - k_bottom] += load
         if self.body is not None:
             u_body = self.current.velocity(q[-1, 2])
-            fb, dfb_dv = self.body.force(u_body - v[-1])
+            fb, dfb_dv, dfb_dz = self.body.force(u_body - v[-1], q[-1, 2])
             f[-1] += fb - self.body.mass * acc[-1]
             nodal_dv[-1] += dfb_dv
+            nodal_dq[-1, 2, 2] += dfb_dz
             nodal_da[-1] -= self.body.mass * EYE3
             if self.seabed is not None:          # the body as a point on the seabed (seabed.py); it has no
                 sb = self.seabed                 # axis: the normal as its "tangent" makes all sliding lateral

@@ -91,7 +91,11 @@ _BIG = 1e7
 class Environment:
     """Water and gravity."""
 
-    water_density: float = _key("float", "kg/m^3", "water density", 1025.0, lo=500.0, hi=2000.0)
+    medium: str = _key("choice", "-", "what the cable is in: 'water' (the sea below z = 0, air above it: no "
+                       "buoyancy, drag or added mass there) or 'air' (everywhere: no fluid loads at all)", "water",
+                       choices=("water", "air"))
+    water_density: float = _key("float", "kg/m^3", "water density", 1025.0, lo=500.0, hi=2000.0,
+                                when=("medium", ("water",)))
     gravity: float = _key("float", "m/s^2", "gravitational acceleration (acts along -z)", 9.80665,
                           lo=0.0, hi=20.0)
     current: tuple[float, float, float] = _key(
@@ -530,7 +534,13 @@ def _resolve_end(which: str, v: dict[str, Any], given: set[str]) -> End:
 
 def _resolve_body(v: dict[str, Any], given: set[str], env: Environment) -> Body:
     specs = _specs(Body)
-    rho, g = env.water_density, env.gravity
+    rho, g = (env.water_density if env.medium == "water" else 0.0), env.gravity
+    if rho == 0.0 and "volume" not in given:
+        if abs(v["wet_weight"] - v["mass"] * g) > 1e-9 * max(1.0, v["mass"] * g):
+            raise ScenarioError("body.wet_weight", f"in air the weight is mass*gravity = {_g(v['mass'] * g)} N, "
+                                f"got {_g(v['wet_weight'])}; give body.volume instead")
+        v["volume"] = 0.0
+        return Body(**v)
     if "volume" in given:
         v["wet_weight"] = (v["mass"] - rho * v["volume"]) * g
     else:

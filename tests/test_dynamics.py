@@ -5,7 +5,7 @@ import pytest
 from scipy.special import j0, jn_zeros
 
 import cable_core
-from cable_core.integrators import GeneralizedAlpha
+from cable_core.integrators import GeneralizedAlpha, accelerations
 from cable_core.model import CableModel
 from support import G, linear_modes, scenario, wet_weight_per_length
 
@@ -95,7 +95,8 @@ def sinking_case():
 def test_sinking_cable_added_mass_and_terminal_velocity():
     """A horizontal cable released broadside in still water: initial acceleration w / (m + Ca rho A)
     (added mass; drag is still zero), then terminal velocity sqrt(2 w / (rho d Cdn)) (drag).
-    1 %: the first 0.02 s already include a little drag (v / v_t ~ 1 %... its effect on a is ~ 1e-4)."""
+    1 %: the first 0.02 s already include a little drag (v / v_t ~ 1 %... its effect on a is ~ 1e-4).
+    (A free cable starts at z = 0, the waterline: it is lowered 10 m into the water first.)"""
     sc = sinking_case()
     c, rho = sc.cable, sc.environment.water_density
     w = wet_weight_per_length(sc)
@@ -103,6 +104,9 @@ def test_sinking_cable_added_mass_and_terminal_velocity():
     a0 = w / (c.mass_per_length + c.ca_normal * rho * area)
     v_t = np.sqrt(2 * w / (rho * c.diameter * c.cd_normal))
     sim = cable_core.Simulation(sc)
+    sim.state.q[:, 2] -= 10.0
+    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time)
+    sim.state.a[:] = sim.state.acc
     sim.step(0.02)
     assert -sim.state.v[:, 2].mean() / 0.02 == pytest.approx(a0, rel=1e-2)
     sim.step(30.0 * v_t / a0)       # thirty time constants

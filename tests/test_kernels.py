@@ -43,6 +43,12 @@ CASES = {
         top={"type": "prescribed", "position": [0, 0, 0]}, bottom={"type": "body"},
         body={"mass": 50.0, "wet_weight": 300.0, "cda": 0.2},
         seabed={"depth": 20.0, "slope_x": 0.1, "friction_axial": 0.5, "friction_lateral": 0.8}),
+    # a tow point 3 m above the water: elements cross the waterline (wet fraction through the surface)
+    "waterline": dict(
+        cable={"length": 30.0, "diameter": 0.5, "mass_per_length": 3.0, "EA": 1e6, "EI": 20.0, "elements": 6,
+               "ca_normal": 1.0},
+        top={"type": "prescribed", "position": [0, 0, 3.0]}, bottom={"type": "body"},
+        body={"mass": 50.0, "wet_weight": 300.0, "cda": 0.2}),
     # the smallest mesh the kernel takes (2 elements, natural ends)
     "two_elements": dict(
         cable={"length": 10.0, "diameter": 0.01, "mass_per_length": 0.3, "EA": 1e5, "EI": 1.0, "elements": 2},
