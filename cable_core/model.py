@@ -29,7 +29,7 @@ from .axial import axial_energy
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import EndMotion, TowedBody
 from .hydro import EYE3, CurrentField, added_mass_blocks
-from .seabed import BODY_CONTACT_LENGTH, GROUNDED_BAND, SeabedPlane, contact_load
+from .seabed import GROUNDED_BAND, SeabedPlane, contact_load
 from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces,
                      shape_functions)
 from .torsion import torque
@@ -152,11 +152,8 @@ class CableModel:
             nodal_dv[-1] += dfb_dv
             nodal_dq[-1, 2, 2] += dfb_dz
             nodal_da[-1] -= self.body.mass * EYE3
-            if self.seabed is not None:          # the body as a point on the seabed (seabed.py); it has no
-                sb = self.seabed                 # axis: the normal as its "tangent" makes all sliding lateral
-                fc, dc_dq, dc_dv, _ = contact_load(q[-1], v[-1], sb.normal, sb.normal, sb.point,
-                                                   sb.body_stiffness, sb.damping * BODY_CONTACT_LENGTH,
-                                                   sb.mu_axial, sb.mu_lateral, sb.slip_velocity)
+            if self.seabed is not None:          # the body as a point on the seabed (seabed.py)
+                fc, dc_dq, dc_dv = self.seabed.body_contact(q[-1], v[-1])
                 f[-1] += fc
                 nodal_dq[-1] += dc_dq
                 nodal_dv[-1] += dc_dv
@@ -205,9 +202,7 @@ class CableModel:
         force = contact_load(r, vel, t, *sb.parameters())[0]
         total = np.einsum("eg,egc->c", self.quad.weights, force)
         if self.body is not None:
-            total = total + contact_load(q[-1], v[-1], sb.normal, sb.normal, sb.point, sb.body_stiffness,
-                                         sb.damping * BODY_CONTACT_LENGTH, sb.mu_axial, sb.mu_lateral,
-                                         sb.slip_velocity)[0]
+            total = total + sb.body_contact(q[-1], v[-1])[0]
         points = np.concatenate([q[:1], r.reshape(-1, 3)])                         # top, then along s
         heights = sb.height(points) - GROUNDED_BAND * self.props.diameter       # < 0: on the seabed
         touching = np.flatnonzero(heights < 0.0)

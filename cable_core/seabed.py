@@ -56,6 +56,15 @@ class SeabedPlane:
         return (self.normal, self.point, float(self.stiffness), float(self.damping), float(self.mu_axial),
                 float(self.mu_lateral), float(self.slip_velocity))
 
+    def body_contact(self, r: np.ndarray, v: np.ndarray):
+        """The seabed's force (N) on the body, a point at r (m) moving at v (m/s), and its r and v
+        derivatives (3, 3). The body has no axis: the normal as its "tangent" makes all sliding
+        lateral (isotropic friction, friction_lateral)."""
+        force, dF_dr, dF_dv, _ = contact_load(r, v, self.normal, self.normal, self.point, self.body_stiffness,
+                                              self.damping * BODY_CONTACT_LENGTH, self.mu_axial,
+                                              self.mu_lateral, self.slip_velocity)
+        return force, dF_dr, dF_dv
+
 
 def _smoothed_direction(u: np.ndarray, v_s: float):
     """g(u) = u / sqrt(|u|^2 + v_s^2) and its Jacobian (..., 3, 3)."""

@@ -131,15 +131,12 @@ def _static_residual(model, q, v, t):
     return ev, f
 
 
-def _newton(model, q, v, t, fixed, tol_q, max_iterations, tol_q_loose=None):
+def _newton(model, q, v, t, fixed, tol_q, max_iterations):
     """Damped Newton with Deuflhard's natural monotonicity test: a step is accepted when the
     simplified Newton correction at the trial point (same Jacobian) is smaller than the step itself.
     Unlike a residual test, this is not fooled by the large residual that a small rotation of a very
-    stiff cable creates. Converged at a correction below tol_q, or below tol_q_loose once the
-    corrections stop shrinking (a slack stretch lying on the seabed is nearly indeterminate: Newton
-    cannot go further there). Returns (q, iterations, converged)."""
+    stiff cable creates. Returns (q, iterations, converged)."""
     ev, f = _static_residual(model, q, v, t)
-    last_size = np.inf
     for it in range(1, max_iterations + 1):
         try:
             dq = model.newton_solve(ev.H_X, -ev.nodal_dq, f, fixed)
@@ -148,9 +145,8 @@ def _newton(model, q, v, t, fixed, tol_q, max_iterations, tol_q_loose=None):
         if not np.all(np.isfinite(dq)):
             return q, it, False
         size = np.abs(dq).max()
-        if size <= tol_q or (tol_q_loose is not None and size <= tol_q_loose and size > 0.5 * last_size):
+        if size <= tol_q:
             return q + dq, it, True
-        last_size = size
         step = 1.0
         for _ in range(6):
             ev_try, f_try = _static_residual(model, q + step * dq, v, t)
@@ -228,8 +224,7 @@ def equilibrium(model: CableModel, q0: np.ndarray, v: np.ndarray, t: float, tol:
     tol_q = tol * length
     q, total = q0.copy(), 0
     for _ in range(max_rounds):
-        q, it, converged = _newton(model, q, v, t, fixed, max(STATIC_TOL_FACTOR * tol, 1e-13) * length, 30,
-                                   tol_q)
+        q, it, converged = _newton(model, q, v, t, fixed, max(STATIC_TOL_FACTOR * tol, 1e-13) * length, 30)
         total += it
         if converged:
             return q, total, float(np.abs(_static_residual(model, q, v, t)[1]).max())

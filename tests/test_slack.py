@@ -182,7 +182,7 @@ def euler_load(sc) -> float:
 def test_slack_scenarios_run_through_and_the_cable_never_pushes(path):
     """Each slack case runs to its end (no divergence, no NaN), goes slack at least once, and the force
     on the ship along the cable never points away from it by more than what bending can carry: the
-    Euler load of one element plus 30 N for the spline's coupling of the nodal forces (measured: at
+    Euler load of one element plus 50 N for the spline's coupling of the nodal forces (measured: at
     most 40 N on the fast payout, 11 N in the loop; with compression allowed the payout case pushed
     with 7.8 kN and the issue measured up to 200 kN)."""
     sim, worst = run_watching_the_ship(path)
