@@ -24,6 +24,7 @@ import numpy as np
 import cable_core
 from cable_core import validation
 from cable_core.errors import CableSimError, InputError, ReelInLimitError, ScenarioError, SolverDivergence
+from cable_core.monitor import EXTREME_OUTPUTS     # the outputs whose extremes summary.json reports
 from cable_core.results import (SNAPSHOTS, SUMMARY, TIMESERIES, OutputError, OutputFolder, OutputFolderError,
                                 Recorder, RunWriter, record_run, write_json)
 
@@ -39,9 +40,6 @@ exit codes:
   130  interrupted by SIGINT (Ctrl-C), 143 by SIGTERM, 129 by SIGHUP (128 + signal number);
        the results up to the interruption are written, summary.json status "interrupted"
 """
-# the scenario outputs whose extremes summary.json reports (taken over every solver step when the
-# core tracks them: Simulation.extremes; otherwise over the recorded rows)
-EXTREME_OUTPUTS = ("tension_top", "tension_bottom", "tension_min", "tension_max", "body_depth", "slack_length")
 
 
 # ----------------------------------------------------------------------------------------------

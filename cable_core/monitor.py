@@ -58,8 +58,3 @@ class RunMonitor:
             peak = line_tension_peak(outputs)
             if event["snap_tension"] is None or peak > event["snap_tension"]:
                 event["snap_tension"], event["time_of_snap"] = peak, t
-
-    @property
-    def slack(self) -> bool:
-        """Whether the last observed state had a slack element."""
-        return bool(self.slack_events) and self.slack_events[-1]["end"] is None
