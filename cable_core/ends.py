@@ -101,7 +101,7 @@ class TowedBody:
         self.half_rho_cda = 0.5 * water_density * spec.cda          # kg/m
         self.drag_force = spec.drag_force                           # N
 
-    def force(self, v_rel: np.ndarray, z: float = -math.inf):
+    def force(self, v_rel: np.ndarray, z: float):
         """Total external force on the body (N) at height z (m), its derivative with respect to the
         body velocity and d(force_z)/dz (above the water the body has no buoyancy and no drag; its
         added mass is kept)."""
