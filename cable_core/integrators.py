@@ -64,14 +64,15 @@ def check_step(model, old_q: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
                           f"length ({longest:.3g} m): the step is unstable", node)
 
 
-def accelerations(model, q: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, payout_rate: float = 0.0) -> np.ndarray:
     """Nodal accelerations (m/s^2) solving the equations of motion f(q, v, q_tt) = 0, which are linear
-    in q_tt (banded mass system); prescribed nodes get their kinematic acceleration."""
+    in q_tt (banded mass system); prescribed nodes get their kinematic acceleration. payout_rate (m/s)
+    as for CableModel.evaluate."""
     acc = np.zeros_like(q)
     for node, motion in ((0, model.top_motion), (model.n_nodes - 1, model.bottom_motion)):
         if motion is not None:
             acc[node] = motion.acceleration(t)
-    ev = model.evaluate(q, v, acc, t, want_jacobian="mass")
+    ev = model.evaluate(q, v, acc, t, want_jacobian="mass", payout_rate=payout_rate)
     fixed = model.prescribed_nodes()
     f = ev.f
     f[fixed] = 0.0
@@ -86,23 +87,23 @@ class RK4:
 
     name = "rk4"
 
-    def _derivative(self, model, q, v, t):
+    def _derivative(self, model, q, v, t, payout_rate):
         q, v = q.copy(), v.copy()
         for node, pos, vel in prescribed_kinematics(model, t):
             q[node], v[node] = pos, vel
-        return v, accelerations(model, q, v, t)
+        return v, accelerations(model, q, v, t, payout_rate)
 
-    def step(self, model, s: DynamicState, t: float, h: float) -> DynamicState:
-        k1q, k1v = self._derivative(model, s.q, s.v, t)
-        k2q, k2v = self._derivative(model, s.q + 0.5 * h * k1q, s.v + 0.5 * h * k1v, t + 0.5 * h)
-        k3q, k3v = self._derivative(model, s.q + 0.5 * h * k2q, s.v + 0.5 * h * k2v, t + 0.5 * h)
-        k4q, k4v = self._derivative(model, s.q + h * k3q, s.v + h * k3v, t + h)
+    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
+        k1q, k1v = self._derivative(model, s.q, s.v, t, payout_rate)
+        k2q, k2v = self._derivative(model, s.q + 0.5 * h * k1q, s.v + 0.5 * h * k1v, t + 0.5 * h, payout_rate)
+        k3q, k3v = self._derivative(model, s.q + 0.5 * h * k2q, s.v + 0.5 * h * k2v, t + 0.5 * h, payout_rate)
+        k4q, k4v = self._derivative(model, s.q + h * k3q, s.v + h * k3v, t + h, payout_rate)
         q = s.q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
         v = s.v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
         for node, pos, vel in prescribed_kinematics(model, t + h):
             q[node], v[node] = pos, vel
         check_step(model, s.q, q, v)
-        acc = accelerations(model, q, v, t + h)      # at the new state: the end reactions need it
+        acc = accelerations(model, q, v, t + h, payout_rate)      # at the new state: the end reactions need it
         return DynamicState(q, v, acc, acc.copy())
 
 
@@ -127,7 +128,7 @@ class GeneralizedAlpha:
         self.max_iterations = max_iterations
         self.last_iterations = 0
 
-    def step(self, model, s: DynamicState, t: float, h: float) -> DynamicState:
+    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
         am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
         beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
         gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
@@ -149,7 +150,7 @@ class GeneralizedAlpha:
         tol = self.newton_tol * max(float(model.L.sum()), 1.0)
         last_size = 0.0
         for it in range(1, self.max_iterations + 1):
-            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True)
+            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate)
             f = ev.f                                          # (newton_solve ignores the fixed rows)
             if not np.isfinite(f.sum()):
                 raise StepFailure("non-finite residual in Newton iteration", int(np.argmax(~np.isfinite(f).all(1))))

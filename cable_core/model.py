@@ -87,9 +87,6 @@ class CableModel:
         self.seabed = SeabedPlane(sc.seabed) if sc.seabed is not None else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
         self._band_pattern = None       # BandedPattern of the Newton matrix, kept across equal-size meshes
-        # rate (m/s) at which the first element's unstretched length grows (payout), set by the
-        # Simulation before each step: the axial damping acts on the material strain rate
-        self.payout_rate = 0.0
         self.set_lengths(np.full(c.elements, c.length / c.elements))
 
     # ----------------------------------------------------------------- geometry
@@ -130,15 +127,16 @@ class CableModel:
 
     # ----------------------------------------------------------------- forces
     def evaluate(self, q: np.ndarray, v: np.ndarray, acc: np.ndarray, t: float,
-                 want_jacobian: bool | str = False) -> Evaluation:
+                 want_jacobian: bool | str = False, payout_rate: float = 0.0) -> Evaluation:
         """Generalized nodal forces (N) at positions q (m), velocities v (m/s), accelerations acc
-        (m/s^2), time t (s), and optionally the Jacobian pieces."""
+        (m/s^2), time t (s), and optionally the Jacobian pieces; payout_rate (m/s): how fast the first
+        element's unstretched length grows (the axial damper acts on the material strain rate)."""
         p = self.props
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
         forces = kernels.cable_forces if self.evaluation == "numba" else self._cable_forces
         contact = self.seabed.parameters() if self.seabed is not None else None
         f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current, contact,
-                                                     q, v, acc, Q, self.payout_rate, want_jacobian)
+                                                     q, v, acc, Q, payout_rate, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dq = np.zeros((self.n_nodes, 3, 3))
         nodal_dv = np.zeros((self.n_nodes, 3, 3))

@@ -100,6 +100,7 @@ class Simulation:
         self.nominal_element = sc.winch.element_length
         self._payout_schedule = np.asarray(sc.winch.payout_schedule, dtype=float).reshape(-1, 2)
         self._payout_command: float | None = None
+        self._length_rate = 0.0         # payout rate (m/s) of the last internal step: the damper's input
         self.time = float(sc.solver.t_start)
         self.steps = 0
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
@@ -174,7 +175,7 @@ class Simulation:
         tension_before = self._evaluation().tension
         try:
             rate = 0.5 * (self.payout_rate(t) + self.payout_rate(t + h))
-            self.model.payout_rate = rate
+            self._length_rate = rate
             if rate != 0.0:
                 new_length = self.model.L.sum() + rate * h
                 if new_length < self.scenario.winch.min_length:
@@ -184,7 +185,7 @@ class Simulation:
                 if motion is not None:
                     motion.advance(t, h)
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
-                self.state = self.integrator.step(self.model, self.state, t, h)
+                self.state = self.integrator.step(self.model, self.state, t, h, rate)
             if halvings_left > 0 and self._snapped(tension_before, self._evaluation().tension):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
@@ -234,7 +235,8 @@ class Simulation:
         key = (self.state, self.model.L)
         if self._cache_key is None or any(a is not b for a, b in zip(key, self._cache_key)):
             self._cache_key = key
-            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time)
+            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time,
+                                               payout_rate=self._length_rate)
         return self._cached
 
     def run(self, duration: float | None = None, progress=None) -> Result:
@@ -274,7 +276,7 @@ class Simulation:
             "a": self.state.a.copy(), "L": m.L.copy(), "time": np.array(self.time),
             "steps": np.array(self.steps),
             "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
-            "length_rate": np.array(m.payout_rate),   # the last step's payout rate: the damper's strain rate
+            "length_rate": np.array(self._length_rate),   # the last step's payout rate: the damper reads it
         }
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
             if motion is not None:
@@ -292,7 +294,7 @@ class Simulation:
         self.state = DynamicState(d["q"].copy(), d["v"].copy(), d["acc"].copy(), d["a"].copy())
         self.time = float(d["time"])
         self.steps = int(d["steps"])
-        m.payout_rate = float(d["length_rate"])
+        self._length_rate = float(d["length_rate"])
         pc = float(d["payout_command"])
         self._payout_command = None if math.isnan(pc) else pc
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
