@@ -73,6 +73,66 @@ def test_elastic_catenary_on_a_frictionless_seabed():
     assert o["seabed_force_total"] == pytest.approx(w * o["grounded_length"], rel=0.05)
 
 
+def catenary_with_friction(w, mu, span):
+    """Independent reference: MoorPy's elastic catenary on a seabed with friction (Hall, MoorPy
+    ``catenary``, the case with a grounded section, the anchor still under tension): the suspended part is
+    Irvine's elastic catenary from a horizontal touchdown with horizontal tension H; on the grounded part
+    L_B, fully mobilised friction makes the tension fall linearly, T(s) = H - mu w (L_B - s) from the
+    anchor (s = 0), so that the anchor carries H - mu w L_B and the grounded part stretches by
+    (H L_B - mu w L_B^2 / 2) / EA. Returns H, V, the anchor tension (N) and L_B (m)."""
+    L, EA = WIRE["length"], WIRE["EA"]
+
+    def equations(u):
+        H, Ls = u
+        Lb = L - Ls
+        xs = H / w * np.arcsinh(w * Ls / H) + H * Ls / EA
+        zs = H / w * (np.sqrt(1.0 + (w * Ls / H) ** 2) - 1.0) + w * Ls**2 / (2.0 * EA)
+        return [xs + Lb + (H * Lb - mu * w * Lb**2 / 2.0) / EA - span, zs - DEPTH]
+
+    H, Ls = fsolve(equations, [5000.0, 150.0], xtol=1e-13)
+    assert H > mu * w * (L - Ls)                     # the branch with the anchor under tension
+    return {"H": H, "V": w * Ls, "anchor": H - mu * w * (L - Ls), "L_g": L - Ls}
+
+
+def test_elastic_catenary_on_a_seabed_with_friction():
+    """The mooring above with axial and lateral friction 0.5, in statics while towed at 0.2 m/s along -x
+    (the anchor end too) in a current of that velocity: every point moves with the tow, so there is no
+    drag, and the seabed's friction is fully mobilised towards the anchor with mu_eff = mu 0.2 /
+    sqrt(0.2^2 + v_s^2), the smoothed law at that sliding speed. That is MoorPy's static catenary with
+    friction, computed independently above. At 20, 40 and 80 elements: H and V to 0.15 % (measured
+    0.09 / 0.04 / 0.01 % and 0.05 / 0.02 / 0.005 %); the anchor tension to mu_eff w * 0.6 L_e (the
+    touchdown is resolved to about half an element, as without friction; measured 52, 22 and 12 N of
+    168, 84 and 42 N), its error falling by at least 0.7 per mesh halving (0.42, 0.55); the tension
+    along the grounded elements falls with slope mu_eff w to 2 % (measured 0.8 / 0.17 / 0.04 %). Without friction the anchor would
+    carry H, 2.2 kN more: the test fails if friction is switched off."""
+    U = 0.2
+    errors = []
+    for n in (20, 40, 80):
+        resting = -DEPTH - wet_weight_per_length(mooring(n)) / (3e6 * WIRE["diameter"])
+        sc = scenario(cable={**WIRE, "elements": n}, top={"type": "fixed", "position": [0.0, 0.0, 0.0]},
+                      bottom={"type": "fixed", "position": [SPAN, 0.0, resting]},
+                      environment={"current": [-U, 0.0, 0.0]},
+                      initial={"ship_velocity": [-U, 0.0, 0.0], "with_current": True},
+                      seabed={"depth": DEPTH, "friction_axial": 0.5, "friction_lateral": 0.5})
+        w = wet_weight_per_length(sc)
+        mu = 0.5 * U / np.hypot(U, sc.seabed.friction_velocity)
+        ref = catenary_with_friction(w, mu, SPAN)
+        st = cable_core.solve_static(sc)
+        o = st.outputs
+        assert abs(o["force_top_x"]) == pytest.approx(ref["H"], rel=1.5e-3)
+        assert -o["force_top_z"] == pytest.approx(ref["V"], rel=1.5e-3)
+        errors.append(abs(o["tension_bottom"] - ref["anchor"]))
+        assert errors[-1] <= mu * w * 0.6 * WIRE["length"] / n
+        q, L0 = st.positions, np.full(n, WIRE["length"] / n)
+        tension = (np.linalg.norm(np.diff(q, axis=0), axis=1) / L0 - 1.0) * WIRE["EA"]   # straight there
+        low = q[:, 2] + DEPTH < GROUNDED_BAND * WIRE["diameter"]
+        grounded = low[:-1] & low[1:]
+        assert grounded.sum() >= n // 4
+        slope = np.polyfit((np.cumsum(L0) - L0 / 2)[grounded], tension[grounded], 1)[0]
+        assert -slope == pytest.approx(mu * w, rel=2e-2)
+    assert errors[1] <= 0.7 * errors[0] and errors[2] <= 0.7 * errors[1], errors
+
+
 def dragged_line(velocity, mu_axial=0.5, mu_lateral=0.9):
     """A 40 m line lying straight along +x on a 50 m deep seabed, both ends dragged at ``velocity`` (m/s,
     world; ramped up over 5 s) at the line's resting penetration w / k, 0.1 % farther apart than its
