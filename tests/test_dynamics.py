@@ -252,13 +252,26 @@ def test_newton_failure_is_a_typed_error():
 
 
 # --------------------------------------------------------------------------- state
-def test_state_restore_is_bit_identical():
+def at_the_boundaries():
+    """The grounding tow with its tow point 3 m above the water, slowed to 0.3 m/s over a 38 m deep
+    seabed and paying out at 2 m/s: the body is on the bottom from the start, the first element
+    crosses the waterline, and by 5 s cable lies on the seabed too."""
+    return cable_core.load_scenario("scenarios/towed_body_grounding.toml", overrides={
+        "top.position": [0.0, 0.0, 3.0], "top.velocity_schedule": [[0.0, 0.3, 0.0, 0.0]],
+        "initial.ship_velocity": [0.3, 0.0, 0.0], "seabed.depth": 38.0,
+        "winch.payout_schedule": [[0, 0.0], [1, 2.0]]})
+
+
+@pytest.mark.parametrize("case, t_save", [(lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]}),
+                                            2.0), (at_the_boundaries, 5.0)], ids=["payout", "seabed_waterline"])
+def test_state_restore_is_bit_identical(case, t_save):
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
     saved state loaded into a fresh Simulation continues identically too, and so does a rollback to
-    an in-memory checkpoint."""
-    sc = release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]})
+    an in-memory checkpoint. Also with seabed contact (body and cable) and an element through the
+    waterline."""
+    sc = case()
     sim = cable_core.Simulation(sc)
-    sim.step(2.0)
+    sim.step(t_save)
     sim.set_inputs(ship_velocity=(1.0, 0.2, 0.0))
     blob = sim.get_state()
 
@@ -282,7 +295,9 @@ def test_state_restore_is_bit_identical():
     fourth, q4 = continue_run(fresh)
     assert first == second == third == fourth
     assert np.array_equal(q1, q2) and np.array_equal(q1, q3) and np.array_equal(q1, q4)
-    assert first[-1]["n_nodes"] > 7                         # payout inserted nodes on the way
+    assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
+    if sc.seabed is not None:
+        assert first[0]["grounded_length"] > 0.0 and first[0]["body_altitude"] < 0.0
 
 
 @pytest.mark.parametrize("kwargs, field", [({"ship_velocity": (np.nan, 0, 0)}, "ship_velocity"),
