@@ -161,6 +161,12 @@ def _newton(model, q, v, t, fixed, tol_q, max_iterations):
     return q, max_iterations, False
 
 
+# The static Newton stops 1000x tighter than a time step's: the equilibrium is the start of every run,
+# and a slack or nearly slack element (the C1 blend of axial.py) makes one Newton step from a good
+# guess far less accurate than its size suggests (a hanging chain's bottom-element tension was 2 % off).
+STATIC_TOL_FACTOR = 1e-3
+
+
 # Gravity (m/s^2) that sets the pseudo-time scale of dynamic relaxation (a scale only: it also serves
 # scenarios with gravity switched off), and the nodal mass (relative to the mass of one metre of
 # cable) added to every pseudo-inertia block so that no Newton row is empty.
@@ -172,7 +178,8 @@ def _relax(model, q, v, t, fixed, tol_q, max_steps):
     """Dynamic relaxation: backward-Euler pseudo dynamics M (q_tt + c q_t) = f(q, v) with the model's
     consistent mass and damping c = 2 sqrt(g / length) (the pendulum frequency of the line, about
     critical), the pseudo step tau growing while the inner Newton converges. Stops when a step moves
-    no node by more than 1e-4 of the cable length."""
+    no node by more than STATIC_TOL_FACTOR * tol_q (m): at rest, not merely slow (a tensionless
+    stretch on the seabed creeps by less than a looser bound per step, and Newton cannot finish it)."""
     length = float(model.L.sum())
     c = 2.0 * np.sqrt(RELAX_GRAVITY / length)
     tau, vel = 0.1 * np.sqrt(length / RELAX_GRAVITY), np.zeros_like(q)
@@ -201,15 +208,9 @@ def _relax(model, q, v, t, fixed, tol_q, max_steps):
             continue
         vel, q = (q_try - q_n) / tau, q_try
         tau *= 1.5
-        if np.abs(q - q_n).max() <= 1e-4 * length:
+        if np.abs(q - q_n).max() <= STATIC_TOL_FACTOR * tol_q:
             return q, step
     return q, max_steps
-
-
-# The static Newton stops 1000x tighter than a time step's: the equilibrium is the start of every run,
-# and a slack or nearly slack element (the C1 blend of axial.py) makes one Newton step from a good
-# guess far less accurate than its size suggests (a hanging chain's bottom-element tension was 2 % off).
-STATIC_TOL_FACTOR = 1e-3
 
 
 def equilibrium(model: CableModel, q0: np.ndarray, v: np.ndarray, t: float, tol: float,

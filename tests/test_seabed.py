@@ -198,6 +198,34 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift():
     assert max(energies) <= energies[0] + 0.05
 
 
+@pytest.mark.parametrize("offset", [10.0, 30.0])
+def test_statics_of_an_umbilical_with_slack_cable_on_the_bottom(offset):
+    """rov_touchdown's 150 m near-neutral umbilical to an ROV landed 10 or 30 m from the ship's vertical
+    on the 100 m deep seabed: 40-50 m more cable than the straight path needs, which lies tensionless
+    on the bottom, where (without friction in statics) nothing holds it sideways. Newton alone cannot
+    solve that; the dynamic relaxation must carry it to rest (it used to stop after a step or two). The
+    solution balances as a whole: the end forces and the seabed's support carry the line's wet weight
+    w L to 1e-6 of it, with no net horizontal force (1e-6 w L); the hanging part is tensioned by its
+    own wet weight, so the top tension is w times the depth of the point where the tension vanishes
+    (to the weight of one element, w L_e = 2.3 N: that point is located to an element, and the bend
+    below it carries some weight by shear; measured 1.1 N); and 30-55 m of cable lies on the bottom."""
+    sc = cable_core.load_scenario(ROOT / "scenarios" / "rov_touchdown.toml",
+                                  overrides={"bottom.position": [offset, 0.0, -100.0]})
+    st = cable_core.solve_static(sc)
+    o, q = st.outputs, st.positions
+    w = wet_weight_per_length(sc)
+    weight = w * sc.cable.length
+    model = cable_core.model.CableModel(sc)
+    top, bottom = model.evaluate(q, st.velocities, np.zeros_like(q), 0.0).end_forces
+    # (end_forces: the cable's pull on its ends; seabed_force_total: the seabed's support, upwards here)
+    assert o["seabed_force_total"] - top[2] - bottom[2] == pytest.approx(weight, rel=1e-6)
+    assert abs(top[0] + bottom[0]) <= 1e-6 * weight
+    vanishing = int(np.argmax(st.tension <= 0.0))                      # first tensionless element
+    height = -0.5 * (q[vanishing, 2] + q[vanishing + 1, 2])
+    assert abs(o["tension_top"] - w * height) <= w * sc.cable.length / sc.cable.elements
+    assert 30.0 <= o["grounded_length"] <= 55.0
+
+
 def test_scenarios_with_a_seabed_run_and_touch_it():
     """The shipped seabed scenarios run 30 s, and each ends with cable (or the body) on the bottom."""
     for name in ("mooring_catenary_seabed", "rov_touchdown", "towed_body_grounding"):
