@@ -30,7 +30,7 @@ class EndMotion:
 
     position(t) = base + integral of the commanded velocity from base_time to t (trapezoidal) +
     A sin(2 pi (t - t0) / period); the commanded velocity is the velocity schedule, or the input set by
-    ``set_velocity``, held constant over a step. ``advance`` moves (base, base_time) along.
+    ``set_velocity`` (held, or linear in time from when it was set). ``advance`` moves (base, base_time) along.
     """
 
     def __init__(self, spec, t0: float):
@@ -40,19 +40,24 @@ class EndMotion:
             else np.zeros((0, 4))
         self.amplitude = np.array(spec.oscillation_amplitude if self.prescribed else (0.0, 0.0, 0.0), float)
         self.omega = 2.0 * np.pi / spec.oscillation_period if self.prescribed else 0.0
-        self.commanded: np.ndarray | None = None       # set_inputs override of the schedule
+        self.commanded: np.ndarray | None = None       # set_inputs override of the schedule (m/s) ...
+        self.commanded_slope = np.zeros(3)              # ... changing at this rate (m/s^2) ...
+        self.commanded_time = float(t0)                 # ... from this time (s)
         # the oscillation is measured from t0 so the end starts at its given position
         self.t0 = float(t0)
         self.base_time = float(t0)
 
-    def set_velocity(self, v) -> None:
-        """Override the velocity schedule with a constant commanded velocity (m/s) from now on."""
+    def set_velocity(self, v, t: float, slope=(0.0, 0.0, 0.0)) -> None:
+        """Override the velocity schedule from time t (s) on with the commanded velocity v (m/s),
+        changing linearly at ``slope`` (m/s^2; zero: held)."""
         self.commanded = np.array(v, dtype=float)
+        self.commanded_slope = np.array(slope, dtype=float)
+        self.commanded_time = float(t)
 
     def commanded_velocity(self, t: float) -> np.ndarray:
         """Velocity of the integrated (non-oscillating) part at time t (m/s)."""
         if self.commanded is not None:
-            return self.commanded.copy()
+            return self.commanded + self.commanded_slope * (t - self.commanded_time)
         return interp_rows(self.schedule, t)
 
     def _travel(self, t: float) -> np.ndarray:
@@ -71,11 +76,13 @@ class EndMotion:
         return self.commanded_velocity(t) + self.amplitude * (self.omega * math.cos(self.omega * (t - self.t0)))
 
     def acceleration(self, t: float) -> np.ndarray:
-        """Acceleration at time t (m/s^2): the schedule's slope (zero for a held input) plus the
-        oscillation's; right-sided at schedule breakpoints."""
+        """Acceleration at time t (m/s^2): the schedule's or the input's slope plus the oscillation's;
+        right-sided at schedule breakpoints."""
         acc = -self.amplitude * self.omega**2 * np.sin(self.omega * (t - self.t0))
+        if self.commanded is not None:
+            return acc + self.commanded_slope
         rows = self.schedule
-        if self.commanded is None and rows.shape[0] > 1 and rows[0, 0] <= t < rows[-1, 0]:
+        if rows.shape[0] > 1 and rows[0, 0] <= t < rows[-1, 0]:
             i = int(np.searchsorted(rows[:, 0], t, side="right")) - 1
             acc = acc + (rows[i + 1, 1:] - rows[i, 1:]) / (rows[i + 1, 0] - rows[i, 0])
         return acc

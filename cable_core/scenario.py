@@ -242,9 +242,19 @@ class Winch:
     """Payout / reel-in at the top end (positive rate = cable paid out)."""
 
     payout_schedule: tuple[tuple[float, ...], ...] = _key(
-        "rows", "s, m/s", "payout rate: rows [t, rate], t strictly increasing, linear in t, held beyond the "
-        "ends; needs a fixed or prescribed top", (),
+        "rows", "s, m/s", "commanded payout rate (the drive's setpoint, see max_acceleration): rows [t, rate], t "
+        "strictly increasing, linear in t, held beyond the ends; needs a fixed or prescribed top", (),
         columns=(_T, Col("rate", "m/s", -20.0, 20.0)), increasing=True)
+    max_acceleration: float = _key(
+        "float", "m/s^2", "acceleration limit a of the winch drive: the actual payout rate r follows the commanded "
+        "rate s (payout_schedule, or the payout input of the API, FMU and ROS node) as dr/dt = clip((s - r)/"
+        "time_constant, -a, a), integrated exactly; 0 = no drive (the rate is the command). The default is an "
+        "oceanographic winch's (the paper's 0 -> 1 m/s in 2 s)", 0.5, lo=0.0, hi=100.0)
+    time_constant: float = _key(
+        "float", "s", "time constant of the winch drive's speed loop (see max_acceleration): within "
+        "max_acceleration*time_constant of the setpoint the rate closes in exponentially, smoothing the ramp's "
+        "ends; 0 = a pure rate limit (a step command gives a linear ramp ending exactly on it); unused when "
+        "max_acceleration = 0", 1.0, lo=0.0, hi=100.0)
     min_length: float = _key("float", "m", "reel-in below this length is an error; <= cable.length", DERIVED,
                              lo=1e-6, hi=1e5, default_doc="0.05*cable.length")
     element_length: float = _key("float", "m", "nominal element length used when nodes are inserted / merged",
@@ -762,6 +772,10 @@ def schema_markdown() -> str:
 
 # ------------------------------------------------------------------------------------------ run-time inputs
 
+# |slope| (m/s^2) of a linearly changing run-time input (100 g): beyond any ship's or winch's
+INPUT_DERIVATIVE_LIMIT = 1e3
+
+
 def input_limits() -> dict[str, dict[str, Any]]:
     """Allowed ranges of the run-time inputs, derived from the schema's specs so that the Python API
     (``Simulation.set_inputs``, ``run``, ``step``), the CLI's ``--duration``, the FMU and the ROS node
@@ -773,17 +787,23 @@ def input_limits() -> dict[str, dict[str, Any]]:
 
     - ``ship_velocity``: the velocity columns of ``top.velocity_schedule`` (m/s, each component);
     - ``payout_rate``: the rate column of ``winch.payout_schedule`` (m/s, positive = paid out);
-    - ``duration``: ``solver.duration`` (s), also the bound of one ``Simulation.step``.
+    - ``duration``: ``solver.duration`` (s), also the bound of one ``Simulation.step``;
+    - ``ship_velocity_derivative``, ``payout_rate_derivative``: the slopes (m/s^2) of inputs that change
+      linearly in time, each within +-INPUT_DERIVATIVE_LIMIT (the inputs themselves stay in their ranges).
     """
     velocity = _specs(End)["velocity_schedule"].columns[1:]
     rate = _specs(Winch)["payout_schedule"].columns[1]
     duration = _specs(Solver)["duration"]
+    slope = {"lo": -INPUT_DERIVATIVE_LIMIT, "hi": INPUT_DERIVATIVE_LIMIT, "lo_open": False, "hi_open": False,
+             "unit": "m/s^2"}
     return {
         "ship_velocity": {"lo": max(c.lo for c in velocity), "hi": min(c.hi for c in velocity),
                           "lo_open": False, "hi_open": False, "unit": velocity[0].unit, "shape": (3,),
                           "source": "top.velocity_schedule"},
         "payout_rate": {"lo": rate.lo, "hi": rate.hi, "lo_open": False, "hi_open": False, "unit": rate.unit,
                         "shape": (), "source": "winch.payout_schedule"},
+        "ship_velocity_derivative": {**slope, "shape": (3,), "source": "INPUT_DERIVATIVE_LIMIT"},
+        "payout_rate_derivative": {**slope, "shape": (), "source": "INPUT_DERIVATIVE_LIMIT"},
         "duration": {"lo": duration.lo, "hi": duration.hi, "lo_open": duration.lo_open,
                      "hi_open": duration.hi_open, "unit": duration.unit, "shape": (), "source": "solver.duration"},
     }

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import validation
+from .drive import follow
 from .ends import interp_rows
 from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
@@ -26,7 +27,7 @@ OUTPUT_UNITS = {
     "top_x": "m", "top_y": "m", "top_z": "m",
     "body_x": "m", "body_y": "m", "body_z": "m", "body_depth": "m",
     "layback": "m", "cable_length": "m", "n_nodes": "-",
-    "payout_rate": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
+    "payout_rate": "m/s", "payout_rate_actual": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
     "twist_torque": "N m",
     "slack_length": "m", "slack_fraction": "-", "tension_min_s": "m",
     # only with a [seabed] (SEABED_OUTPUTS; touchdown NaN while the cable does not touch it):
@@ -41,9 +42,11 @@ MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
 
 
-def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, ev=None) -> dict:
-    """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t; ``ev`` is
-    the model's evaluation of that state if already at hand."""
+def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, payout_rate_actual,
+                    ev=None) -> dict:
+    """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t with the
+    commanded and the actual payout rate (m/s); ``ev`` is the model's evaluation of that state if
+    already at hand."""
     ev = ev or model.evaluate(q, v, acc, t)
     # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
     # on the end node, i.e. the end reaction of the weak form (eq. 19)
@@ -66,6 +69,7 @@ def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate,
         "cable_length": float(model.L.sum()),
         "n_nodes": float(model.n_nodes),
         "payout_rate": float(payout_rate),
+        "payout_rate_actual": float(payout_rate_actual),
         "ship_vx": float(ship_velocity[0]), "ship_vy": float(ship_velocity[1]),
         "ship_vz": float(ship_velocity[2]),
         "twist_torque": float(ev.torque),
@@ -99,9 +103,12 @@ class Simulation:
                                             sc.solver.max_newton_iterations))
         self.nominal_element = sc.winch.element_length
         self._payout_schedule = np.asarray(sc.winch.payout_schedule, dtype=float).reshape(-1, 2)
-        self._payout_command: float | None = None
+        self._payout_command: float | None = None    # set_inputs' payout rate (m/s) ...
+        self._payout_slope = 0.0                     # ... changing at this rate (m/s^2) ...
+        self._payout_command_time = float(sc.solver.t_start)   # ... from this time (s)
         self._length_rate = 0.0         # payout rate (m/s) of the last internal step: the damper's input
         self.time = float(sc.solver.t_start)
+        self._payout_actual = self.payout_rate(self.time)    # the winch drive's rate (m/s): starts on its setpoint
         self.steps = 0
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
@@ -133,27 +140,53 @@ class Simulation:
         return self.monitor.slack_events
 
     # ----------------------------------------------------------------- inputs
-    def set_inputs(self, ship_velocity=None, payout_rate=None) -> None:
+    def set_inputs(self, ship_velocity=None, payout_rate=None, ship_velocity_derivative=None,
+                   payout_rate_derivative=None) -> None:
         """Override the scenario schedules from now on: top-end velocity (m/s, world) and payout rate
-        (m/s, positive out). Values are held until the next call.
+        (m/s, positive out; the winch drive's setpoint, see winch.max_acceleration). Each is held until
+        the next call, or changes linearly from now at its derivative (m/s^2) given in the same call
+        (an FMU master's input interpolation); an input that would leave its range at the end of a
+        later ``step`` makes that step raise InputError.
 
-        Both are checked (shape, type, the schema's range: scenario.input_limits()) before either is
+        All are checked (shape, type, the schema's range: scenario.input_limits()) before any is
         applied; InputError names the field and leaves the simulation unchanged."""
         v = None if ship_velocity is None else validation.ship_velocity(ship_velocity)
         p = None if payout_rate is None else validation.payout_rate(payout_rate)
+        dv = np.zeros(3) if ship_velocity_derivative is None else \
+            validation.ship_velocity_derivative(ship_velocity_derivative)
+        dp = 0.0 if payout_rate_derivative is None else validation.payout_rate_derivative(payout_rate_derivative)
+        for name, value, derivative in (("ship_velocity", v, ship_velocity_derivative),
+                                        ("payout_rate", p, payout_rate_derivative)):
+            if derivative is not None and value is None:
+                raise InputError(f"{name}_derivative", f"needs {name} in the same call (the value it changes from)")
         if v is not None and (self.model.top_motion is None or not self.model.top_motion.prescribed):
             raise InputError("ship_velocity", f"the scenario's top end is {self.scenario.top.type!r}, not "
                              "'prescribed': its velocity cannot be set")
         if v is not None:
-            self.model.top_motion.set_velocity(v)
+            self.model.top_motion.set_velocity(v, self.time, dv)
         if p is not None:
-            self._payout_command = p
+            self._payout_command, self._payout_slope, self._payout_command_time = p, dp, self.time
 
     def payout_rate(self, t: float) -> float:
-        """Payout rate (m/s) at time t: the commanded input, else the scenario schedule."""
+        """Commanded payout rate (m/s) at time t, the winch drive's setpoint: the input (held or
+        linear in time), else the scenario schedule."""
         if self._payout_command is not None:
-            return self._payout_command
+            return self._payout_command + self._payout_slope * (t - self._payout_command_time)
         return float(interp_rows(self._payout_schedule, t)[0]) if self._payout_schedule.size else 0.0
+
+    @property
+    def payout_rate_actual(self) -> float:
+        """The winch's actual payout rate (m/s): its setpoint followed within winch.max_acceleration."""
+        return self._payout_actual
+
+    def _check_ramps(self, dt: float) -> None:
+        """InputError if a linearly changing input would leave its range within the next dt s."""
+        t = self.time + dt
+        if self._payout_command is not None and self._payout_slope != 0.0:
+            validation.ramp_end("payout_rate_derivative", self.payout_rate(t), "payout_rate", dt)
+        top = self.model.top_motion
+        if top is not None and top.commanded is not None and np.any(top.commanded_slope != 0.0):
+            validation.ramp_end("ship_velocity_derivative", top.commanded_velocity(t), "ship_velocity", dt)
 
     # ----------------------------------------------------------------- stepping
     def step(self, dt: float) -> None:
@@ -164,6 +197,7 @@ class Simulation:
         after the last successful internal step.
         """
         dt = checked_duration("dt", dt)
+        self._check_ramps(dt)
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
         for _ in range(n):
@@ -174,8 +208,10 @@ class Simulation:
         t = self.time
         tension_before = self._evaluation().tension
         try:
-            rate = 0.5 * (self.payout_rate(t) + self.payout_rate(t + h))
-            self._length_rate = rate
+            winch = self.scenario.winch
+            actual, rate = follow(self._payout_actual, self.payout_rate(t), self.payout_rate(t + h), h,
+                                  winch.max_acceleration, winch.time_constant)
+            self._payout_actual, self._length_rate = actual, rate     # rate: the step's mean
             if rate != 0.0:
                 new_length = self.model.L.sum() + rate * h
                 if new_length < self.scenario.winch.min_length:
@@ -219,7 +255,7 @@ class Simulation:
         top = self.model.top_motion
         ship_v = top.velocity(self.time) if top is not None else self.state.v[0]
         return compute_outputs(self.model, self.state.q, self.state.v, self.state.acc, self.time,
-                               ship_v, self.payout_rate(self.time), self._evaluation())
+                               ship_v, self.payout_rate(self.time), self._payout_actual, self._evaluation())
 
     def node_positions(self) -> np.ndarray:
         """Node positions (N+1, 3) in m, node 0 = top."""
@@ -276,6 +312,9 @@ class Simulation:
             "a": self.state.a.copy(), "L": m.L.copy(), "time": np.array(self.time),
             "steps": np.array(self.steps),
             "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
+            "payout_slope": np.array(self._payout_slope),
+            "payout_command_time": np.array(self._payout_command_time),
+            "payout_actual": np.array(self._payout_actual),     # the winch drive's state
             "length_rate": np.array(self._length_rate),   # the last step's payout rate: the damper reads it
         }
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
@@ -284,6 +323,8 @@ class Simulation:
                 arrays[f"{name}_base_time"] = np.array(motion.base_time)
                 arrays[f"{name}_commanded"] = (np.full(3, np.nan) if motion.commanded is None
                                                else motion.commanded.copy())
+                arrays[f"{name}_commanded_slope"] = motion.commanded_slope.copy()
+                arrays[f"{name}_commanded_time"] = np.array(motion.commanded_time)
         return arrays
 
     def rollback(self, d: dict) -> None:
@@ -297,12 +338,17 @@ class Simulation:
         self._length_rate = float(d["length_rate"])
         pc = float(d["payout_command"])
         self._payout_command = None if math.isnan(pc) else pc
+        self._payout_slope = float(d["payout_slope"])
+        self._payout_command_time = float(d["payout_command_time"])
+        self._payout_actual = float(d["payout_actual"])
         for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
             if motion is not None:
                 motion.base = d[f"{name}_base"].copy()
                 motion.base_time = float(d[f"{name}_base_time"])
                 cmd = d[f"{name}_commanded"]
                 motion.commanded = None if np.isnan(cmd).any() else cmd.copy()
+                motion.commanded_slope = d[f"{name}_commanded_slope"].copy()
+                motion.commanded_time = float(d[f"{name}_commanded_time"])
 
     def get_state(self) -> bytes:
         """Complete simulation state as bytes (numpy .npz, no pickle), tagged with a format, a version

@@ -254,7 +254,7 @@ def solve_static(sc, model: CableModel | None = None) -> StaticSolution:
         v = np.tile(np.array(sc.initial.ship_velocity, dtype=float), (model.n_nodes, 1))
         q, iterations, residual = equilibrium(model, initial_guess(model, sc), v, t0, sc.solver.newton_tol)
         acc = np.zeros_like(q)
-        outputs = compute_outputs(model, q, v, acc, t0, v[0], 0.0)
+        outputs = compute_outputs(model, q, v, acc, t0, v[0], 0.0, 0.0)
         tension = model.evaluate(q, v, acc, t0).tension
     finally:
         model.current = saved_current

@@ -20,7 +20,7 @@ from .errors import InputError
 from .scenario import input_limits
 
 STATE_FORMAT = "cable-sim-state"
-STATE_VERSION = 1
+STATE_VERSION = 2          # 2: the winch drive and the input slopes (simulation.checkpoint)
 # scenario keys that change what is recorded or for how long, not the state's future: a state saved
 # during a 700 s run may be restored into a 20 s run of the same scenario
 _NOT_IN_FINGERPRINT = {"name", "description", "solver.duration", "solver.output_interval",
@@ -75,29 +75,53 @@ def duration(field: str, value) -> float:
     return number(field, value, _LIMITS["duration"], "a number of seconds")
 
 
-def ship_velocity(value) -> np.ndarray:
-    """The top end's world velocity (vx, vy, vz) in m/s, each component in the schema's range."""
-    limit = _LIMITS["ship_velocity"]
-    expect = f"must be 3 numbers (vx, vy, vz), each in {range_text(limit)}"
+def vector(field: str, value, names: str = "(vx, vy, vz)") -> np.ndarray:
+    """A world-frame vector input (3 numbers) of ``field``, each component in its input_limits() range."""
+    limit = _LIMITS[field]
+    expect = f"must be 3 numbers {names}, each in {range_text(limit)}"
     if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
-        raise InputError("ship_velocity", f"{expect}, got {show(value)} ({type(value).__name__})")
+        raise InputError(field, f"{expect}, got {show(value)} ({type(value).__name__})")
     items = list(np.asarray(value, dtype=object).ravel()) if isinstance(value, np.ndarray) else list(value)
     if (isinstance(value, np.ndarray) and value.shape != (3,)) or len(items) != 3:
         shape = value.shape if isinstance(value, np.ndarray) else len(items)
-        raise InputError("ship_velocity", f"{expect}, got {shape} values: {show(value)}")
+        raise InputError(field, f"{expect}, got {shape} values: {show(value)}")
     out = np.empty(3)
     for i, c in enumerate(items):
         if not _is_number(c):
-            raise InputError("ship_velocity", f"{expect}, got component {i} = {show(c)} ({type(c).__name__})")
+            raise InputError(field, f"{expect}, got component {i} = {show(c)} ({type(c).__name__})")
         out[i] = float(c)
         if not math.isfinite(out[i]) or not _in_range(out[i], limit):
-            raise InputError("ship_velocity", f"{expect}, got component {i} = {show(c)}")
+            raise InputError(field, f"{expect}, got component {i} = {show(c)}")
     return out
+
+
+def ship_velocity(value) -> np.ndarray:
+    """The top end's world velocity (vx, vy, vz) in m/s, each component in the schema's range."""
+    return vector("ship_velocity", value)
+
+
+def ship_velocity_derivative(value) -> np.ndarray:
+    """The slope (ax, ay, az) in m/s^2 of a linearly changing ship velocity input."""
+    return vector("ship_velocity_derivative", value, "(ax, ay, az)")
 
 
 def payout_rate(value) -> float:
     """The payout rate in m/s (positive = paid out) in the schema's range."""
     return number("payout_rate", value, _LIMITS["payout_rate"])
+
+
+def payout_rate_derivative(value) -> float:
+    """The slope in m/s^2 of a linearly changing payout rate input."""
+    return number("payout_rate_derivative", value, _LIMITS["payout_rate_derivative"])
+
+
+def ramp_end(field: str, value, input_name: str, seconds: float) -> None:
+    """InputError naming ``field`` if the input ``input_name``, ramping at the slope ``field``, would
+    be ``value`` (a number or 3 numbers) in ``seconds`` s, outside its input_limits() range."""
+    limit = _LIMITS[input_name]
+    if not all(_in_range(float(c), limit) for c in np.atleast_1d(value)):
+        raise InputError(field, f"takes {input_name} to {show(value)} within the next {seconds:g} s, outside "
+                         f"{range_text(limit)}; set the inputs again before then")
 
 
 # ---------------------------------------------------------------------------------------- saved states
@@ -182,15 +206,20 @@ def decode_state(blob, sim) -> dict:
     pc = d.get("payout_command")
     if pc is None or pc.shape != () or pc.dtype.kind != "f":
         raise _bad("entry 'payout_command' missing or not a number")
+    for key in ("payout_slope", "payout_command_time", "payout_actual", "length_rate"):
+        out[key] = array(key, ())
     for name in ("top", "bottom"):
         motion = getattr(sim.model, f"{name}_motion")
-        keys = (f"{name}_base", f"{name}_base_time", f"{name}_commanded")
+        keys = (f"{name}_base", f"{name}_base_time", f"{name}_commanded", f"{name}_commanded_slope",
+                f"{name}_commanded_time")
         if motion is None:
             if any(k in d for k in keys):
                 raise _bad(f"has a moving {name} end, this simulation's {name} end does not move")
             continue
         out[keys[0]] = array(keys[0], (3,))
         out[keys[1]] = array(keys[1], ())
+        out[keys[3]] = array(keys[3], (3,))
+        out[keys[4]] = array(keys[4], ())
         cmd = d.get(keys[2])
         if cmd is None or cmd.shape != (3,) or cmd.dtype.kind != "f":
             raise _bad(f"entry {keys[2]!r} missing or not 3 numbers")

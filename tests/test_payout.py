@@ -8,10 +8,11 @@ from support import wet_weight_per_length
 
 
 def hanging(schedule, **over):
-    """The paper's 60 m cable with its 1200 N body hanging below a ship at rest (5 m elements)."""
+    """The paper's 60 m cable with its 1200 N body hanging below a ship at rest (5 m elements); the
+    winch drive off, so the schedule is the actual payout rate (the drive: tests/test_winch.py)."""
     return cable_core.load_scenario("scenarios/paper_release_1p543.toml", overrides={
         "top.velocity_schedule": [], "winch.payout_schedule": schedule, "solver.output_interval": 0.25,
-        **over})
+        "winch.max_acceleration": 0.0, **over})
 
 
 def schedule_integral(schedule, t):
