@@ -143,10 +143,10 @@ class Simulation:
     def set_inputs(self, ship_velocity=None, payout_rate=None, ship_velocity_derivative=None,
                    payout_rate_derivative=None) -> None:
         """Override the scenario schedules from now on: top-end velocity (m/s, world) and payout rate
-        (m/s, positive out; the winch drive's setpoint, see winch.max_acceleration). Each is held until
-        the next call, or changes linearly from now at its derivative (m/s^2) given in the same call
-        (an FMU master's input interpolation); an input that would leave its range at the end of a
-        later ``step`` makes that step raise InputError.
+        (m/s, positive out; the setpoint of the winch drive, see winch.max_acceleration, which starts
+        at the schedule's rate at t_start). Each is held until the next call, or changes linearly from
+        now at its derivative (m/s^2) given in the same call (an FMU master's input interpolation); an
+        input that would leave its range at the end of a later ``step`` makes that step raise InputError.
 
         All are checked (shape, type, the schema's range: scenario.input_limits()) before any is
         applied; InputError names the field and leaves the simulation unchanged."""
@@ -193,8 +193,10 @@ class Simulation:
         """Advance by dt seconds in equal internal steps no longer than solver.dt. Time accumulates the
         internal steps, so one step(2.0) and ten step(0.2) with solver.dt = 0.1 are bit-identical.
 
-        Raises SolverDivergence / ReelInLimitError; the simulation then stays at the state reached
-        after the last successful internal step.
+        Raises SolverDivergence / ReelInLimitError (a command that reels in below winch.min_length;
+        when only the drive, still running down after the command stopped reeling in, would, the winch
+        brakes to rest instead); the simulation then stays at the state reached after the last
+        successful internal step.
         """
         dt = checked_duration("dt", dt)
         self._check_ramps(dt)
@@ -214,8 +216,12 @@ class Simulation:
             self._payout_actual, self._length_rate = actual, rate     # rate: the step's mean
             if rate != 0.0:
                 new_length = self.model.L.sum() + rate * h
-                if new_length < self.scenario.winch.min_length:
-                    raise ReelInLimitError(t, new_length, self.scenario.winch.min_length)
+                if new_length < winch.min_length:
+                    if self.payout_rate(t + h) < 0.0:         # the command itself reels in past the limit
+                        raise ReelInLimitError(t, new_length, winch.min_length)
+                    # only the drive's run-down would: the winch brakes to rest at the limit
+                    self._payout_actual = self._length_rate = rate = 0.0
+            if rate != 0.0:
                 self.state = change_length(self.model, self.state, rate * h, rate, self.nominal_element)
             for motion in (self.model.top_motion, self.model.bottom_motion):
                 if motion is not None:

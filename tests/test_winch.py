@@ -174,3 +174,23 @@ def test_bad_drive_and_derivative_inputs_are_refused_by_name():
     assert sim.get_state() == before
     sim.step(0.4)                                   # 19.8 m/s: still in range
     assert sim.outputs()["payout_rate"] == pytest.approx(19.8)
+
+
+def test_reel_in_limit_is_an_error_for_the_command_and_a_brake_for_the_drive():
+    """Reeling in towards winch.min_length (59 m of 60): a command that reels in past it raises
+    ReelInLimitError with the state kept; once the command stops reeling in, the drive (still at
+    -1 m/s, 2 s from rest at 0.5 m/s^2) would run on past the limit: the winch brakes to rest
+    instead (rate 0 at once), above the limit, and stays there."""
+    sim = cable_core.Simulation(small(**{"winch.min_length": 59.0, "winch.time_constant": 0.0}))
+    sim.set_inputs(payout_rate=-1.0)
+    with pytest.raises(cable_core.ReelInLimitError):
+        for _ in range(40):
+            sim.step(0.1)
+    assert sim.payout_rate_actual == -1.0 and sim.outputs()["cable_length"] >= 59.0
+    sim.set_inputs(payout_rate=0.0)
+    sim.step(0.1)
+    assert sim.payout_rate_actual == 0.0
+    length = sim.outputs()["cable_length"]
+    assert 59.0 <= length < 59.0 + 0.1
+    sim.step(1.0)
+    assert sim.outputs()["cable_length"] == length
