@@ -14,6 +14,7 @@ import sys
 import sysconfig
 import tempfile
 import uuid
+import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
@@ -97,9 +98,23 @@ def python_runtime() -> dict:
             "version": version, "include": paths["include"]}
 
 
-def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "CableTow") -> Path:
+def input_derivative_references(fmu: Path) -> list[tuple[int, int]]:
+    """(input, its derivative's local) value-reference pairs of a built FMU: each input X that has a
+    local X_derivative (fmi2SetRealInputDerivatives on X sets it)."""
+    with zipfile.ZipFile(fmu) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    refs = {sv.get("name"): (sv.get("causality"), int(sv.get("valueReference")))
+            for sv in root.iter("ScalarVariable")}
+    return [(vr, refs[f"{name}_derivative"][1]) for name, (causality, vr) in refs.items()
+            if causality == "input" and refs.get(f"{name}_derivative", ("",))[0] == "local"]
+
+
+def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "CableTow",
+                 input_derivatives=()) -> Path:
     """Compile fmu/shim/cabletow_shim.c into ``out`` (a .so) for this Python and the slave class
-    ``class_name`` (the FMU's model identifier); needs gcc (or $CC)."""
+    ``class_name`` (the FMU's model identifier); ``input_derivatives``: (input, derivative local)
+    value-reference pairs for fmi2SetRealInputDerivatives (none: the call is pythonfmu's, unsupported).
+    Needs gcc (or $CC)."""
     runtime = runtime or python_runtime()
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if not cc:
@@ -108,7 +123,9 @@ def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "Cabl
     header.write_text("".join(f"#define CT_{name} {json.dumps(runtime[key], ensure_ascii=False)}\n" for name, key in
                               [("LIBPYTHON", "libpython"), ("PYTHONHOME", "home"), ("SEARCH_PATH", "search_path"),
                                ("PY_VERSION", "version")]) + f'#define CT_INNER "{INNER_BINARY}"\n'
-                      + f"#define CT_CLASS {json.dumps(class_name)}\n",
+                      + f"#define CT_CLASS {json.dumps(class_name)}\n"
+                      + "#define CT_INPUT_DERIVATIVES " + "".join(f"{{{a}u, {b}u}}, " for a, b in input_derivatives)
+                      + "\n",
                       encoding="utf-8")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", runtime["include"], "-include", str(header),
            "-o", str(out), str(SHIM_SOURCE), "-ldl", "-lpthread"]
@@ -125,7 +142,7 @@ def _cable_variables():
     from . import cabletow_fmu_slave as slave
 
     return {v.name: VariableInfo(v.unit if v.kind == "real" else "", v.display_unit, v.min, v.max)
-            for v in [*slave.PARAMETERS, *slave.INPUTS, *slave.OUTPUTS]}
+            for v in [*slave.PARAMETERS, *slave.INPUTS, *slave.OUTPUTS, *slave.INPUT_DERIVATIVES]}
 
 
 def build_fmu(scenario_path=None, out_dir=".") -> Path:
@@ -159,12 +176,12 @@ def build_fmu(scenario_path=None, out_dir=".") -> Path:
             built = _pythonfmu_build(script, stage, [core, scenarios, info, slave], Path(tmp) / "out")
         finally:
             sys.path.remove(str(stage))
-        shim = compile_shim(Path(tmp) / "CableTow.so")
+        shim = compile_shim(Path(tmp) / "CableTow.so", input_derivatives=input_derivative_references(built))
         variables = _cable_variables()
         t0 = float(sc.solver.t_start)
         return _rewrite(built, out_dir / "CableTow.fmu", lambda xml: patch_model_description(
             xml, variables, start_time=t0, stop_time=t0 + float(sc.solver.duration),
-            step_size=COMMUNICATION_STEP, can_handle_state=True,
+            step_size=COMMUNICATION_STEP, can_handle_state=True, can_interpolate_inputs=True,
             description=f"Underwater towed cable (cable_core), default scenario {scenario.stem}"),
             linux_binary=shim)
 

@@ -125,6 +125,10 @@ PARAMETERS = [
              f"steady tow velocity of the initial equilibrium, {c} component", index=i, display_unit="kn")
       for i, c in enumerate("xyz")],
     _param("winch.min_length", "winch.min_length", "m", "shortest cable length reel-in may reach"),
+    _param("winch.max_acceleration", "winch.max_acceleration", "m/s2",
+           "acceleration limit of the winch drive (0: none); winch.payout_rate is its setpoint"),
+    _param("winch.time_constant", "winch.time_constant", "s",
+           "time constant of the winch drive's speed loop (0: a pure acceleration limit)"),
     _param("winch.element_length", "winch.element_length", "m",
            "nominal length of the elements inserted during payout"),
     _param("solver.dt", "solver.dt", "s", "internal time step (do_step sub-steps)"),
@@ -137,8 +141,18 @@ INPUTS = [
           f"velocity of the ship tow point, world frame (z up), {c} component", display_unit="kn",
           min=_RANGES["ship_velocity"][0], max=_RANGES["ship_velocity"][1])
       for c in "xyz"],
-    Var("winch.payout_rate", "payout_rate", "m/s", "winch payout rate, positive = cable paid out",
-        min=_RANGES["payout_rate"][0], max=_RANGES["payout_rate"][1]),
+    Var("winch.payout_rate", "payout_rate", "m/s", "commanded winch payout rate (the drive's setpoint), "
+        "positive = cable paid out", min=_RANGES["payout_rate"][0], max=_RANGES["payout_rate"][1]),
+]
+# Each input's first time derivative over the next communication step (locals: the master sets them
+# through fmi2SetRealInputDerivatives, order 1, which the FMU's loader turns into fmi2SetReal on them;
+# canInterpolateInputs = true). ``key`` is the input's name.
+_SLOPE = _schema.input_limits()["payout_rate_derivative"]
+INPUT_DERIVATIVES = [
+    Var(f"{var.name}_derivative", var.name, "m/s2", f"time derivative of {var.name} over the next communication "
+        "step (set with fmi2SetRealInputDerivatives, order 1; 0 again after each step)",
+        min=_SLOPE["lo"], max=_SLOPE["hi"])
+    for var in INPUTS
 ]
 
 OUTPUTS = [
@@ -157,6 +171,8 @@ OUTPUTS = [
     Var("cable.layback", "layback", "m", "horizontal distance from the tow point to the towed body", min=0),
     Var("cable.twist_torque", "twist_torque", "N.m", "torque carried by the cable"),
     Var("cable.n_nodes", "n_nodes", "", "number of cable nodes", kind="int", min=2),
+    Var("winch.payout_rate_actual", "payout_rate_actual", "m/s",
+        "actual winch payout rate: winch.payout_rate followed by the drive (winch.max_acceleration)"),
     Var("vehicle.depth", "body_depth", "m", "towed body depth below the surface (positive down)"),
     Var("vehicle.x", "body_x", "m", "towed body position, world x"),
     Var("vehicle.y", "body_y", "m", "towed body position, world y"),
@@ -284,12 +300,15 @@ class CableTow(Fmi2Slave):
         # sets a parameter to its start value leaves the chosen scenario's value in place
         self._start = dict(self._params)
         self._inputs = self._default_inputs(base)
+        self._derivatives = {var.key: 0.0 for var in INPUT_DERIVATIVES}    # input name -> d/dt (this step)
         for var in PARAMETERS:
             self._register(var, Fmi2Causality.parameter, self._param_getter(var), self._param_setter(var))
         for var in INPUTS:
             self._register(var, Fmi2Causality.input, self._input_getter(var), self._input_setter(var))
         for var in OUTPUTS:
             self._register(var, Fmi2Causality.output, self._output_getter(var), None)
+        for var in INPUT_DERIVATIVES:
+            self._register(var, Fmi2Causality.local, self._derivative_getter(var), self._derivative_setter(var))
 
     # ---- variable plumbing ---------------------------------------------------------------------
 
@@ -329,6 +348,14 @@ class CableTow(Fmi2Slave):
         def setter(value):
             self._inputs[var.name] = value
             self._set.add(var.name)
+        return setter
+
+    def _derivative_getter(self, var):
+        return lambda: self._derivatives[var.key]
+
+    def _derivative_setter(self, var):
+        def setter(value):
+            self._derivatives[var.key] = value
         return setter
 
     def _output_getter(self, var):
@@ -466,7 +493,8 @@ class CableTow(Fmi2Slave):
 
     @_fatal_guard
     def do_step(self, current_time, step_size):
-        """Advance t -> t + h with the inputs held; False (fmi2Discard) leaves the pre-step state.
+        """Advance t -> t + h with the inputs held, or changing linearly at the derivatives the master
+        set for this step (then reset to 0); False (fmi2Discard) leaves the pre-step state.
 
         h is rounded to whole nanoseconds and the time kept as an integer nanosecond count, so the
         jittered step sizes of masters (0.10000000000000003 s) integrate exactly like 0.1 s."""
@@ -482,10 +510,12 @@ class CableTow(Fmi2Slave):
         if not (_finite(step_size) and step_size > 0):
             return self._discard(current_time, step_size,
                                  f"step size must be a finite positive number of seconds, got {step_size!r}")
-        bad = [f"{name} = {value!r}" for name, value in self._inputs.items() if not _finite(value)]
+        derivatives = {f"{name}_derivative": value for name, value in self._derivatives.items()}
+        bad = [f"{name} = {value!r}" for name, value in {**self._inputs, **derivatives}.items() if not _finite(value)]
         if bad:
             return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
         bad = [problem for var in INPUTS if (problem := _range_problem(var, self._inputs[var.name]))]
+        bad += [problem for var in INPUT_DERIVATIVES if (problem := _range_problem(var, self._derivatives[var.key]))]
         if bad:
             return self._discard(current_time, step_size, "input " + "; ".join(bad))
         t_own = self._t_ns / NS
@@ -496,15 +526,19 @@ class CableTow(Fmi2Slave):
         if step_ns == 0:
             return True                 # below the clock's 1 ns resolution: nothing to integrate
         velocity = tuple(self._inputs[f"ship.velocity_{c}"] for c in "xyz")
+        acceleration = tuple(self._derivatives[f"ship.velocity_{c}"] for c in "xyz")
         prescribed_top = self._sim.scenario.top.type == "prescribed"
-        if not prescribed_top and any(velocity):
+        if not prescribed_top and (any(velocity) or any(acceleration)):
             return self._discard(current_time, step_size,
                                  f"the scenario's top end is {self._sim.scenario.top.type!r}, not 'prescribed': "
-                                 f"the ship velocity inputs must stay 0, got {velocity}")
+                                 f"the ship velocity inputs and their derivatives must stay 0, got {velocity}, "
+                                 f"{acceleration}")
         before = self._sim.checkpoint()
         try:
             self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
-                                 payout_rate=self._inputs["winch.payout_rate"])
+                                 ship_velocity_derivative=acceleration if prescribed_top else None,
+                                 payout_rate=self._inputs["winch.payout_rate"],
+                                 payout_rate_derivative=self._derivatives["winch.payout_rate"])
             self._sim.step(step_ns / NS)
             out = self._sim.outputs()
             bad = [k for k, v in out.items() if not _finite(v) and k not in NAN_ALLOWED]
@@ -515,6 +549,7 @@ class CableTow(Fmi2Slave):
             return self._discard(current_time, step_size, str(exc))
         self._out = out
         self._t_ns += step_ns
+        self._derivatives = dict.fromkeys(self._derivatives, 0.0)    # they held for this step only
         return True
 
     def _discard(self, current_time, step_size, why: str) -> bool:
@@ -528,7 +563,8 @@ class CableTow(Fmi2Slave):
     @_fatal_guard
     def _get_fmu_state(self):
         """Immutable bytes: header JSON (parameters, inputs, spec) + the core's complete state."""
-        header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs, "t_ns": self._t_ns,
+        header = {"params": self._params, "set": sorted(self._set), "inputs": self._inputs,
+                  "derivatives": self._derivatives, "t_ns": self._t_ns,
                   "spec": list(self._spec) if self._spec else None, "raw": self._raw,
                   "initialized": self._initialized}
         head = json.dumps(header).encode()
@@ -562,6 +598,7 @@ class CableTow(Fmi2Slave):
         self._params = header["params"]
         self._set = set(header["set"])
         self._inputs = header["inputs"]
+        self._derivatives = header["derivatives"]
         self._t_ns = header["t_ns"]
         self._initialized = header["initialized"]
 

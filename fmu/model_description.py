@@ -19,6 +19,7 @@ UNITS = {
     "kg": ({"kg": 1}, {}),
     "m2": ({"m": 2}, {}),
     "m/s": ({"m": 1, "s": -1}, {"kn": 3600.0 / 1852.0}),
+    "m/s2": ({"m": 1, "s": -2}, {}),
     "kg/m": ({"kg": 1, "m": -1}, {}),
     "kg/m3": ({"kg": 1, "m": -3}, {}),
     "N": ({"kg": 1, "m": 1, "s": -2}, {"kN": 1e-3}),
@@ -40,7 +41,6 @@ class VariableInfo:
 CO_SIMULATION_FLAGS = {
     "needsExecutionTool": "false",
     "canHandleVariableCommunicationStepSize": "true",
-    "canInterpolateInputs": "false",
     "canBeInstantiatedOnlyOncePerProcess": "false",
     "canRunAsynchronuously": "false",
     "maxOutputDerivativeOrder": "0",
@@ -53,12 +53,15 @@ def _number(value: float) -> str:
 
 def patch_model_description(xml: bytes, variables: Mapping[str, VariableInfo], *,
                             start_time: float, stop_time: float, step_size: float,
-                            can_handle_state: bool, description: Optional[str] = None) -> bytes:
+                            can_handle_state: bool, can_interpolate_inputs: bool = False,
+                            description: Optional[str] = None) -> bytes:
     """Return the patched modelDescription.xml.
 
     ``variables`` maps variable names to their units/ranges (names not listed get none);
     ``start_time``, ``stop_time``, ``step_size`` (s) form the DefaultExperiment; ``can_handle_state``
-    sets canGetAndSetFMUstate and canSerializeFMUstate. Raises ValueError on an unknown unit.
+    sets canGetAndSetFMUstate and canSerializeFMUstate, ``can_interpolate_inputs`` canInterpolateInputs
+    (first input derivatives through fmi2SetRealInputDerivatives; no output derivatives:
+    maxOutputDerivativeOrder stays 0). Raises ValueError on an unknown unit.
     """
     root = ET.fromstring(xml)
     root.set("guid", "{" + str(uuid.uuid4()) + "}")
@@ -71,6 +74,7 @@ def patch_model_description(xml: bytes, variables: Mapping[str, VariableInfo], *
     flag = "true" if can_handle_state else "false"
     cosim.set("canGetAndSetFMUstate", flag)
     cosim.set("canSerializeFMUstate", flag)
+    cosim.set("canInterpolateInputs", "true" if can_interpolate_inputs else "false")
 
     for old in root.findall("UnitDefinitions") + root.findall("DefaultExperiment") + root.findall("ModelStructure"):
         root.remove(old)

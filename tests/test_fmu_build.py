@@ -91,6 +91,8 @@ def test_capability_flags_and_default_experiment(built):
     assert cs.get("canGetAndSetFMUstate") == "true"
     assert cs.get("canSerializeFMUstate") == "true"
     assert cs.get("canHandleVariableCommunicationStepSize") == "true"
+    # first input derivatives (the loader's fmi2SetRealInputDerivatives), no output derivatives
+    assert cs.get("canInterpolateInputs") == "true" and cs.get("maxOutputDerivativeOrder") == "0"
     raw = tomllib.loads(SCENARIO.read_text())
     exp = root.find("DefaultExperiment")
     assert float(exp.get("startTime")) == raw["solver"].get("t_start", 0.0)
@@ -123,6 +125,8 @@ def test_interface_names_causalities_and_descriptions(built):
     v = _variables(_md(built[0]))
     for name in ["ship.velocity_x", "ship.velocity_y", "ship.velocity_z", "winch.payout_rate"]:
         assert v[name].get("causality") == "input"
+        assert v[f"{name}_derivative"].get("causality") == "local"      # where its derivative goes
+    assert v["winch.payout_rate_actual"].get("causality") == "output"
     for name in ["cable.tension_top", "vehicle.depth", "cable.force_x", "cable.force_y", "cable.force_z",
                  "vehicle.x", "vehicle.y", "cable.layback", "cable.unstretched_length", "cable.tension_min"]:
         assert v[name].get("causality") == "output"
@@ -217,6 +221,7 @@ def test_patch_on_minimal_description():
     assert root.get("guid") != "old"
     assert root.find("CoSimulation").get("needsExecutionTool") == "false"
     assert root.find("CoSimulation").get("canGetAndSetFMUstate") == "false"
+    assert root.find("CoSimulation").get("canInterpolateInputs") == "false"       # unless asked for
     order = [child.tag for child in root]
     assert order == ["CoSimulation", "UnitDefinitions", "DefaultExperiment", "ModelVariables", "ModelStructure"]
     assert sorted(u.get("name") for u in root.find("UnitDefinitions")) == ["N", "kg", "m/s"]

@@ -43,8 +43,9 @@ def _at(res, t):
 def test_payout_adds_the_commanded_length(fmpy_run):
     r = fmpy_run
     assert r["cable_length"][_at(r, 29.0)] == 60.0
-    # trapezoid 0 -> 1 m/s -> 0 with equal ramps: area = rate * (payout_stop - payout_start) = 25 m
-    assert r["cable_length"][-1] == pytest.approx(85.0, abs=1e-9)
+    # trapezoid 0 -> 1 m/s -> 0 with equal ramps: area = rate * (payout_stop - payout_start) = 25 m, paid
+    # out through the winch drive, whose tail 18 s after the ramp is below 0.5 e^-18 m ~ 1e-8 m
+    assert r["cable_length"][-1] == pytest.approx(85.0, abs=1e-7)
     assert r["depth"][-1] > r["depth"][_at(r, 29.0)] + 10.0       # the released body goes deeper
 
 
@@ -257,7 +258,10 @@ def test_ssp_package_runs_in_libcosim_like_the_coupled_example(fmus, tmp_path):
                 rows[key].append(value)
     for key, values in rows.items():
         assert np.array_equal(np.array(values), expected[key]), key
-    assert rows["cable_length"][-1] == pytest.approx(60.0 + 0.5 * m.stop_time, abs=1e-9)
+    # 0.5 m/s from the start through the winch drive (0.5 m/s^2, 1 s): the step is within its linear band,
+    # r = 0.5 (1 - e^-t), which pays out 0.5 (T - (1 - e^-T)) m
+    assert rows["cable_length"][-1] == pytest.approx(60.0 + 0.5 * (m.stop_time - 1.0 + np.exp(-m.stop_time)),
+                                                     abs=1e-9)
 
 
 def test_ecos_command_line_runs_the_ssp_package_out_of_process(fmus, tmp_path):
@@ -280,5 +284,7 @@ def test_ecos_command_line_runs_the_ssp_package_out_of_process(fmus, tmp_path):
     rows = (tmp_path / "CableTowShip.csv").read_text().splitlines()
     header = [h.strip() for h in rows[0].split(",")]
     last = rows[-1].split(",")
-    assert float(last[header.index("cable::cable.unstretched_length[REAL]")]) == pytest.approx(65.0, abs=1e-6)
+    # 0.5 m/s through the winch drive from rest (see the libcosim test above): 60 + 0.5 (10 - 1 + e^-10) m
+    assert float(last[header.index("cable::cable.unstretched_length[REAL]")]) == \
+        pytest.approx(60.0 + 0.5 * (9.0 + np.exp(-10.0)), abs=1e-5)
     assert float(last[header.index("ship::velocity_x[REAL]")]) > 0.1          # the ship got going

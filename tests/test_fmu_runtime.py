@@ -21,6 +21,7 @@ from fmu.build import DEFAULT_SCENARIO, build_fmu  # noqa: E402
 from fmu.cabletow_fmu_slave import USE_COMPILED_KERNEL  # noqa: E402  (the core runs compare alike)
 
 FAST = {"cable.elements": 4, "solver.dt": 0.1}
+DRIVE_OFF = {"winch.max_acceleration": 0.0}      # no winch drive: the payout input is the rate (exact lengths)
 OUTPUT_KEYS = {"cable.tension_top": "tension_top", "cable.force_x": "force_top_x",
                "cable.force_z": "force_top_z", "cable.tension_min": "tension_min",
                "vehicle.depth": "body_depth", "vehicle.x": "body_x", "cable.layback": "layback",
@@ -143,7 +144,9 @@ def test_fmu_matches_core_bit_for_bit(fmu_dir):
         sim.set_inputs(ship_velocity=(U, 0.0, 0.0), payout_rate=payout)
         sim.step(0.2)
         assert inst.outputs() == _core_outputs(sim)
-    assert inst.get("cable.unstretched_length") == pytest.approx(60.0 + 0.5 * 10 * 0.2, rel=1e-12)
+    # the default winch drive (0.5 m/s^2, 1 s) takes the 0.5 m/s step within its linear band: the rate
+    # closes in as 0.5 (1 - exp(-t)) over the last 2 s, paying out 0.5 (2 - (1 - exp(-2))) m
+    assert inst.get("cable.unstretched_length") == pytest.approx(60.0 + 0.5 * (1.0 + math.exp(-2.0)), rel=1e-12)
     inst.close()
 
 
@@ -298,7 +301,7 @@ def test_two_instances_are_independent(fmu_dir):
     reference = alone.outputs()
     alone.close()
     a = Instance(fmu_dir, "a")
-    b = Instance(fmu_dir, "b", params={"cable.length": 70.0, "cable.elements": 4})
+    b = Instance(fmu_dir, "b", params={"cable.length": 70.0, "cable.elements": 4, **DRIVE_OFF})
     a.inputs(U, 0.0)
     b.inputs(-U, 1.0)
     for _ in range(5):
@@ -344,7 +347,7 @@ def test_bad_input_or_step_is_discarded_and_leaves_the_state(fmu_dir, name, valu
 
 
 def test_reel_in_past_the_limit_is_discarded_at_the_pre_step_state(fmu_dir):
-    inst = Instance(fmu_dir)
+    inst = Instance(fmu_dir, params=DRIVE_OFF)
     inst.inputs(U, 0.0)
     inst.step(0.5)
     inst.inputs(U, -20.0)           # 100 m of reel-in from a 60 m cable
@@ -352,6 +355,26 @@ def test_reel_in_past_the_limit_is_discarded_at_the_pre_step_state(fmu_dir):
     inst.inputs(U, -1.0)            # a feasible retry
     inst.step(1.0)
     assert inst.get("cable.unstretched_length") == pytest.approx(59.0)
+    inst.close()
+
+
+def test_after_a_reel_in_discard_a_stop_command_brakes_the_drive(fmu_dir):
+    """With the winch drive on (a pure 0.5 m/s^2 limit), reeling in at 1 m/s towards winch.min_length =
+    59.5 m is Discarded at the limit; the master's retries with payout 0 succeed although the drive,
+    2 s and 1 m from rest, would run on past the limit: the winch brakes to rest (payout_rate_actual
+    0) above the limit and stays there."""
+    inst = Instance(fmu_dir, params={"winch.min_length": 59.5, "winch.time_constant": 0.0})
+    inst.inputs(U, -1.0)
+    with pytest.raises(FMICallException):
+        for _ in range(20):
+            inst.step(0.5)
+    assert any(status == 2 and "min_length" in m for status, m in inst.messages)
+    inst.inputs(U, 0.0)
+    for _ in range(4):
+        inst.step(0.5)
+        assert inst.get("cable.unstretched_length") >= 59.5
+    assert inst.get("winch.payout_rate_actual") == 0.0
+    assert inst.get("cable.unstretched_length") < 59.5 + 0.5
     inst.close()
 
 
@@ -534,7 +557,7 @@ def test_simulate_fmu_continues_after_a_discard(fmu_dir):
         return True
 
     res = fmpy.simulate_fmu(str(path), start_time=0.0, stop_time=1.0, output_interval=0.1, fmu_instance=inst.s,
-                            start_values={**FAST, "winch.payout_rate": 25.0, "ship.velocity_x": U},
+                            start_values={**FAST, **DRIVE_OFF, "winch.payout_rate": 25.0, "ship.velocity_x": U},
                             output=["cable.unstretched_length"], step_finished=step_finished, terminate=False)
     assert fixed == [0.0]
     assert res["time"][-1] == pytest.approx(1.0)
@@ -685,4 +708,102 @@ def test_logging_off_still_reports_warnings_discards_and_errors(fmu_dir):
     inst.messages.clear()
     inst.initialise()
     assert not [m for _s, m in inst.messages if "cable core" in m]
+    inst.close()
+
+
+RAMP = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 1.0], [6.0, 1.0], [8.0, 0.0]])   # payout setpoint [t, m/s]
+
+
+def _ramp_runs(fmu_dir, params, derivatives=False, seconds=10.0, h=0.1):
+    """Top tensions of the FMU fed RAMP at steps of h s (hanging case, ship at rest), its value at each
+    communication point held (or, with ``derivatives``, interpolated through fmi2SetRealInputDerivatives)
+    and of the core running the same RAMP as its continuous schedule, at the same times."""
+    inst = Instance(fmu_dir, params=params)
+    sim = _core({**params, "top.velocity_schedule": [], "winch.payout_schedule": RAMP.tolist()})
+    fmu_T, core_T = [], []
+    for k in range(round(seconds / h)):
+        t = k * h
+        inst.inputs(0.0, float(np.interp(t, RAMP[:, 0], RAMP[:, 1])))
+        if derivatives:
+            i = np.searchsorted(RAMP[:, 0], t, side="right") - 1
+            slope = (RAMP[i + 1, 1] - RAMP[i, 1]) / (RAMP[i + 1, 0] - RAMP[i, 0]) if i + 1 < len(RAMP) else 0.0
+            inst.s.setRealInputDerivatives([inst.vr["winch.payout_rate"]], [1], [slope])
+        inst.step(h)
+        sim.step(h)
+        fmu_T.append(inst.get("cable.tension_top"))
+        core_T.append(sim.outputs()["tension_top"])
+    lengths = inst.get("cable.unstretched_length"), sim.outputs()["cable_length"]
+    inst.close()
+    return np.array(fmu_T), np.array(core_T), lengths
+
+
+def test_held_payout_ramp_at_0p1_s_reproduces_the_continuous_ramp_through_the_winch_drive(fmu_dir):
+    """A 0 -> 1 m/s -> 0 payout ramp (2 s ramps) fed at the default 0.1 s communication step, each value
+    held (a staircase of 0.05 m/s jumps), against the core's run of the same ramp as a schedule. With the
+    default drive (0.5 m/s^2, 1 s) the rate cannot jump: the held staircase is the ramp delayed by half a
+    step on average, and the tension, which follows the payout's acceleration smoothly over the drive's
+    time constant, differs by about its rate of change times that delay: under 1 % of the peak
+    (measured 0.71 %; 0.52 % with the paper's 12 elements while towing). Without the drive each jump
+    sends an axial wave of m c dv ~ 220 N: the same feed then differs by 13 %."""
+    fmu_T, core_T, (fmu_L, core_L) = _ramp_runs(fmu_dir, {})
+    assert fmu_L == pytest.approx(core_L, abs=0.01)             # both 65 m less the drive's tail (~6 cm)
+    assert np.abs(fmu_T - core_T).max() < 0.01 * core_T.max()
+    fmu_T, core_T, _ = _ramp_runs(fmu_dir, DRIVE_OFF)
+    assert np.abs(fmu_T - core_T).max() > 0.05 * core_T.max()
+
+
+def test_input_derivatives_reproduce_the_ramp_without_the_drive(fmu_dir):
+    """The same ramp with the drive off, each communication point giving the value and its slope
+    (fmi2SetRealInputDerivatives, order 1): the FMU's command is the schedule's own line over every
+    step, so the tension matches the core's to round-off (1e-5 relative, measured 7e-7: the command's
+    last bits differ, p + dp (t - t0) against the schedule's interpolation, and node insertion
+    amplifies them), where the held staircase differed by 13 % (test above)."""
+    fmu_T, core_T, (fmu_L, core_L) = _ramp_runs(fmu_dir, DRIVE_OFF, derivatives=True)
+    assert fmu_L == pytest.approx(65.0, abs=1e-9) and core_L == pytest.approx(65.0, abs=1e-9)
+    np.testing.assert_allclose(fmu_T, core_T, rtol=1e-5)
+
+
+def test_input_derivatives_are_refused_unless_first_order_of_an_input(fmu_dir):
+    """Order 2, or a derivative of an output, is fmi2Error with a message, and nothing is set: the next
+    step holds the input (no slope). A derivative holds for one step only."""
+    inst = Instance(fmu_dir, params=DRIVE_OFF)
+    inst.inputs(0.0, 0.0)
+    rate = inst.vr["winch.payout_rate"]
+    for vrs, order, text in (([rate], [2], "only first derivatives"),
+                             ([rate, inst.vr["cable.tension_top"]], [1, 1], "not a continuous real input")):
+        with pytest.raises(FMICallException) as err:
+            inst.s.setRealInputDerivatives(vrs, order, [1.0] * len(vrs))
+        assert err.value.status == 3 and any(text in m for _s, m in inst.messages), inst.messages
+    inst.step(1.0)
+    assert inst.get("cable.unstretched_length") == 60.0
+    inst.s.setRealInputDerivatives([rate], [1], [0.5])
+    assert inst.get("winch.payout_rate_derivative") == 0.5
+    inst.step(1.0)                                           # 0 -> 0.5 m/s over the step: 0.25 m
+    assert inst.get("winch.payout_rate_derivative") == 0.0
+    inst.step(1.0)                                           # held at 0 again
+    assert inst.get("cable.unstretched_length") == pytest.approx(60.25, abs=1e-12)
+    inst.close()
+
+
+def test_state_mid_drive_ramp_with_a_pending_derivative_restores_bit_identically(fmu_dir):
+    """getFMUstate in the middle of a drive ramp with an input derivative set for the next step:
+    restoring it and repeating the steps gives bit-identical outputs (the drive's rate included)."""
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 1.5)
+    inst.step(1.0)
+    inst.s.setRealInputDerivatives([inst.vr["ship.velocity_x"]], [1], [0.05])
+    state, t = inst.s.getFMUstate(), inst.t
+    actual = inst.get("winch.payout_rate_actual")
+    assert 0.0 < actual < 1.5
+
+    def steps():
+        for _ in range(3):
+            inst.step(0.5)
+        return {**inst.outputs(), "rate": inst.get("winch.payout_rate_actual")}
+    first = steps()
+    inst.s.setFMUstate(state)
+    inst.t = t
+    assert inst.get("winch.payout_rate_actual") == actual
+    assert steps() == first
+    inst.s.freeFMUstate(state)
     inst.close()

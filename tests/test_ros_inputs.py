@@ -28,7 +28,8 @@ from ros2_node.harness import (Lockstep, NodeProcess, diagnostic_values, isolate
                                stamp_seconds, tow_and_body, wait_diagnostics)
 
 DOMAIN = 100 + os.getpid() % 40
-COARSE = ["cable.length=30", "cable.elements=6"]     # the paper's release case, 30 m in 5 m elements
+# the paper's release case, 30 m in 5 m elements; no winch drive, so a payout command is the rate at once
+COARSE = ["cable.length=30", "cable.elements=6", "winch.max_acceleration=0"]
 LENGTH, BODY_WET_WEIGHT = 30.0, 1200.0
 TOW_X = 5.0                  # initial_ship_pose [10, 0, 0] with tow_point_offset [-5, 0, 0]
 TIMEOUT, DECEL = 1.0, 0.5    # s, m/s^2

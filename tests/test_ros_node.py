@@ -202,12 +202,16 @@ def test_payout_lengthens_cable_and_adds_poses(simtime):
     assert polyline_length(client.latest("cable/poses")) == pytest.approx(LENGTH, rel=2e-3)
     lock.run(12.0, payout=1.0)
     lock.run(0.5)
+    # 12 s commanded at 1 m/s, through the core's winch drive (0.5 m/s^2, 1 s; the scenario defaults):
+    # 0.25 m ramping to 0.5 m/s in the first second, 11 - 0.5 (1 - e^-11) m closing in on 1 m/s over the
+    # next 11, then 0.4375 m braking at 0.5 m/s^2 over the last 0.5 s once the command is 0
+    paid = 0.25 + 11.0 - 0.5 * (1.0 - math.exp(-11.0)) + 0.4375
     msg = client.latest("cable/poses")
-    assert polyline_length(msg) == pytest.approx(LENGTH + 12.0, abs=0.15)   # 12 s at 1 m/s
+    assert polyline_length(msg) == pytest.approx(LENGTH + paid, abs=0.15)
     assert len(msg.poses) >= n0 + 2                                           # 5 m elements
     values = wait_diagnostics(client, lambda v: True)
-    assert float(values["cable_length_m"]) == pytest.approx(LENGTH + 12.0, abs=0.1)
-    assert client.latest("body/depth").data == pytest.approx(LENGTH + 12.0, abs=0.2)
+    assert float(values["cable_length_m"]) == pytest.approx(LENGTH + paid, abs=0.1)
+    assert client.latest("body/depth").data == pytest.approx(LENGTH + paid, abs=0.2)
 
 
 # ------------------------------------------------------------------ failures
@@ -323,13 +327,13 @@ def test_reel_in_stops_at_the_minimum_length(simtime):
     proc, client, lock = simtime
     assert client.reset().success
     lock.run(0.5)
-    lock.run(12.0, payout=-3.0)                     # would be 36 m of reel-in: stops at 1.5 m
+    lock.run(15.0, payout=-3.0)                     # would be 35.75 m of reel-in (the drive): stops at 1.5 m
     values = wait_diagnostics(client, lambda v: v["level"] == 1, what="diagnostics WARN")
     assert "reel-in stopped" in values["message"]
     min_length = 0.05 * LENGTH                      # the scenario default winch.min_length
     assert min_length <= float(values["cable_length_m"]) < min_length + 0.5
     assert lock.latest_stamp() == pytest.approx(lock.t, abs=1e-9)   # still advancing
-    lock.run(1.0, payout=1.0)                       # paying out again lifts the block
+    lock.run(3.0, payout=1.0)                       # paying out again lifts the block (1.8 m: the drive)
     # (the status may stay WARN for another reason: paying out after a fast reel-in slackens the line)
     values = wait_diagnostics(client, lambda v: "reel-in stopped" not in v["message"],
                               what="diagnostics without the reel-in block")

@@ -9,6 +9,8 @@
  *                    the build environment's site-packages); written at build time
  *   CT_PY_VERSION    "3.11": a host that already runs another Python is refused with a message
  *   CT_INNER         file name of pythonfmu's original binary, next to this one
+ *   CT_INPUT_DERIVATIVES  "{input vr, derivative vr}, ..." pairs: the slave's local that holds each
+ *                    input's first derivative (empty: fmi2SetRealInputDerivatives goes to pythonfmu)
  *
  * What it does that pythonfmu's binary alone does not:
  *   - loads libpython itself (dlopen RTLD_GLOBAL) when the host has none, and starts the interpreter
@@ -22,6 +24,8 @@
  *   - returns fmi2Error (not OK) from a call during which the slave logged an error: the slave reports
  *     refused parameters that way instead of raising (which pythonfmu turns into fmi2Fatal);
  *   - fmi2GetBooleanStatus(fmi2Terminated) is false: a Discard never asks the master to stop;
+ *   - implements fmi2SetRealInputDerivatives (pythonfmu answers "not supported") for first derivatives:
+ *     each is an fmi2SetReal of the input's derivative local (CT_INPUT_DERIVATIVES), all checked first;
  *   - compensates three reference-count faults of pythonfmu 0.7.0's fmi2Instantiate: it releases the
  *     slave module's __dict__ once per call (a borrowed reference), it inserts the resources folder
  *     into sys.path once more per call with a leaked reference, and it leaks the list it makes of the
@@ -50,6 +54,9 @@
 #endif
 #ifndef CT_CLASS
 #define CT_CLASS "CableTow"          /* the slave class (pythonfmu's model identifier) */
+#endif
+#ifndef CT_INPUT_DERIVATIVES
+#define CT_INPUT_DERIVATIVES
 #endif
 
 #define EXPORT __attribute__((visibility("default")))
@@ -599,8 +606,6 @@ FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate st, fmi2Byte *b, s
 FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte *b, size_t size, fmi2FMUstate *st), (s->inner, b, size, st))
 FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference *u, size_t nu, const fmi2ValueReference *z,
                                        size_t nz, const fmi2Real *dv, fmi2Real *dz), (s->inner, u, nu, z, nz, dv, dz))
-FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference *vr, size_t n, const fmi2Integer *order,
-                                      const fmi2Real *v), (s->inner, vr, n, order, v))
 FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference *vr, size_t n, const fmi2Integer *order,
                                        fmi2Real *v), (s->inner, vr, n, order, v))
 FORWARD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nsp), (s->inner, t, h, nsp))
@@ -609,3 +614,45 @@ FORWARD(fmi2GetStatus, (fmi2Component c, fmi2StatusKind k, fmi2Status *v), (s->i
 FORWARD(fmi2GetRealStatus, (fmi2Component c, fmi2StatusKind k, fmi2Real *v), (s->inner, k, v))
 FORWARD(fmi2GetIntegerStatus, (fmi2Component c, fmi2StatusKind k, fmi2Integer *v), (s->inner, k, v))
 FORWARD(fmi2GetStringStatus, (fmi2Component c, fmi2StatusKind k, fmi2String *v), (s->inner, k, v))
+
+/* ---- input derivatives ------------------------------------------------------------------------ */
+static const struct { fmi2ValueReference input, derivative; } input_derivatives[] = {
+    CT_INPUT_DERIVATIVES {0u, 0u}                     /* the last entry only ends the list */
+};
+#define N_INPUT_DERIVATIVES (sizeof input_derivatives / sizeof input_derivatives[0] - 1)
+
+/* First derivatives of continuous real inputs, valid for the next fmi2DoStep: each becomes an fmi2SetReal of
+ * the input's derivative local. Nothing is set unless every entry is an order-1 derivative of such an input. */
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                              const fmi2Integer order[], const fmi2Real value[])
+{
+    Shim *s = c;
+    if (!s) return fmi2Error;
+    s->worst = fmi2OK;
+    if (N_INPUT_DERIVATIVES == 0)
+        return merge(s, ((fmi2Status (*)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Integer *,
+                                          const fmi2Real *))inner_fmi2SetRealInputDerivatives)(s->inner, vr, n, order, value));
+    if (n == 0) return fmi2OK;
+    if (!vr || !order || !value) {
+        host_log(&s->host, s->name, fmi2Error, "fmi2SetRealInputDerivatives: NULL argument");
+        return fmi2Error;
+    }
+    fmi2ValueReference *target = malloc(n * sizeof *target);
+    if (!target) return fmi2Error;
+    for (size_t i = 0; i < n; i++) {
+        size_t k = 0;
+        while (k < N_INPUT_DERIVATIVES && input_derivatives[k].input != vr[i]) k++;
+        if (k == N_INPUT_DERIVATIVES || order[i] != 1) {
+            host_log(&s->host, s->name, fmi2Error, "fmi2SetRealInputDerivatives: %s (value reference %u, order %d); "
+                     "refused, nothing set", k == N_INPUT_DERIVATIVES ? "not a continuous real input"
+                     : "only first derivatives (order 1) are interpolated", vr[i], (int)order[i]);
+            free(target);
+            return fmi2Error;
+        }
+        target[i] = input_derivatives[k].derivative;
+    }
+    fmi2Status st = ((fmi2Status (*)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Real *))
+                     inner_fmi2SetReal)(s->inner, target, n, value);
+    free(target);
+    return merge(s, st);
+}
