@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import math
 import os
 import signal
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import cable_core
-from cable_core import validation
+from cable_core import sweep, validation
 from cable_core.errors import CableSimError, InputError, ReelInLimitError, ScenarioError, SolverDivergence
 from cable_core.monitor import EXTREME_OUTPUTS     # the outputs whose extremes summary.json reports
 from cable_core.results import (SNAPSHOTS, SUMMARY, TIMESERIES, OutputError, OutputFolder, OutputFolderError,
@@ -514,6 +515,122 @@ def cmd_build_fmu(args) -> int:
 
 
 # ----------------------------------------------------------------------------------------------
+# sweep
+# ----------------------------------------------------------------------------------------------
+
+# (depth, tension, slack length) columns the envelope plots draw, by mode: the static equilibrium's
+# values, or a dynamic case's extremes (deepest body, largest top tension, any slack)
+ENVELOPE_COLUMNS = {"static": ("body_depth", "tension_top", "slack_length"),
+                    "dynamic": ("body_depth_max", "tension_top_max", "slack_length_max")}
+MAX_ENVELOPE_PLOTS = 50
+
+
+def axis_label(key: str, units: dict) -> str:
+    return f"{key} [{units.get(key, '-')}]"
+
+
+def write_sweep_plots(out: Path, result, mode: str, x_key: str | None, line_key: str | None,
+                      limit: float | None) -> list[Path]:
+    """envelope.png (or envelope_NN.png, one per combination of the other varied keys): body depth and
+    top tension against ``x_key`` (default tow.speed, else the first varied key), one line per
+    ``line_key`` (default cable.length)."""
+    keys = result.keys
+    x_key = x_key or (sweep.TOW_SPEED if sweep.TOW_SPEED in keys else keys[0])
+    if line_key is None:
+        line_key = "cable.length" if "cable.length" in keys and x_key != "cable.length" else None
+    for k in (x_key, line_key):
+        if k is not None and k not in keys:
+            raise ScenarioError("--plot-x" if k == x_key else "--plot-lines",
+                                f"{k!r} is not a varied key (varied: {', '.join(keys)})")
+    numeric = all(isinstance(r[k], (int, float)) and not isinstance(r[k], bool)
+                  for r in result.rows for k in (x_key, line_key) if k is not None)
+    if not numeric:
+        print(f"note: envelope plots skipped ({x_key} or {line_key} is not a number)", file=sys.stderr)
+        return []
+    plotting = load_plotting()
+    if plotting is None:
+        return []
+    others = [k for k in keys if k not in (x_key, line_key)]
+    groups: dict[tuple, list[dict]] = {}
+    for r in result.rows:
+        groups.setdefault(tuple(json.dumps(r[k]) for k in others), []).append(r)
+    if len(groups) > MAX_ENVELOPE_PLOTS:
+        print(f"note: {len(groups)} envelope plots would be drawn; only the first {MAX_ENVELOPE_PLOTS}",
+              file=sys.stderr)
+    depth, tension, slack = ENVELOPE_COLUMNS[mode]
+    suffix = " (extremes of the run)" if mode == "dynamic" else " (static)"
+    paths = []
+    for i, (group, rows) in enumerate(list(groups.items())[:MAX_ENVELOPE_PLOTS]):
+        name = "envelope.png" if len(groups) == 1 else f"envelope_{i:02d}.png"
+        fixed = ", ".join(f"{k} = {v}" for k, v in zip(others, group))
+        col = {c: np.array([r[c] for r in rows], dtype=float)
+               for c in (x_key, depth, tension, slack)}
+        lines = (np.array([r[line_key] for r in rows], dtype=float) if line_key else np.zeros(len(rows)))
+        with np.errstate(invalid="ignore"):
+            is_slack = col[slack] > 0.0
+        paths.append(plotting.plot_envelope(
+            col[x_key], lines, col[depth], col[tension], out / name, slack=is_slack, overload_limit=limit,
+            x_label=axis_label(x_key, result.units),
+            line_label=axis_label(line_key, result.units) if line_key else "all cases",
+            depth_label=f"{depth} [m]", tension_label=f"{tension} [N]",
+            title=f"{result.scenario_name}: envelope{suffix}" + (f"\n{fixed}" if fixed else "")))
+    return paths
+
+
+def cmd_sweep(args) -> int:
+    """``cable-sim sweep``: the grid of --vary values over the scenario on dask.distributed, into the
+    tidy table sweep.csv / sweep.parquet (one row per case) and envelope plots; resumable."""
+    base = cable_core.load_scenario(args.scenario, overrides=args.set or None)
+    axes = [sweep.parse_vary(v) for v in args.vary or []]
+    if args.batch is not None and args.batch < 1:
+        raise ScenarioError("--batch", f"must be an integer >= 1, got {args.batch}")
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError("--workers", f"must be an integer >= 1, got {args.workers}")
+    if args.max_tension is not None and not (math.isfinite(args.max_tension) and args.max_tension > 0):
+        raise ScenarioError("--max-tension", f"must be a positive number of N, got {args.max_tension}")
+    cases = sweep.plan(base, axes, args.mode)       # refuses a bad grid before anything starts
+    try:
+        import distributed  # noqa: F401  (only to say early that the engine is missing)
+    except ImportError as exc:
+        print(f"error: the sweep engine is not installed ({exc}); install with: pip install 'cable-sim[sweep]'",
+              file=sys.stderr)
+        return EXIT_INPUT
+    out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}_sweep"
+    with SignalGuard() as guard, OutputFolder(out) as folder:
+        say_notes(folder)
+        if not args.quiet:
+            where = args.scheduler or "a local cluster"
+            print(f"{base.name}: {len(cases)} {args.mode} cases on {where}", file=sys.stderr)
+        try:
+            guard.arm()
+            result = sweep.run_sweep(base, axes, out, mode=args.mode, scheduler=args.scheduler,
+                                     n_workers=args.workers, batch=args.batch, retry_failed=args.retry_failed,
+                                     progress=not args.quiet, cases=cases,
+                                     meta={"command": ["cable-sim", *args.argv], "started": now_iso()})
+        except (Interrupted, KeyboardInterrupt) as exc:
+            status, reason, code = outcome(exc)
+            print(f"{reason}: the finished cases are kept in {out}/{sweep.CASES} and in the table; "
+                  f"the same command resumes the sweep", file=sys.stderr)
+            return code
+        finally:
+            guard.disarm()
+        files = list(result.files)
+        if not args.no_plots:
+            files += [p.name for p in plots_or_note(write_sweep_plots, out, result, args.mode, args.plot_x,
+                                                    args.plot_lines, args.max_tension)]
+    if not args.quiet:
+        print(f"{result.ran} cases run ({result.failed} failed), {result.skipped} already done, in "
+              f"{result.wall_time_s:.3g} s ({result.batch} per task)")
+        failed = [r for r in result.rows if r["status"] == "failed"]
+        for r in failed[:5]:
+            print(f"  case {r['case']} failed: {r['error']}")
+        if len(failed) > 5:
+            print(f"  ... {len(failed) - 5} more failed cases (status column of {sweep.TABLE_CSV})")
+        print(f"  wrote {out}/: {', '.join(files)}")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------------------
 # entry point
 # ----------------------------------------------------------------------------------------------
 
@@ -559,6 +676,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="scenario TOML built into the FMU as its default")
     p.add_argument("--out", default="build/fmu", metavar="DIR", help="output folder (default build/fmu)")
     p.set_defaults(func=cmd_build_fmu)
+
+    p = sub.add_parser("sweep", help="run a grid of scenario variants on dask.distributed (docs/sweep.md)",
+                       epilog=EXIT_CODES_HELP, formatter_class=fmt)
+    scenario_args(p, "output folder (default results/<scenario stem>_sweep); a sweep re-run into it skips "
+                     "the cases already done")
+    p.add_argument("--vary", action="append", metavar="KEY=SPEC", help=sweep.VARY_HELP + " (repeatable)")
+    p.add_argument("--mode", choices=sweep.MODES, default="static",
+                   help="static: solve_static at initial.ship_velocity; dynamic: a full run (default static)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing dask scheduler (default: the dask config's scheduler-address, else a "
+                        "local cluster of one worker per core)")
+    p.add_argument("--workers", type=int, metavar="N", help="workers of the local cluster (default: one per core)")
+    p.add_argument("--batch", type=int, metavar="N", help="cases per dask task (default: automatic)")
+    p.add_argument("--retry-failed", action="store_true", help="run the cases that failed before again")
+    p.add_argument("--max-tension", type=float, metavar="N", help="tension limit marked on the envelope plots")
+    p.add_argument("--plot-x", metavar="KEY", help="varied key on the plots' x axis (default tow.speed)")
+    p.add_argument("--plot-lines", metavar="KEY", help="varied key drawn as one line each (default cable.length)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the envelope plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
+    p.set_defaults(func=cmd_sweep)
 
     # further subcommands register here
     return parser

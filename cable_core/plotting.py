@@ -135,3 +135,54 @@ def plot_timeseries(time: Sequence[float], values: Sequence[float], ylabel: str,
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     return save(fig, path)
+
+
+def plot_envelope(x: Sequence[float], line: Sequence[float], depth: Sequence[float], tension: Sequence[float],
+                  path, slack: Sequence[bool] | None = None, overload_limit: float | None = None,
+                  x_label: str = "tow speed [m/s]", line_label: str = "cable length [m]",
+                  depth_label: str = "body depth [m]", tension_label: str = "top tension [N]",
+                  title: str | None = None) -> Path:
+    """Operating envelope of a sweep: body depth (top panel, positive down) and top tension (bottom
+    panel) against ``x`` (e.g. tow speed), one line per value of ``line`` (e.g. cable length, the
+    scope). Cases with ``slack`` true are ringed in red (a slack cable there); ``overload_limit`` (N)
+    draws the limit and shades the tension panel above it, and rings the cases above it. Failed cases
+    (NaN) leave gaps. All arrays have one entry per case. Returns the written path."""
+    x, line = np.asarray(x, dtype=float), np.asarray(line, dtype=float)
+    depth, tension = np.asarray(depth, dtype=float), np.asarray(tension, dtype=float)
+    slack = np.zeros(x.shape, bool) if slack is None else np.asarray(slack, dtype=bool)
+    fig, (ax_d, ax_t) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    values = np.unique(line[np.isfinite(line)])
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(values), 1)))
+    for colour, value in zip(colours, values):
+        pick = np.flatnonzero(line == value)
+        pick = pick[np.argsort(x[pick], kind="stable")]
+        name, _, unit = line_label.partition(" [")
+        label = f"{name} = {value:g} {unit.rstrip(']').strip('-')}".strip()
+        ax_d.plot(x[pick], depth[pick], "o-", color=colour, ms=3, lw=1.3, label=label)
+        ax_t.plot(x[pick], tension[pick], "o-", color=colour, ms=3, lw=1.3)
+    marks = [(slack, "red", "slack")]
+    if overload_limit is not None:
+        with np.errstate(invalid="ignore"):
+            marks.append((tension > overload_limit, "black", f"over {overload_limit:g} N"))
+        ax_t.axhline(overload_limit, color="black", ls="--", lw=1.0)
+        top = max(float(np.nanmax(tension, initial=overload_limit)) * 1.05, overload_limit * 1.05)
+        ax_t.axhspan(overload_limit, top, color="red", alpha=0.08, lw=0)
+    for mask, colour, label in marks:
+        if mask.any():
+            for ax, y in ((ax_d, depth), (ax_t, tension)):
+                ax.plot(x[mask], y[mask], "o", ms=9, mfc="none", mec=colour, mew=1.5,
+                        label=label if ax is ax_t else None)
+    ax_d.invert_yaxis()
+    ax_d.set_ylabel(depth_label)
+    ax_t.set_ylabel(tension_label)
+    ax_t.set_xlabel(x_label)
+    for ax in (ax_d, ax_t):
+        plain_ticks(ax)
+        ax.grid(True, alpha=0.3)
+    ax_d.legend(fontsize=8, loc="best")
+    if ax_t.get_legend_handles_labels()[0]:
+        ax_t.legend(fontsize=8, loc="best")
+    if title:
+        ax_d.set_title(title)
+    fig.tight_layout()
+    return save(fig, path)

@@ -629,12 +629,24 @@ def _build(raw: dict[str, Any], source_path: str | None) -> Scenario:
 
 # ------------------------------------------------------------------------------------------ loading, overrides
 
-def _parse_value(text: str) -> Any:
+def parse_value(text: str) -> Any:
     """A `--set` value: any TOML value (120, [0,0,0], "rk4", true); anything else is taken as a bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text.strip()
+
+
+def key_unit(key: str) -> str:
+    """The unit of a dotted scenario key as the schema gives it ("m", "N", "-", ...); ScenarioError
+    naming the key when there is no such key."""
+    table, _, name = str(key).partition(".")
+    if not name:
+        if key in _TOP_KEYS:
+            return _TOP_KEYS[key].unit
+    elif table in TABLES and name in _specs(TABLES[table]):
+        return _specs(TABLES[table])[name].unit
+    raise ScenarioError(_name(key), "unknown key; use table.key as for --set (docs/scenarios.md)")
 
 
 def _apply_overrides(raw: dict[str, Any], overrides: list[str] | dict[str, Any]) -> None:
@@ -646,7 +658,7 @@ def _apply_overrides(raw: dict[str, Any], overrides: list[str] | dict[str, Any])
             if not isinstance(item, str) or "=" not in item:
                 raise ScenarioError(_name(item), "override must be 'dotted.key=value', e.g. cable.length=120")
             k, text = item.split("=", 1)
-            items.append((k.strip(), _parse_value(text)))
+            items.append((k.strip(), parse_value(text)))
     else:
         raise ScenarioError("<overrides>", f"must be a list of 'key=value' strings or a dict, got {overrides!r}")
     for key, value in items:
