@@ -85,18 +85,19 @@ def main() -> None:
             overhead = engine_overhead(client)
             for batch in (1, None):
                 with tempfile.TemporaryDirectory() as out:
-                    cpu0, load0 = worker_cpu(), os.getloadavg()[0]
+                    cpu0, own0, load0 = worker_cpu(), time.process_time(), os.getloadavg()[0]
                     res = sweep.run_sweep(base, axes, out, client=client, batch=batch, cases=cases)
-                    cpu = worker_cpu() - cpu0
-                rows.append((workers, res.batch, res.wall_time_s, cpu, res.failed, overhead, startup, load0))
+                    cpu, own = worker_cpu() - cpu0, time.process_time() - own0
+                rows.append((workers, res.batch, res.wall_time_s, cpu, own, overhead, startup, load0))
                 print(f"  {workers} worker(s), {res.batch:3d} case(s)/task: {res.wall_time_s:6.2f} s wall, "
-                      f"{cpu:6.2f} s worker CPU, {res.failed} failed, load {load0:.2f}", flush=True)
+                      f"{cpu:6.2f} s worker CPU, {own:5.2f} s client + scheduler CPU, {res.failed} failed, "
+                      f"load {load0:.2f}", flush=True)
 
-    print(f"\n{'workers':>7} {'batch':>5} {'wall s':>7} {'CPU s':>7} {'cases/s':>8} {'speed-up':>8} "
-          f"{'task cost ms':>12} {'start s':>7} {'load':>5}")
-    for i, (n, b, wall, cpu, failed, overhead, startup, load) in enumerate(rows):
+    print(f"\n{'workers':>7} {'batch':>5} {'wall s':>7} {'CPU s':>7} {'client s':>8} {'cases/s':>8} "
+          f"{'speed-up':>8} {'task cost ms':>12} {'start s':>7} {'load':>5}")
+    for i, (n, b, wall, cpu, own, overhead, startup, load) in enumerate(rows):
         one = rows[i % 2][2]            # 1 worker, the same batching choice
-        print(f"{n:7d} {b:5d} {wall:7.2f} {cpu:7.2f} {len(cases) / wall:8.1f} {one / wall:8.2f} "
+        print(f"{n:7d} {b:5d} {wall:7.2f} {cpu:7.2f} {own:8.2f} {len(cases) / wall:8.1f} {one / wall:8.2f} "
               f"{overhead * 1e3:12.2f} {startup:7.2f} {load:5.2f}")
     print(f"load average at end {os.getloadavg()[0]:.2f}; {os.cpu_count()} CPUs; per-task cost = "
           "no-op tasks submitted at once; speed-up against 1 worker with the same batching")

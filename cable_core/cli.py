@@ -599,7 +599,7 @@ def cmd_sweep(args) -> int:
     with SignalGuard() as guard, OutputFolder(out) as folder:
         say_notes(folder)
         if not args.quiet:
-            where = args.scheduler or "a local cluster"
+            where = sweep.scheduler_address(args.scheduler) or "a local cluster"
             print(f"{base.name}: {len(cases)} {args.mode} cases on {where}", file=sys.stderr)
         try:
             guard.arm()

@@ -204,26 +204,32 @@ def run_batch(items: list[tuple[str, dict]], mode: str) -> list[tuple[str, dict]
 # ------------------------------------------------------------------------------------------ the engine
 
 def local_cluster_kwargs(n_workers: int | None = None, processes: bool = True) -> dict:
-    """LocalCluster arguments: one single-threaded worker per core (the solver holds the GIL), no
-    dashboard, on 127.0.0.1 only (worker processes) or in this process (``processes=False``: dask's
-    in-process transport, no socket at all)."""
+    """LocalCluster arguments: one single-threaded worker per core (the solver holds the GIL), on
+    127.0.0.1 only (worker processes; the scheduler's HTTP server too, on a free port) or in this
+    process (``processes=False``: dask's in-process transport)."""
     if n_workers is None:
         n_workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     kwargs = {"n_workers": int(n_workers), "threads_per_worker": 1, "processes": processes,
-              "dashboard_address": None}
+              "dashboard_address": "127.0.0.1:0"}
     return dict(kwargs, host="127.0.0.1") if processes else kwargs
+
+
+def scheduler_address(scheduler: str | None = None) -> str | None:
+    """The scheduler a sweep connects to: ``scheduler``, else the dask config's ``scheduler-address``
+    (e.g. the environment variable DASK_SCHEDULER_ADDRESS), else None (a local cluster)."""
+    import dask
+    return scheduler or dask.config.get("scheduler-address", None)
 
 
 @contextlib.contextmanager
 def connect(scheduler: str | None = None, n_workers: int | None = None):
-    """A dask Client: to ``scheduler`` (``tcp://HOST:PORT``), else to the dask config's
-    ``scheduler-address``, else to a LocalCluster sized to this machine (closed on exit)."""
-    import dask
+    """A dask Client to ``scheduler_address(scheduler)``, else to a LocalCluster of ``n_workers``
+    (default one per core) on this machine, closed on exit."""
     from distributed import Client, LocalCluster
-    address = scheduler or dask.config.get("scheduler-address", None)
+    address = scheduler_address(scheduler)
     if address:
         try:
-            client = Client(address, timeout="30s")
+            client = Client(address)
         except (OSError, TimeoutError, ValueError) as exc:
             raise ScenarioError("--scheduler", f"cannot connect to {address}: {exc}") from None
         with client:
@@ -239,12 +245,19 @@ def worker_count(client) -> int:
 
 
 def auto_batch(n_cases: int, workers: int, mode: str) -> int:
-    """Cases per task: one for dynamic cases (seconds each); for static cases (~10 ms each, the engine's
-    per-task cost ~1-5 ms) about 8 tasks per worker, at most 50 cases a task, so that the overhead is
-    small and the progress bar still moves."""
+    """Cases per task: one for dynamic cases (seconds each). Static cases take ~10-50 ms and the engine
+    ~3 ms a task (bench/sweep_static.py): 10 a task keeps its cost near 1 %, fewer when that would
+    leave a worker fewer than 4 tasks (the load must still spread)."""
     if mode == "dynamic":
         return 1
-    return max(1, min(50, math.ceil(n_cases / (8 * workers))))
+    return max(1, min(10, n_cases // (4 * max(workers, 1))))
+
+
+def batches(items: list, size: int) -> list[list]:
+    """``items`` dealt into ceil(len / size) tasks round-robin, so that neighbouring cases of the grid
+    (alike in cost: the first axes vary slowest) go to different tasks and the tasks cost alike."""
+    n = max(1, math.ceil(len(items) / size))
+    return [items[k::n] for k in range(n)]
 
 
 # ----------------------------------------------------------------------------------------------- a sweep
@@ -405,24 +418,48 @@ def _progress_bar(total: int, enabled: bool):
     return tqdm(total=total, unit="case", file=sys.stderr, dynamic_ncols=True)
 
 
+def _run_cases(cl, todo: dict, mode: str, batch: int | None, log: CaseLog, records: dict,
+               progress: bool) -> tuple[int, int, int]:
+    """Submit the cases of ``todo`` (hash -> Case) to client ``cl``, logging each as it finishes into
+    ``log`` and ``records``; returns (cases run, of which failed, cases per task)."""
+    from distributed import as_completed
+    size = int(batch) if batch else auto_batch(len(todo), worker_count(cl), mode)
+    items = [(h, c.scenario.to_dict()) for h, c in todo.items()]
+    tasks = {cl.submit(run_batch, part, mode, pure=False): part for part in batches(items, size)}
+    ran = failed = 0
+    with _progress_bar(len(items), progress) as bar:
+        for fut in as_completed(list(tasks)):
+            try:
+                done = fut.result()
+            except Exception as exc:        # the task itself was lost (e.g. its worker died twice)
+                done = [(h, {"status": "failed", "error": f"task lost: {type(exc).__name__}: {exc}",
+                             "wall_time_s": math.nan, "outputs": {}}) for h, _ in tasks[fut]]
+            fut.release()
+            log.append([dict(rec, hash=h, mode=mode, values=todo[h].values) for h, rec in done])
+            for h, rec in done:
+                records[h] = rec
+                failed += rec["status"] == "failed"
+            ran += len(done)
+            if bar is not None:
+                bar.update(len(done))
+    return ran, failed, size
+
+
 def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", client=None,
               scheduler: str | None = None, n_workers: int | None = None, batch: int | None = None,
               retry_failed: bool = False, progress: bool = False, meta: dict | None = None,
               cases: list[Case] | None = None) -> SweepResult:
     """Run the grid of ``axes`` over ``base`` into folder ``out`` and return the table (also written as
-    sweep.csv / sweep.parquet, with sweep.json saying what was run).
+    sweep.csv / sweep.parquet, with sweep.json saying what was run and how it ended).
 
-    client: a dask ``Client`` to use (else ``connect(scheduler, n_workers)``). batch: cases per task
-    (None: ``auto_batch``). Cases whose record is in ``out/cases/`` are not run again (failed ones too,
-    unless ``retry_failed``). Raises ScenarioError (naming the key) for a bad grid before anything
-    runs. ``cases``: the grid's ``plan`` when the caller has it already.
+    client: a dask ``Client`` to use (else ``connect(scheduler, n_workers)``, only when there is
+    something to run). batch: cases per task (None: ``auto_batch``). Cases logged in ``out/cases.jsonl``
+    are not run again (failed ones too, unless ``retry_failed``). Raises ScenarioError (naming the
+    key) for a bad grid, or for a scheduler that cannot be reached, before anything is written.
+    ``cases``: the grid's ``plan`` when the caller has it already.
     """
     out = Path(out)
     cases = plan(base, axes, mode) if cases is None else cases
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(out, exc) from None
     log = CaseLog(out)
     logged, records, todo = log.load(), {}, {}
     for c in cases:
@@ -432,47 +469,33 @@ def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", clien
         else:
             todo.setdefault(c.hash, c)
     skipped = sum(1 for c in cases if c.hash in records)
-    start = time.perf_counter()
-    summary = {"status": "running", "mode": mode, "scenario": base.source_path, "n_cases": len(cases),
-               "vary": {a.key: list(a.texts) for a in axes}, **(meta or {})}
-    write_json(out / SWEEP_JSON, summary)
-    ran = failed = 0
-    used_batch = 1
-    try:
-        if todo:
-            with (contextlib.nullcontext(client) if client is not None else connect(scheduler, n_workers)) as cl:
-                from distributed import as_completed
-                used_batch = int(batch) if batch else auto_batch(len(todo), worker_count(cl), mode)
-                items = [(h, c.scenario.to_dict()) for h, c in todo.items()]
-                batches = {cl.submit(run_batch, items[i:i + used_batch], mode, pure=False): items[i:i + used_batch]
-                           for i in range(0, len(items), used_batch)}
-                with _progress_bar(len(items), progress) as bar:
-                    for fut in as_completed(list(batches)):
-                        try:
-                            done = fut.result()
-                        except Exception as exc:    # the task itself was lost (a worker died)
-                            done = [(h, {"status": "failed", "error": f"task lost: {type(exc).__name__}: {exc}",
-                                         "wall_time_s": math.nan, "outputs": {}}) for h, _ in batches[fut]]
-                        log.append([dict(rec, hash=h, mode=mode, values=todo[h].values) for h, rec in done])
-                        for h, rec in done:
-                            records[h] = rec
-                            ran += 1
-                            failed += rec["status"] == "failed"
-                        if bar is not None:
-                            bar.update(len(done))
-                        fut.release()
-        status = "completed"
-    except BaseException:
-        status = "interrupted"
-        raise
-    finally:
-        log.close()
-        columns, rows, units = table(cases, records, mode)
-        files = write_table(out, columns, rows, units)
-        wall = time.perf_counter() - start
-        summary.update(status=status, ran=ran, skipped=skipped, failed_now=failed, batch=used_batch,
-                       n_failed=sum(r["status"] == "failed" for r in rows), wall_time_s=wall,
-                       files=[SWEEP_JSON, *files, CASES])
-        write_json(out / SWEEP_JSON, json_safe(summary))
+    engine = (contextlib.nullcontext(client) if client is not None or not todo else connect(scheduler, n_workers))
+    with engine as cl:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(out, exc) from None
+        start = time.perf_counter()
+        summary = {"status": "running", "reason": None, "mode": mode, "scenario": base.source_path,
+                   "n_cases": len(cases), "vary": {a.key: list(a.texts) for a in axes}, **(meta or {})}
+        write_json(out / SWEEP_JSON, summary)
+        ran = failed = 0
+        size = 1
+        try:
+            if todo:
+                ran, failed, size = _run_cases(cl, todo, mode, batch, log, records, progress)
+            status = "completed"
+        except BaseException as exc:
+            status = "failed" if isinstance(exc, (CableSimError, OSError)) else "interrupted"
+            summary["reason"] = f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            log.close()
+            columns, rows, units = table(cases, records, mode)
+            files = [SWEEP_JSON, *write_table(out, columns, rows, units), CASES]
+            wall = time.perf_counter() - start
+            summary.update(status=status, ran=ran, skipped=skipped, failed_now=failed, batch=size,
+                           n_failed=sum(r["status"] == "failed" for r in rows), wall_time_s=wall, files=files)
+            write_json(out / SWEEP_JSON, summary)
     return SweepResult(columns, rows, units, [a.key for a in axes], base.name, ran=ran, skipped=skipped,
-                       failed=failed, wall_time_s=wall, batch=used_batch, files=[SWEEP_JSON, *files, CASES])
+                       failed=failed, wall_time_s=wall, batch=size, files=files)
