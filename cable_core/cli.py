@@ -608,7 +608,7 @@ def cmd_sweep(args) -> int:
                                      progress=not args.quiet, cases=cases,
                                      meta={"command": ["cable-sim", *args.argv], "started": now_iso()})
         except (Interrupted, KeyboardInterrupt) as exc:
-            status, reason, code = outcome(exc)
+            _, reason, code = outcome(exc)
             print(f"{reason}: the finished cases are kept in {out}/{sweep.CASES} and in the table; "
                   f"the same command resumes the sweep", file=sys.stderr)
             return code

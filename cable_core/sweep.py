@@ -41,6 +41,10 @@ VARY_HELP = ("KEY=START:STOP:STEP (STOP included) or KEY=V1,V2,... (TOML values;
 MAX_CASES = 1_000_000
 
 
+class EngineError(CableSimError, RuntimeError):
+    """The dask cluster failed the sweep itself (not one case): the sweep stops, resumable."""
+
+
 # ---------------------------------------------------------------------------------------------- the grid
 
 @dataclass(frozen=True)
@@ -246,7 +250,7 @@ def worker_count(client) -> int:
 
 def auto_batch(n_cases: int, workers: int, mode: str) -> int:
     """Cases per task: one for dynamic cases (seconds each). Static cases take ~10-50 ms and the engine
-    ~3 ms a task (bench/sweep_static.py): 10 a task keeps its cost near 1 %, fewer when that would
+    2-4 ms a task (bench/sweep_static.py): 10 a task keeps its cost to a few %, fewer when that would
     leave a worker fewer than 4 tasks (the load must still spread)."""
     if mode == "dynamic":
         return 1
@@ -418,31 +422,28 @@ def _progress_bar(total: int, enabled: bool):
     return tqdm(total=total, unit="case", file=sys.stderr, dynamic_ncols=True)
 
 
-def _run_cases(cl, todo: dict, mode: str, batch: int | None, log: CaseLog, records: dict,
-               progress: bool) -> tuple[int, int, int]:
-    """Submit the cases of ``todo`` (hash -> Case) to client ``cl``, logging each as it finishes into
-    ``log`` and ``records``; returns (cases run, of which failed, cases per task)."""
+def _run_cases(cl, todo: dict, mode: str, size: int, log: CaseLog, records: dict, progress: bool) -> None:
+    """Submit the cases of ``todo`` (hash -> Case) to client ``cl``, ``size`` a task, logging each as it
+    finishes into ``log`` and ``records``."""
     from distributed import as_completed
-    size = int(batch) if batch else auto_batch(len(todo), worker_count(cl), mode)
     items = [(h, c.scenario.to_dict()) for h, c in todo.items()]
     tasks = {cl.submit(run_batch, part, mode, pure=False): part for part in batches(items, size)}
-    ran = failed = 0
     with _progress_bar(len(items), progress) as bar:
         for fut in as_completed(list(tasks)):
-            try:
-                done = fut.result()
-            except Exception as exc:        # the task itself was lost (e.g. its worker died twice)
+            if fut.status == "cancelled":   # the cluster went away: not the cases' fault, stop (resumable)
+                raise EngineError(f"the dask cluster cancelled a task ({len(tasks[fut])} cases); the cases "
+                                  "done so far are logged, run the sweep again to resume")
+            if fut.status == "error":       # outside run_case: e.g. its worker died twice, or cannot import it
+                exc = fut.exception()
                 done = [(h, {"status": "failed", "error": f"task lost: {type(exc).__name__}: {exc}",
                              "wall_time_s": math.nan, "outputs": {}}) for h, _ in tasks[fut]]
+            else:
+                done = fut.result()
             fut.release()
             log.append([dict(rec, hash=h, mode=mode, values=todo[h].values) for h, rec in done])
-            for h, rec in done:
-                records[h] = rec
-                failed += rec["status"] == "failed"
-            ran += len(done)
+            records.update(done)
             if bar is not None:
                 bar.update(len(done))
-    return ran, failed, size
 
 
 def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", client=None,
@@ -479,11 +480,10 @@ def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", clien
         summary = {"status": "running", "reason": None, "mode": mode, "scenario": base.source_path,
                    "n_cases": len(cases), "vary": {a.key: list(a.texts) for a in axes}, **(meta or {})}
         write_json(out / SWEEP_JSON, summary)
-        ran = failed = 0
-        size = 1
+        size = int(batch) if batch else (auto_batch(len(todo), worker_count(cl), mode) if todo else 1)
         try:
             if todo:
-                ran, failed, size = _run_cases(cl, todo, mode, batch, log, records, progress)
+                _run_cases(cl, todo, mode, size, log, records, progress)
             status = "completed"
         except BaseException as exc:
             status = "failed" if isinstance(exc, (CableSimError, OSError)) else "interrupted"
@@ -491,6 +491,8 @@ def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", clien
             raise
         finally:
             log.close()
+            ran = sum(h in records for h in todo)
+            failed = sum(h in records and records[h]["status"] == "failed" for h in todo)
             columns, rows, units = table(cases, records, mode)
             files = [SWEEP_JSON, *write_table(out, columns, rows, units), CASES]
             wall = time.perf_counter() - start

@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import math
+import signal
 from pathlib import Path
 
 import pytest
@@ -138,6 +139,32 @@ def test_resume_skips_finished_cases(client, tmp_path):
     assert (summary["ran"], summary["skipped"]) == (0, 3)
     with (tmp_path / sweep.TABLE_CSV).open() as fh:
         assert len(list(csv.reader(fh))) == 4      # the table is the last grid's, one row per case
+
+
+def test_an_interruption_is_not_a_failed_case(client, tmp_path, monkeypatch):
+    """SIGTERM while the sweep waits for its second task (the CLI's SignalGuard raises Interrupted
+    there): the sweep stops with status 'interrupted', the first task's cases are logged as completed
+    and nothing as failed, and the next run runs only the rest."""
+    base = small_release()
+    axes = [sweep.parse_vary("tow.speed=0.5,1,1.5,2")]
+    real, calls = distributed.Future.result, []
+
+    def interrupted_on_the_second(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise cli.Interrupted(signal.SIGTERM)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(distributed.Future, "result", interrupted_on_the_second)
+    with pytest.raises(cli.Interrupted):
+        sweep.run_sweep(base, axes, tmp_path, client=client, batch=2)
+    monkeypatch.undo()
+    summary = json.loads((tmp_path / sweep.SWEEP_JSON).read_text())
+    assert (summary["status"], summary["ran"], summary["n_failed"]) == ("interrupted", 2, 0)
+    logged = [json.loads(line) for line in (tmp_path / sweep.CASES).read_text().splitlines()]
+    assert [r["status"] for r in logged] == ["completed", "completed"]
+    result = sweep.run_sweep(base, axes, tmp_path, client=client, batch=2)
+    assert (result.ran, result.skipped, result.failed) == (2, 2, 0)
 
 
 @pytest.mark.parametrize("vary, key", [
