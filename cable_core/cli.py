@@ -538,10 +538,6 @@ def write_sweep_plots(out: Path, result, mode: str, x_key: str | None, line_key:
     x_key = x_key or (sweep.TOW_SPEED if sweep.TOW_SPEED in keys else keys[0])
     if line_key is None:
         line_key = "cable.length" if "cable.length" in keys and x_key != "cable.length" else None
-    for k in (x_key, line_key):
-        if k is not None and k not in keys:
-            raise ScenarioError("--plot-x" if k == x_key else "--plot-lines",
-                                f"{k!r} is not a varied key (varied: {', '.join(keys)})")
     numeric = all(isinstance(r[k], (int, float)) and not isinstance(r[k], bool)
                   for r in result.rows for k in (x_key, line_key) if k is not None)
     if not numeric:
@@ -589,6 +585,9 @@ def cmd_sweep(args) -> int:
     if args.max_tension is not None and not (math.isfinite(args.max_tension) and args.max_tension > 0):
         raise ScenarioError("--max-tension", f"must be a positive number of N, got {args.max_tension}")
     cases = sweep.plan(base, axes, args.mode)       # refuses a bad grid before anything starts
+    for option, key in (("--plot-x", args.plot_x), ("--plot-lines", args.plot_lines)):
+        if key is not None and key not in [a.key for a in axes]:
+            raise ScenarioError(option, f"{key!r} is not a varied key (varied: {', '.join(a.key for a in axes)})")
     try:
         import distributed  # noqa: F401  (only to say early that the engine is missing)
     except ImportError as exc:

@@ -141,6 +141,21 @@ def test_resume_skips_finished_cases(client, tmp_path):
         assert len(list(csv.reader(fh))) == 4      # the table is the last grid's, one row per case
 
 
+def test_envelope_plots_one_per_combination_of_the_other_keys(client, tmp_path):
+    """tow.speed x cable.length x body.wet_weight (2 x 2 x 2 static cases) through the CLI: one envelope
+    plot per body weight (the x and line keys are tow.speed and cable.length by default), PNG files."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()) as out:
+        code = cli.main(["sweep", str(RELEASE), "--set", "cable.elements=6", "--scheduler", client.scheduler.address,
+                         "--vary", "tow.speed=1,2", "--vary", "cable.length=40,80", "--vary", "body.wet_weight=800,1200",
+                         "--max-tension", "1500", "--out", str(tmp_path)])
+    assert code == 0, err.getvalue()
+    assert "envelope_00.png, envelope_01.png" in out.getvalue()
+    for name in ("envelope_00.png", "envelope_01.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "envelope_02.png").exists()
+
+
 def test_an_interruption_is_not_a_failed_case(client, tmp_path, monkeypatch):
     """SIGTERM while the sweep waits for its second task (the CLI's SignalGuard raises Interrupted
     there): the sweep stops with status 'interrupted', the first task's cases are logged as completed
@@ -175,15 +190,15 @@ def test_an_interruption_is_not_a_failed_case(client, tmp_path, monkeypatch):
     ("body.wet_weight=1000,5000", "body.wet_weight"),       # above the body's weight in air
     ("tow.speed=fast", "tow.speed"),
     ("cable.length", "--vary"),
+    ("cable.length=40,80 --plot-x body.mass", "--plot-x"),     # plots against a key that is not varied
 ])
 def test_bad_vary_is_refused_before_anything_runs(tmp_path, vary, key):
     """Exit code 2 with the key named, and no output folder created (nothing submitted)."""
     err = io.StringIO()
     out = tmp_path / "sweep"
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        code = cli.main(["sweep", str(RELEASE), "--vary", vary, "--vary", "tow.speed=1,2", "--out", str(out)]
-                        if not vary.startswith("tow.speed") else
-                        ["sweep", str(RELEASE), "--vary", vary, "--out", str(out)])
+        code = cli.main(["sweep", str(RELEASE), "--vary", *vary.split(" "), "--out", str(out)]
+                        + ([] if vary.startswith("tow.speed") else ["--vary", "tow.speed=1,2"]))
     assert code == 2
     assert f"error: {key}" in err.getvalue()
     assert not out.exists()
