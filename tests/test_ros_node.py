@@ -264,9 +264,12 @@ def drive_stamped(client, speed, seconds, lead, rate=20.0):
 def test_falling_behind_keeps_the_commanded_track(tmp_path):
     # 0.1 ms physics steps: 200 sub-steps per 20 ms tick, far more than one core can do in real time;
     # the node catches up in coarse steps (up to 0.1 s) and the tow point stays on the commanded track
-    # (max_lag 5 s: no backlog is dropped even if the machine stalls the node for a while)
+    # (max_lag 5 s: no backlog is dropped even if the machine stalls the node for a while; command_timeout
+    # 5 s: a test process starved for more than the default 0.5 s between two commands must not make the
+    # ship slow down on its own, as it did once under load, 2 cm short of the commanded track)
     params = {"scenario_overrides": COARSE, "physics_dt": 0.0001, "publish_rate": 50.0, "max_lag": 5.0,
-              "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0]}
+              "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0],
+              "command_timeout": 5.0}
     proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow")
     client = Client(DOMAIN, ns="/slow", stamped=True)
     try:
