@@ -1,4 +1,5 @@
-"""The ``cable-sim`` command line: run, static, validate and build-fmu.
+"""The ``cable-sim`` command line: run, static, validate, sweep, and the subcommands other packages of
+the project register (build-fmu, from fmu.build).
 
 A run streams its results as it goes (cable_core.results): summary.json says "running" from the
 start and "completed" / "interrupted" / "failed" (with the reason) at the end; timeseries.csv gets
@@ -18,6 +19,7 @@ import socket
 import sys
 import textwrap
 import time as wallclock
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +32,7 @@ from cable_core.results import (SNAPSHOTS, SUMMARY, TIMESERIES, OutputError, Out
                                 Recorder, RunWriter, record_run, write_json)
 
 EXIT_OK, EXIT_INPUT, EXIT_SOLVER, EXIT_OUTPUT = 0, 2, 3, 4
+COMMAND_ENTRY_POINTS = "cable_sim.commands"   # group of the subcommands other packages add
 EXIT_CODES_HELP = """\
 exit codes:
   0    success
@@ -411,7 +414,7 @@ def cmd_run(args) -> int:
 
 
 # ----------------------------------------------------------------------------------------------
-# static, validate, build-fmu
+# static, validate
 # ----------------------------------------------------------------------------------------------
 
 def write_static_plot(out: Path, st, sc) -> list[Path]:
@@ -494,23 +497,6 @@ def cmd_validate(args) -> int:
                                 subsequent_indent="      "))
         elif value not in (None, ""):
             print(f"  {key} = {format_value(value)}")
-    return EXIT_OK
-
-
-def cmd_build_fmu(args) -> int:
-    """``cable-sim build-fmu``: build the FMI 2.0 co-simulation FMU via fmu.build.build_fmu."""
-    try:
-        from fmu import build
-    except ImportError as exc:
-        print(f"error: the FMU builder is not available ({exc}); install with: "
-              f"pip install -e '.[fmu]' from a checkout that has fmu/", file=sys.stderr)
-        return EXIT_INPUT
-    try:
-        path = build.build_fmu(args.scenario, Path(args.out))
-    except RuntimeError as exc:          # no C compiler, or the FMU's loader failed to compile
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    print(path)
     return EXIT_OK
 
 
@@ -671,10 +657,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("build-fmu", help="build the FMI 2.0 co-simulation FMU (needs the [fmu] extra)")
-    p.add_argument("--scenario", default=None, help="scenario TOML built into the FMU as its default")
-    p.add_argument("--out", default="build/fmu", metavar="DIR", help="output folder (default build/fmu)")
-    p.set_defaults(func=cmd_build_fmu)
+    # subcommands of the project's other packages (build-fmu: fmu.build.add_command), found through their
+    # entry points (pyproject.toml) so that the core imports none of them
+    for command in entry_points(group=COMMAND_ENTRY_POINTS):
+        command.load()(sub, fmt)
 
     p = sub.add_parser("sweep", help="run a grid of scenario variants on dask.distributed (docs/sweep.md)",
                        epilog=EXIT_CODES_HELP, formatter_class=fmt)

@@ -2,7 +2,7 @@
 
 ``build_fmu`` bundles ``cable_core``, the project's scenarios and the chosen default scenario in the
 FMU's resources/, so the host only needs a Python with numpy and scipy. Command line:
-``cable-sim build-fmu [--scenario FILE] [--out DIR]`` or ``python -m fmu.build``.
+``cable-sim build-fmu [--scenario FILE] [--out DIR] [--ship]`` or ``python -m fmu.build``.
 """
 import argparse
 import contextlib
@@ -29,8 +29,8 @@ SHIP_SCRIPT = HERE / "cabletow_ship_slave.py"
 SHIM_SOURCE = HERE / "shim" / "cabletow_shim.c"
 INNER_BINARY = "cabletow_pythonfmu.so"     # pythonfmu's own binary, renamed, next to the shim
 COMMUNICATION_STEP = 0.1
-# modules of the core the FMU does not need (the command line and the plots import the project by name)
-CORE_EXCLUDED = ("__pycache__", "*.pyc", "cli.py", "plotting.py", "__main__.py")
+# modules of the core the FMU does not need (the command line, the plots and the sweeps import the project by name)
+CORE_EXCLUDED = ("__pycache__", "*.pyc", "cli.py", "plotting.py", "sweep.py", "__main__.py")
 
 
 @contextlib.contextmanager
@@ -202,13 +202,18 @@ def build_ship_fmu(out_dir=".", stop_time=480.0) -> Path:
             can_handle_state=True), linux_binary=shim)
 
 
-def main(argv=None) -> int:
-    """``python -m fmu.build [--scenario FILE] [--out DIR] [--ship]``: prints the built FMU paths."""
-    parser = argparse.ArgumentParser(prog="python -m fmu.build", description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", help="default scenario TOML (default: paper_release_1p543.toml)")
-    parser.add_argument("--out", default=".", help="output folder (default: .)")
+def add_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
+    """The build's command-line options, shared by ``python -m fmu.build`` and ``cable-sim build-fmu``."""
+    parser.add_argument("--scenario", help="scenario TOML built into the FMU as its default "
+                        "(default: paper_release_1p543.toml)")
+    parser.add_argument("--out", default=default_out, metavar="DIR", help=f"output folder (default: {default_out})")
     parser.add_argument("--ship", action="store_true", help="also build the example ShipSurge.fmu")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build from parsed arguments and print the FMU paths. Exit status 0; 2 for a scenario that does
+    not load (the ScenarioError names the key); 1 when this machine cannot build (no C compiler, no
+    shared libpython, the loader did not compile)."""
     try:
         print(build_fmu(args.scenario, args.out))
         if args.ship:
@@ -216,10 +221,28 @@ def main(argv=None) -> int:
     except cable_core.ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:          # no C compiler, no shared libpython, the loader did not compile
+    except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def add_command(subparsers, formatter_class=argparse.HelpFormatter) -> None:
+    """``cable-sim build-fmu``: registered through the ``cable_sim.commands`` entry point
+    (pyproject.toml), so that the core's command line imports nothing of the FMU."""
+    p = subparsers.add_parser("build-fmu", help="build the FMI 2.0 co-simulation FMU (needs the [fmu] extra)",
+                              description=__doc__.splitlines()[0], formatter_class=formatter_class,
+                              epilog="exit status: 0 built; 1 this machine cannot build it (no C compiler, "
+                                     "no shared libpython); 2 a scenario that does not load")
+    add_arguments(p, "build/fmu")
+    p.set_defaults(func=run)
+
+
+def main(argv=None) -> int:
+    """``python -m fmu.build [--scenario FILE] [--out DIR] [--ship]``: prints the built FMU paths."""
+    parser = argparse.ArgumentParser(prog="python -m fmu.build", description=__doc__.splitlines()[0])
+    add_arguments(parser, ".")
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":
