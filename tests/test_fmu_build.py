@@ -43,6 +43,20 @@ def test_fmpy_validate_passes(built):
         assert fmpy_validation.validate_fmu(str(fmu)) == []
 
 
+def test_fmu_manipulation_toolbox_finds_nothing_to_report(built):
+    """A second, independent checker: FMU Manipulation Toolbox's -check validates modelDescription.xml
+    against the FMI 2.0 XSD schema and runs its semantic checks; every log line must be INFO."""
+    pytest.importorskip("fmu_manipulation_toolbox")
+    for fmu in built:
+        run = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox", "-input", str(fmu), "-check"],
+                             capture_output=True, text=True, timeout=120)
+        log = run.stdout + run.stderr
+        assert run.returncode == 0, log
+        assert "compliant with FMI-2.0" in log and "No semantic error" in log, log
+        levels = {line.split("|")[0].strip() for line in log.splitlines() if "|" in line}
+        assert levels == {"INFO"}, log
+
+
 def _tag(fmu):
     return json.loads(zipfile.ZipFile(fmu).read("resources/cabletow_build.json"))["tag"]
 
