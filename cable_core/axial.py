@@ -18,9 +18,8 @@ stiffness, and in statics (no inertia) the matrix would be singular along it. Th
 Newton matrix only, never the forces, so the converged solution is that of the law above.
 
 Written with numpy ufuncs only, so that the same functions serve the numpy reference path on arrays
-and, compiled by kernels.py, the numba kernel on scalars. (numba's on-disk cache is keyed on
-kernels.py: after editing this file, delete cable_core/__pycache__/kernels.*.nb*; tests/test_kernels.py
-catches a stale kernel.)
+and, compiled by kernels.py, the numba kernel on scalars (numba_cache.py keys the kernel's cache on
+this file too: an edit recompiles it).
 """
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ element.py stays the readable reference and the fallback; tests/test_kernels.py 
 the same forces, tensions, tangents and Jacobians.
 
 Used when numba is importable and the environment variable CABLE_CORE_JIT is not "0". Compiled on
-first use and cached on disk (numba's cache next to this file, or its per-user cache directory).
+first use and cached on disk, per user, keyed on the content of the code compiled (numba_cache.py).
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from . import numba_cache
 from .axial import axial_force, axial_tension, element_damping
 from .hydro import SPEED_EPS
 from .seabed import CONTACT_BLEND
@@ -37,7 +38,7 @@ JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
 
 
 def _njit(function):
-    return numba.njit(cache=True, nogil=True)(function) if numba is not None else function
+    return numba.njit(cache=numba_cache.install() is not None, nogil=True)(function) if numba is not None else function
 
 
 _axial_force = _njit(axial_force)         # the axial law of axial.py, compiled for the element loop

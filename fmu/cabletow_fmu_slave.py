@@ -17,7 +17,6 @@ import functools
 import importlib
 import json
 import math
-import os
 import struct
 import tomllib
 from dataclasses import dataclass
@@ -38,10 +37,20 @@ cable_core = importlib.import_module(CORE_PREFIX + BUILD_TAG if BUILD_TAG else "
 _schema = importlib.import_module(cable_core.__name__ + ".scenario")
 CableSimError, ScenarioError = cable_core.CableSimError, cable_core.ScenarioError
 
-# The cable_core bundled in this FMU is a fresh copy at every extraction, where numba's on-disk cache
-# never hits: the compiled kernel would cost ~7 s at every start. The FMU therefore runs the core on
-# numpy (the same results in every host, bit for bit) unless CABLE_CORE_JIT=1 asks for the kernel.
-USE_COMPILED_KERNEL = os.environ.get("CABLE_CORE_JIT") == "1"
+# The core runs its numba kernel when numba imports in the host and CABLE_CORE_JIT is not "0" (then on
+# numpy, as without numba). The bundled core is a fresh copy at every extraction; its numba cache is
+# per user and keyed on the code's content (numba_cache.py), so only the first start of a build compiles.
+_kernels = importlib.import_module(cable_core.__name__ + ".kernels")
+_numba_cache = importlib.import_module(cable_core.__name__ + ".numba_cache")
+
+
+def kernel_note() -> str:
+    """Why the core runs where it runs, and where its numba cache is: one line for the FMU's log."""
+    if _kernels.numba is None:
+        return "numba is not importable in this host: the numpy path (2-3x slower per step)"
+    if not _kernels.ENABLED:
+        return "CABLE_CORE_JIT=0 in the host's environment: the numpy path"
+    return _numba_cache.STATUS
 
 
 @dataclass(frozen=True)
@@ -422,11 +431,9 @@ class CableTow(Fmi2Slave):
         for name, value in self._default_inputs(sc).items():
             if name not in self._set:
                 self._inputs[name] = value
-        self._sim = cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
-        evaluation = self._sim.model.evaluation
-        self.log(f"CableTow: cable core {cable_core.__name__} ({Path(cable_core.__file__).parent}) on {evaluation}"
-                 + (" (CABLE_CORE_JIT=1 for the numba kernel)" if evaluation == "numpy" else "")
-                 + f"; resources {self._resources}")
+        self._sim = cable_core.Simulation(sc)
+        self.log(f"CableTow: cable core {cable_core.__name__} ({Path(cable_core.__file__).parent}) on "
+                 f"{self._sim.model.evaluation} ({kernel_note()}); resources {self._resources}")
         self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
         self._raw = raw

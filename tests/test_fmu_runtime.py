@@ -18,7 +18,7 @@ from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free  # noqa: E402
 
 from fmu.build import DEFAULT_SCENARIO, build_fmu  # noqa: E402
-from fmu.cabletow_fmu_slave import USE_COMPILED_KERNEL  # noqa: E402  (the core runs compare alike)
+from cable_core import kernels  # noqa: E402  (the FMU runs the kernel when the host can: kernels.ENABLED)
 
 FAST = {"cable.elements": 4, "solver.dt": 0.1}
 OUTPUT_KEYS = {"cable.tension_top": "tension_top", "cable.force_x": "force_top_x",
@@ -111,7 +111,7 @@ def assert_discarded(inst, t, h, *fragments):
 def _core(overrides=None):
     sc = cable_core.load_scenario(DEFAULT_SCENARIO, overrides={**FAST, "solver.t_start": 0.0,
                                                                **(overrides or {})})
-    return cable_core.Simulation(sc, compiled=USE_COMPILED_KERNEL)
+    return cable_core.Simulation(sc)
 
 
 def _core_outputs(sim):
@@ -122,7 +122,7 @@ def _core_outputs(sim):
 def test_outputs_at_start_equal_the_core_initial_condition(fmu_dir):
     inst = Instance(fmu_dir)
     assert inst.outputs() == _core_outputs(_core())
-    path = "numba" if USE_COMPILED_KERNEL else "numpy"
+    path = "numba" if kernels.ENABLED else "numpy"
     # the FMU's own core, under the build's name, from its own extraction (not the checkout's cable_core)
     assert any(re.search(rf"cable core cabletow_core_[0-9a-f]{{12}} \({re.escape(str(fmu_dir[1]))}/resources/"
                          rf"cabletow_core_[0-9a-f]{{12}}\) on {path}", m) for _s, m in inst.messages), inst.messages
@@ -134,15 +134,22 @@ def test_outputs_at_start_equal_the_core_initial_condition(fmu_dir):
     inst.close()
 
 
-def test_fmu_matches_core_bit_for_bit(fmu_dir):
-    inst, sim = Instance(fmu_dir), _core()
+def _side_by_side(inst, sim):
+    """15 steps of 0.2 s at the tow speed, paying out 0.5 m/s from the 6th, in the FMU and in the core:
+    yields their outputs after each step."""
     for k in range(15):
         payout = 0.5 if k >= 5 else 0.0
         inst.inputs(U, payout)
         inst.step(0.2)
         sim.set_inputs(ship_velocity=(U, 0.0, 0.0), payout_rate=payout)
         sim.step(0.2)
-        assert inst.outputs() == _core_outputs(sim)
+        yield inst.outputs(), _core_outputs(sim)
+
+
+def test_fmu_matches_core_bit_for_bit(fmu_dir):
+    inst, sim = Instance(fmu_dir), _core()
+    for fmu, core in _side_by_side(inst, sim):
+        assert fmu == core
     assert inst.get("cable.unstretched_length") == pytest.approx(60.0 + 0.5 * 10 * 0.2, rel=1e-12)
     inst.close()
 
@@ -542,23 +549,28 @@ def test_simulate_fmu_continues_after_a_discard(fmu_dir):
     inst.s.freeInstance()
 
 
-STATE_SCRIPT = """
+# a new process's FMU instance, initialised with the default parameters: argv[1] the FMU, argv[2] "log" for
+# fmpy's printing logger; then the test's own lines
+PROCESS_SCRIPT = """
 import json, sys
 import fmpy
 from fmpy.fmi2 import FMU2Slave
-fmu, blob, t = sys.argv[1], open(sys.argv[2], "rb").read(), float(sys.argv[3])
+fmu = sys.argv[1]
 unzip = fmpy.extract(fmu)
 md = fmpy.read_model_description(fmu)
 vr = {v.name: v.valueReference for v in md.modelVariables}
-s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="CableTow", instanceName="restored")
-s.instantiate()
+s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="CableTow", instanceName="process")
+s.instantiate(loggingOn=sys.argv[2] == "log")
 s.setupExperiment(startTime=0.0)
 s.enterInitializationMode()
+"""
+STATE_SCRIPT = PROCESS_SCRIPT + """
+blob, t = open(sys.argv[3], "rb").read(), float(sys.argv[4])
 s.exitInitializationMode()
 s.setFMUstate(s.deSerializeFMUstate(blob))
-s.setReal([vr["ship.velocity_x"], vr["winch.payout_rate"]], [json.loads(sys.argv[4]), 0.2])
+s.setReal([vr["ship.velocity_x"], vr["winch.payout_rate"]], [json.loads(sys.argv[5]), 0.2])
 s.doStep(currentCommunicationPoint=t, communicationStepSize=1.0)
-print(json.dumps({n: s.getReal([vr[n]])[0] for n in json.loads(sys.argv[5])}))
+print(json.dumps({n: s.getReal([vr[n]])[0] for n in json.loads(sys.argv[6])}))
 s.terminate()
 s.freeInstance()
 """
@@ -581,7 +593,7 @@ def test_serialized_state_restores_in_a_fresh_process_and_extraction(fmu_dir, tm
     expected = a.outputs()
     a.close()
     shutil.rmtree(own)
-    run = subprocess.run([sys.executable, "-c", STATE_SCRIPT, str(path), str(tmp_path / "state.bin"), "1.5",
+    run = subprocess.run([sys.executable, "-c", STATE_SCRIPT, str(path), "quiet", str(tmp_path / "state.bin"), "1.5",
                           json.dumps(0.8 * U), json.dumps(list(OUTPUT_KEYS))], capture_output=True, text=True,
                          timeout=300)
     assert run.returncode == 0, run.stderr
@@ -686,3 +698,107 @@ def test_logging_off_still_reports_warnings_discards_and_errors(fmu_dir):
     inst.initialise()
     assert not [m for _s, m in inst.messages if "cable core" in m]
     inst.close()
+
+
+def test_the_fmu_runs_compiled_by_default_and_equals_the_numpy_path(fmu_dir):
+    """With numba in the host, the FMU runs the numba kernel (its log says so) and its outputs over 15 steps
+    with payout equal the core on numpy to 1e-7 relative (+1e-6 N or m absolute): the parity of
+    tests/test_kernels.py's simulation test (round-off, amplified by Newton's stop); a wrong term would
+    differ by 1e-3 or more."""
+    if not kernels.ENABLED:
+        pytest.skip("numba not importable or CABLE_CORE_JIT=0: the FMU runs on numpy")
+    inst = Instance(fmu_dir)
+    assert any(re.search(r"cable core cabletow_core_\w+ \(.*\) on numba \(numba cache ", m)
+               for _s, m in inst.messages), inst.messages
+    sim = cable_core.Simulation(cable_core.load_scenario(DEFAULT_SCENARIO, overrides={**FAST, "solver.t_start": 0.0}),
+                                compiled=False)
+    assert sim.model.evaluation == "numpy"
+    for fmu, core in _side_by_side(inst, sim):
+        np.testing.assert_allclose([fmu[n] for n in OUTPUT_KEYS], [core[n] for n in OUTPUT_KEYS],
+                                   rtol=1e-7, atol=1e-6)
+    inst.close()
+
+
+STEP_SCRIPT = PROCESS_SCRIPT + """
+from numba.core.registry import CPUDispatcher
+s.setInteger([vr["cable.elements"]], [4])
+s.exitInitializationMode()
+s.setReal([vr["ship.velocity_x"]], [1.543])
+s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.2)
+core = [m for n, m in sys.modules.items() if n.startswith("cabletow_core_") and n.endswith(".kernels")]
+dispatchers = [f for m in core for f in vars(m).values() if isinstance(f, CPUDispatcher)]
+print(json.dumps({"unzip": str(unzip), "folder": str(sys.modules[core[0].__name__[:-8] + ".numba_cache"].CACHE_DIR),
+                  "hits": sum(sum(f.stats.cache_hits.values()) for f in dispatchers),
+                  "misses": sum(sum(f.stats.cache_misses.values()) for f in dispatchers)}))
+s.terminate()
+s.freeInstance()
+"""
+
+
+def _cache_listing(folder):
+    return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in folder.iterdir()}
+
+
+def test_a_new_process_with_a_fresh_extraction_loads_the_kernel_from_the_cache(fmu_dir):
+    """The per-user numba cache is keyed on the bundled code's content, not on where it was extracted: after
+    this process has run the FMU (compiling its kernel once), a new process extracting the same FMU to a
+    new folder loads every kernel function from the cache (numba counts hits, no misses) and writes no
+    cache file (names, inodes and mtimes unchanged). Counts, not times."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    if not kernels.ENABLED:
+        pytest.skip("numba not importable or CABLE_CORE_JIT=0: the FMU runs on numpy")
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    inst.close()
+    tag = json.loads((Path(fmu_dir[1]) / "resources" / "cabletow_build.json").read_text())["tag"]
+    folder = sys.modules[f"cabletow_core_{tag}.numba_cache"].CACHE_DIR
+    assert folder is not None, sys.modules[f"cabletow_core_{tag}.numba_cache"].STATUS
+    before = _cache_listing(folder)
+    run = subprocess.run([sys.executable, "-c", STEP_SCRIPT, str(fmu_dir[0]), "quiet"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout.splitlines()[-1])
+    shutil.rmtree(out["unzip"], ignore_errors=True)
+    assert out["unzip"] != str(fmu_dir[1]) and out["folder"] == str(folder)
+    assert out["misses"] == 0 and out["hits"] >= 1, out
+    assert _cache_listing(folder) == before
+
+
+BLOCK_NUMBA = """
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name == "numba" or name.startswith("numba."):
+            raise ImportError("numba blocked for this test")
+sys.meta_path.insert(0, Block())
+"""
+NUMPY_SCRIPT = PROCESS_SCRIPT + """
+s.setInteger([vr["cable.elements"]], [4])
+s.exitInitializationMode()
+s.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.2)
+print("numba imported:", "numba" in sys.modules, "tension", s.getReal([vr["cable.tension_top"]])[0])
+s.terminate()
+s.freeInstance()
+"""
+
+
+@pytest.mark.parametrize("how, reason", [("block", "numba is not importable in this host"),
+                                         ("env", "CABLE_CORE_JIT=0 in the host's environment")])
+def test_without_numba_or_with_cable_core_jit_0_the_fmu_runs_numpy_and_says_why(fmu_dir, how, reason):
+    """Without numba in the host (imports blocked) or with CABLE_CORE_JIT=0, the FMU runs the numpy path,
+    logs which and why, and steps (the static tension of the 60 m tow is about 1.2 kN)."""
+    import os
+    import subprocess
+    import sys
+    env = {**os.environ, "CABLE_CORE_JIT": "0"} if how == "env" else dict(os.environ)
+    script = BLOCK_NUMBA + NUMPY_SCRIPT if how == "block" else NUMPY_SCRIPT
+    run = subprocess.run([sys.executable, "-c", script, str(fmu_dir[0]), "log"], capture_output=True,
+                         text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stderr
+    assert re.search(rf"on numpy \({re.escape(reason)}", run.stdout), run.stdout
+    assert ("numba imported: False" in run.stdout) == (how == "block")
+    assert 1000.0 < float(run.stdout.split("tension")[-1]) < 3000.0
