@@ -39,6 +39,18 @@ def towed(speed, duration):
     }
 
 
+def deep_tow(length, duration):
+    """A deep-water tow for the scale benchmark (bench/scale.py): `length` m of the towed case's cable
+    (2 cm, 1 kg/m, EA 2e7 N, EI 20 N m^2) with its 1200 N body, from the static start hanging straight
+    down; the ship accelerates 0 -> 1 m/s over 10 s, then tows at 1 m/s for the rest of `duration` s."""
+    sc = towed(1.0, duration)
+    sc["name"] = f"deep_tow_{length:g}m"
+    sc["cable"]["length"] = float(length)
+    sc["top"]["velocity_schedule"] = [[0.0, 0.0, 0.0, 0.0], [10.0, 1.0, 0.0, 0.0]]
+    sc["solver"]["output_interval"] = 0.5
+    return sc
+
+
 def flume(duration=12.0):
     """Paper example 1: 3.66 m cable hanging at rest, uniform 3 kn current switched on at t = 0.
 
@@ -119,6 +131,46 @@ def all_cases(quick=False):
                                  "history": (np.arange((periods - 2) * p, periods * p + 1e-9, 0.5),
                                              ("tension_top",))}
     return cases
+
+
+def peer_inputs(scenario, seed_stretch=1.0):
+    """The scenario's physical inputs in the vocabulary of the MoorDyn-v2-style decks of the other codes
+    (bench/moordyn_model.py, bench/cabledyn_model.py): rho (kg/m^3), g (m/s^2), d (m), m_l (kg/m), cdt
+    (tangential drag coefficient on pi*d, theirs; ours is on d), p_top (m), and the bottom point as
+    (kind "Free" or "Fixed", position (m), mass (kg), volume (m^3, from the wet weight), CdA (m^2),
+    Ca = added_mass / (rho V)); a body is seeded at seed_stretch times the length below the top along
+    initial.direction."""
+    env = scenario.get("environment", {})
+    rho = float(env.get("water_density", 1025.0))
+    g = float(env.get("gravity", 9.80665))
+    c = scenario["cable"]
+    d = float(c["diameter"])
+    m_l = float(c["mass_per_length"]) if "mass_per_length" in c else float(c["density"]) * math.pi * d * d / 4
+    cdt = float(c.get("cd_tangential", 0.01))
+    if c.get("cd_tangential_basis", "diameter") == "diameter":
+        cdt = cdt / math.pi
+    p_top = np.array(scenario["top"].get("position", [0.0, 0.0, 0.0]), float)
+    bot = scenario["bottom"]
+    if bot["type"] == "body":
+        b = scenario["body"]
+        mass = float(b["mass"])
+        vol = float(b["volume"]) if "volume" in b else (mass - float(b["wet_weight"]) / g) / rho
+        cda = float(b.get("cda", 0.0)) if b.get("drag_model", "quadratic") == "quadratic" else 0.0
+        ca = float(b.get("added_mass", 0.0)) / (rho * vol) if vol > 0 else 0.0
+        direction = np.array(scenario.get("initial", {}).get("direction", [0.0, 0.0, -1.0]), float)
+        p0 = p_top + seed_stretch * float(c["length"]) * direction / np.linalg.norm(direction)
+        bottom = ("Free", p0, mass, vol, cda, ca)
+    elif bot["type"] == "fixed":
+        bottom = ("Fixed", np.array(bot["position"], float), 0.0, 0.0, 0.0, 0.0)
+    else:
+        raise ValueError(f"bottom.type {bot['type']!r} not translated to the other codes")
+    return {"rho": rho, "g": g, "d": d, "m_l": m_l, "cdt": cdt, "p_top": p_top, "bottom": bottom}
+
+
+def point_rows(points):
+    """POINTS table rows "ID Type X Y Z Mass Volume CdA Ca" of (kind, position, mass, volume, CdA, Ca) tuples."""
+    return [f"{i} {kind} " + " ".join(repr(float(v)) for v in (*p, mass, vol, cda, ca))
+            for i, (kind, p, mass, vol, cda, ca) in enumerate(points, 1)]
 
 
 def with_settings(scenario, elements, dt, integrator=None):

@@ -1,7 +1,8 @@
 """The two codes behind one interface: ``run(engine, scenario, n, dt, duration=None) -> dict``.
 
-Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "ours-implicit" and "ours-rk4" (cable_core with
-solver.integrator "implicit" / "rk4"). Every result dict has time (s), tension_top (N), body_depth (m or
+Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "cabledyn" (CableDyn, Fortran finite elements,
+implicit generalized-alpha), "ours-implicit" and "ours-rk4" (cable_core with solver.integrator
+"implicit" / "rk4"). Every result dict has time (s), tension_top (N), body_depth (m or
 None), wall and cpu (s of wall clock and of process time, time stepping only), init_wall (s, set-up
 incl. the static initial condition) and diverged (False or a short reason). Also the step-size ladders each engine is searched over.
 """
@@ -19,7 +20,16 @@ if ROOT not in sys.path:
 
 from cases import with_settings  # noqa: E402
 
-ENGINES = ("moordyn", "ours-implicit", "ours-rk4")
+ENGINES = ("moordyn", "cabledyn", "ours-implicit", "ours-rk4")
+IMPLICIT = ("ours-implicit", "cabledyn")    # searched over fixed steps, not fractions of the wave time
+
+
+def not_modelled(engine, scenario):
+    """None if `engine` can run `scenario`, else why not (one line): only CableDyn's deck writer refuses."""
+    if engine != "cabledyn":
+        return None
+    import cabledyn_model
+    return cabledyn_model.translatable(scenario)
 
 
 def axial_wave_time(scenario, n):
@@ -32,7 +42,7 @@ def axial_wave_time(scenario, n):
 def dt_ladder(engine, scenario, n):
     """Candidate step sizes (s), largest first. Explicit codes: fractions of the axial wave crossing time
     of one segment (their stability limit); the implicit integrator: fixed steps."""
-    if engine == "ours-implicit":
+    if engine in IMPLICIT:
         return [1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01]
     tau = axial_wave_time(scenario, n)
     fractions = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12) if engine == "moordyn" else \
@@ -83,6 +93,9 @@ def run(engine, scenario, n, dt, duration=None):
         r["tension_top_segment"] = r["tension_top"]
         r["tension_top"] = r["tension_top_node"]
         return r
+    if engine == "cabledyn":
+        import cabledyn_model
+        return cabledyn_model.run(scenario, n, dt, duration=duration)
     if engine == "ours-implicit":
         return _run_ours(scenario, n, dt, "implicit", duration)
     if engine == "ours-rk4":

@@ -22,7 +22,7 @@ import numpy as np
 
 import moordyn
 
-from cases import top_motion
+from cases import peer_inputs, point_rows, top_motion
 
 DEFAULT_ZETA = 0.8          # MoorDyn internal damping, fraction of critical per segment
 DEFAULT_SCHEME = "RK2"      # MoorDyn's default explicit integrator
@@ -47,30 +47,11 @@ def _quiet():
 def deck(scenario, segments, dt, scheme=DEFAULT_SCHEME, zeta=DEFAULT_ZETA):
     """MoorDyn v2 input-file text for the scenario with `segments` segments and time step dt (s)."""
     env = scenario.get("environment", {})
-    rho = float(env.get("water_density", 1025.0))
-    g = float(env.get("gravity", 9.80665))
+    inp = peer_inputs(scenario)
+    rho, g, d, m_l, cdt, p_top = inp["rho"], inp["g"], inp["d"], inp["m_l"], inp["cdt"], inp["p_top"]
     c = scenario["cable"]
-    d = float(c["diameter"])
-    m_l = float(c["mass_per_length"]) if "mass_per_length" in c else float(c["density"]) * math.pi * d * d / 4
-    cdt = float(c.get("cd_tangential", 0.01))
-    if c.get("cd_tangential_basis", "diameter") == "diameter":
-        cdt = cdt / math.pi
-    top, bot = scenario["top"], scenario["bottom"]
-    p_top = np.array(top.get("position", [0.0, 0.0, 0.0]), float)
-    points = []
-    if bot["type"] == "body":
-        b = scenario["body"]
-        mass = float(b["mass"])
-        vol = float(b["volume"]) if "volume" in b else (mass - float(b["wet_weight"]) / g) / rho
-        cda = float(b.get("cda", 0.0)) if b.get("drag_model", "quadratic") == "quadratic" else 0.0
-        ca = float(b.get("added_mass", 0.0)) / (rho * vol) if vol > 0 else 0.0
-        direction = np.array(scenario.get("initial", {}).get("direction", [0.0, 0.0, -1.0]), float)
-        p0 = p_top + float(c["length"]) * direction / np.linalg.norm(direction)
-        points.append(("Free", p0, mass, vol, cda, ca))
-    elif bot["type"] == "fixed":
-        points.append(("Fixed", np.array(bot["position"], float), 0.0, 0.0, 0.0, 0.0))
-    else:
-        raise ValueError(f"bottom.type {bot['type']!r} not translated to MoorDyn")
+    top = scenario["top"]
+    points = [inp["bottom"]]
     if top["type"] not in ("fixed", "prescribed"):
         raise ValueError(f"top.type {top['type']!r} not translated to MoorDyn")
     points.append(("Fixed" if top["type"] == "fixed" else "Coupled", p_top, 0.0, 0.0, 0.0, 0.0))
@@ -90,9 +71,7 @@ def deck(scenario, segments, dt, scheme=DEFAULT_SCHEME, zeta=DEFAULT_ZETA):
         "ID Attachment X Y Z Mass Volume CdA Ca",
         "(#) (word) (m) (m) (m) (kg) (m^3) (m^2) (-)",
     ]
-    for i, (kind, p, mass, vol, cda, ca) in enumerate(points, 1):
-        x, y, z = (float(v) for v in p)
-        lines.append(f"{i} {kind} {x!r} {y!r} {z!r} {mass!r} {vol!r} {cda!r} {ca!r}")
+    lines += point_rows(points)
     lines += [
         "---------------------- LINES ----------------------------------------",
         "ID LineType AttachA AttachB UnstrLen NumSegs LineOutputs",

@@ -1,4 +1,4 @@
-"""Side-by-side speed benchmark: cable_core (implicit and RK4) vs MoorDyn, at equal (1 %) accuracy.
+"""Side-by-side speed benchmark: cable_core (implicit and RK4) vs MoorDyn and CableDyn, at equal (1 %) accuracy.
 
 For every case (bench/cases.py) and code:
   1. a converged reference run of that code (fine mesh, small step);
@@ -10,8 +10,9 @@ For every case (bench/cases.py) and code:
      within 1 % of its peak value, bench/cases.py);
   3. wall-clock seconds per simulated second of that setting (time stepping only), the ratio
      ours / MoorDyn, and the accuracy reached.
-Then the cost vs element count (10, 20, 40, 80) on the towed case, and the difference between the two
-codes' converged answers (an independent check of the physics).
+Then the cost vs element count (10, 20, 40, 80) on the towed case, and the difference between the
+codes' converged answers (an independent check of the physics). A case CableDyn cannot model (the
+flume's current switched on after a still-water start) is listed as such (bench/cabledyn_model.py).
 
 Prints tables and writes results/bench/benchmark.json. Nothing is asserted.
 Usage: python bench/run_benchmark.py [--quick] [--cases towed,flume,mooring] [--engines ...] [--out F]
@@ -40,14 +41,18 @@ CRITERIA = ("settled", "history")
 ELEMENTS = (2, 3, 4, 5, 7, 10, 14, 20, 28, 40, 56, 80)
 SCALING_ELEMENTS = (10, 20, 40, 80)
 RETIME_RUNS, RETIME_BUDGET = 5, 3.0   # re-runs of each winning setting, and their CPU budget (s)
+PEERS = ("moordyn", "cabledyn")       # the other codes our core is compared with
 
 
 def reference_settings(engine, case, quick):
-    """(engine, n, dt) of the converged reference run `engine` is measured against: MoorDyn's own fine
-    run; for both of our integrators one implicit run of our model (case["ours_reference"])."""
+    """(engine, n, dt) of the converged reference run `engine` is measured against: MoorDyn's and
+    CableDyn's own fine runs; for both of our integrators one implicit run of our model
+    (case["ours_reference"])."""
+    n = 40 if quick else 80
     if engine == "moordyn":
-        n = 40 if quick else 80
         return "moordyn", n, 0.35 * engines.axial_wave_time(case["scenario"], n)
+    if engine == "cabledyn":
+        return "cabledyn", n, 0.01
     n, dt = case["ours_reference"]
     return "ours-implicit", n, dt
 
@@ -143,7 +148,7 @@ def scaling(engine, scenario, sim_time, log):
     `sim_time` s)."""
     out = {}
     for n in SCALING_ELEMENTS:
-        dt = 0.05 if engine == "ours-implicit" else engines.dt_ladder(engine, scenario, n)[2]
+        dt = 0.05 if engine in engines.IMPLICIT else engines.dt_ladder(engine, scenario, n)[2]
         t_run = min(sim_time, (500 if engine == "ours-rk4" else 2000) * dt)   # explicit steps are tiny
         r = engines.run(engine, scenario, n, dt, duration=t_run)
         out[n] = None if r["diverged"] else r["cpu"] / t_run
@@ -153,17 +158,24 @@ def scaling(engine, scenario, sim_time, log):
 
 
 def machine():
-    """Machine and library versions for the record."""
-    import moordyn  # noqa: F401
-    from importlib.metadata import version
+    """Machine, library versions, the core's commit and the load average, for the record."""
+    import subprocess
+    from importlib.metadata import PackageNotFoundError, version
+    commit = subprocess.run(["git", "-C", engines.ROOT, "describe", "--always", "--dirty"], capture_output=True,
+                            text=True).stdout.strip()
     info = {"python": platform.python_version(), "numpy": np.__version__,
-            "platform": platform.platform(), "cpu": platform.processor()}
+            "platform": platform.platform(), "cpu": platform.processor(), "commit": commit,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_average": os.getloadavg()}
     try:
         import scipy
         info["scipy"] = scipy.__version__
     except ImportError:
         pass
-    info["moordyn"] = version("moordyn")
+    for package in ("moordyn", "cabledyn", "numba"):
+        try:
+            info[package] = version(package)
+        except PackageNotFoundError:
+            pass
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -214,6 +226,11 @@ def main(argv=None):
         entry = {"duration": duration, "metrics": case["metrics"], "engines": {}}
         computed = {}
         for e in eng:
+            why = engines.not_modelled(e, sc)
+            if why:
+                entry["engines"][e] = {"not_modelled": why}
+                log(f"  {e}: cannot model this case: {why}")
+                continue
             ref_engine, n_ref, dt_ref = reference_settings(e, case, args.quick)
             key = (ref_engine, n_ref, dt_ref)
             if key not in computed:
@@ -236,18 +253,20 @@ def main(argv=None):
                 best, rows = search(e, case, ref, criterion, cache, screen, b, log)
                 entry["engines"][e][criterion] = {"best": best, "rows": rows}
         refs = {k[0]: v for k, v in computed.items() if v is not None}
-        if "moordyn" in refs and "ours-implicit" in refs:
-            entry["converged_difference"] = {
-                "settled": cases_mod.rel_errors(refs["ours-implicit"]["settled"], refs["moordyn"]["settled"],
-                                                case["metrics"]),
-                "history": cases_mod.history_errors(refs["ours-implicit"]["history"],
-                                                    refs["moordyn"]["history"], case["history"][1])}
+        for peer in PEERS:
+            if peer in refs and "ours-implicit" in refs:
+                entry.setdefault("converged_difference", {})[peer] = {
+                    "settled": cases_mod.rel_errors(refs["ours-implicit"]["settled"], refs[peer]["settled"],
+                                                    case["metrics"]),
+                    "history": cases_mod.history_errors(refs["ours-implicit"]["history"],
+                                                        refs[peer]["history"], case["history"][1])}
         report["cases"][name] = entry
     towed = [k for k in selected if k.startswith("towed")]
     if towed:
         log(f"\n== cost vs element count ({towed[0]}, 20 s from the static start)")
         report["scaling"] = {e: scaling(e, all_cases[towed[0]]["scenario"], 20.0, log) for e in eng}
     report["total_wall"] = time.perf_counter() - t_start
+    report["load_average_end"] = os.getloadavg()
     print_tables(report)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as f:
@@ -256,43 +275,45 @@ def main(argv=None):
 
 
 def print_tables(report):
-    """Markdown tables of the cheapest 1 % settings, the ratio, the scaling and the cross-check."""
+    """Markdown tables of the cheapest 1 % settings, the ratios, the scaling and the cross-check."""
     for criterion in CRITERIA:
         print(f"\n### criterion: {criterion}\n")
         print("| case | code | elements | dt (s) | error reached | wall s per sim s | CPU s per sim s "
-              "| x real time (wall) | ours/MoorDyn (wall, CPU) |")
-        print("|---|---|---|---|---|---|---|---|---|")
+              "| x real time (wall) | ours/MoorDyn (wall, CPU) | ours/CableDyn (wall, CPU) |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for name, entry in report["cases"].items():
-            md = (entry["engines"].get("moordyn") or {}).get(criterion, {}).get("best")
+            peers = {p: (entry["engines"].get(p) or {}).get(criterion, {}).get("best") for p in PEERS}
             for e, v in entry["engines"].items():
+                if "not_modelled" in v:
+                    print(f"| {name} | {e} | – | – | cannot model: {v['not_modelled']} | – | – | – | – | – |")
+                    continue
                 res = v.get(criterion) or {}
                 b = res.get("best")
                 if not b:
                     skipped = [r for r in res.get("rows", []) if "skipped" in r]
                     why = (f"screening passed at n={skipped[0]['n']} dt={skipped[0]['dt']:.3g}, "
                            + skipped[0]["skipped"].split(", ", 1)[-1].rstrip(")")) if skipped else "–"
-                    print(f"| {name} | {e} | – | – | none within budget | {why} | – | – | – |")
+                    print(f"| {name} | {e} | – | – | none within budget | {why} | – | – | – | – |")
                     continue
-                ratio = (f"{b['s_per_s'] / md['s_per_s']:.2f}, {b['cpu_per_s'] / md['cpu_per_s']:.2f}"
-                         if md and e != "moordyn" else "")
+                ratios = [f"{b['s_per_s'] / peers[p]['s_per_s']:.2f}, {b['cpu_per_s'] / peers[p]['cpu_per_s']:.2f}"
+                          if peers[p] and e.startswith("ours") else "" for p in PEERS]
                 print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
-                      f"{b['s_per_s']:.4f} | {b['cpu_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {ratio} |")
+                      f"{b['s_per_s']:.4f} | {b['cpu_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {' | '.join(ratios)} |")
     if report.get("scaling"):
         print("\n| code | " + " | ".join(f"n={n}" for n in SCALING_ELEMENTS) + " |  (CPU s per sim s)")
         print("|---|" + "---|" * len(SCALING_ELEMENTS))
         for e, row in report["scaling"].items():
-            print(f"| {e} | " + " | ".join("div" if row[n] is None else f"{row[n]:.4f}"
+            print(f"| {e} | " + " | ".join("div" if row.get(n) is None else f"{row[n]:.4f}"
                                            for n in SCALING_ELEMENTS) + " |")
-    print("\nconverged answers, ours vs MoorDyn (settled: relative difference; history: max difference "
+    print("\nconverged answers, ours vs the others (settled: relative difference; history: max difference "
           "over the run / peak):")
     for name, entry in report["cases"].items():
-        d = entry.get("converged_difference")
-        if d:
-            print(f"  {name:18s} settled " + ", ".join(f"{m} {100 * d['settled'][m]:.2f} %"
-                                                        for m in entry["metrics"])
+        diffs = entry.get("converged_difference") or {}
+        for peer, d in ({"moordyn": diffs} if "settled" in diffs else diffs).items():   # older files: MoorDyn's
+            print(f"  {name:18s} vs {peer:8s} settled " + ", ".join(f"{m} {100 * d['settled'][m]:.2f} %"
+                                                                     for m in entry["metrics"])
                   + "; history " + ", ".join(f"{m} {100 * v:.2f} %" for m, v in d["history"].items()
                                              if m != "max"))
-
 
 if __name__ == "__main__":
     main()
