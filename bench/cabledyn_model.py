@@ -117,11 +117,11 @@ def run(scenario, segments, dt, duration=None):
             model = cabledyn.CableDyn(path)
         except cabledyn.CableDynError as e:
             return {"diverged": f"init: {e}"[:400], "wall": 0.0, "init_wall": time.perf_counter() - t0}
-        # still water at the points: without a point fluid field CableDyn leaves out the body's drag and
-        # added mass (a 4 % deeper towed body than ours and MoorDyn's; with it, 0.1 %)
-        n_points = model.n_points
-        model.update_point_fluid_fields(np.zeros(3 * n_points), np.zeros(3 * n_points), np.zeros(n_points),
-                                        float(scenario.get("environment", {}).get("water_density", 1025.0)))
+        if has_body:   # still water at the points: without a point fluid field CableDyn leaves out the
+            # body's drag and added mass (a 4 % deeper towed body than ours and MoorDyn's; with it, 0.1 %)
+            n_points = model.n_points
+            model.update_point_fluid_fields(np.zeros(3 * n_points), np.zeros(3 * n_points), np.zeros(n_points),
+                                            float(scenario.get("environment", {}).get("water_density", 1025.0)))
         init_wall = time.perf_counter() - t0
         body = model.point(1) if has_body else None
         top = model.host_dofs()                  # the top point's 3 DOFs in the coupled vector

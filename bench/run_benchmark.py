@@ -261,6 +261,7 @@ def main(argv=None):
                     "history": cases_mod.history_errors(refs["ours-implicit"]["history"],
                                                         refs[peer]["history"], case["history"][1])}
         report["cases"][name] = entry
+        write(report, args.out)           # after every case: a failure later keeps what was measured
     towed = [k for k in selected if k.startswith("towed")]
     if towed:
         log(f"\n== cost vs element count ({towed[0]}, 20 s from the static start)")
@@ -268,10 +269,15 @@ def main(argv=None):
     report["total_wall"] = time.perf_counter() - t_start
     report["load_average_end"] = os.getloadavg()
     print_tables(report)
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(report, f, indent=1, default=float)
+    write(report, args.out)
     log(f"\nwritten {args.out} ({report['total_wall']:.0f} s)")
+
+
+def write(report, path):
+    """The report as JSON to `path` (its folder created)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(report, f, indent=1, default=float)
 
 
 def print_tables(report):
