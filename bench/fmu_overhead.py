@@ -16,7 +16,6 @@ Usage: python bench/fmu_overhead.py [--scenario FILE] [--time 60] [--h 0.05] [--
 import argparse
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -26,6 +25,9 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
+
+from run_benchmark import machine  # noqa: E402
 
 
 def time_core(scenario, sim_time, h, velocity, compiled):
@@ -164,8 +166,7 @@ def main(argv=None):
               f"({t['wall']:.2f} s wall, {t['cpu']:.2f} s CPU)")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "machine": platform.processor()
-                       or platform.machine(), "load_average": load, "scenario": os.path.basename(args.scenario),
+            json.dump({"machine": machine(), "load_average_start": load, "scenario": os.path.basename(args.scenario),
                        "h": args.h, "simulated": args.time, "evaluation": "numba" if compiled else "numpy",
                        "core_cpu_per_step": core_step, "fmu_cpu_per_step": fmu_step,
                        "ratio": fmu_step / core_step,

@@ -13,11 +13,9 @@ Usage: python bench/scale.py [--engines ours-implicit,cabledyn,moordyn] [--time 
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
-import time
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")     # one core for every code
@@ -29,6 +27,7 @@ sys.path.insert(0, HERE)
 
 import cases  # noqa: E402
 import engines  # noqa: E402
+from run_benchmark import machine  # noqa: E402
 
 RUNS = [(1000.0, 25), (1000.0, 50), (1000.0, 100), (1000.0, 200), (1000.0, 400), (2000.0, 400)]
 MOORDYN_STEPS = 4000          # MoorDyn's run is cut to this many of its (sub-millisecond) steps
@@ -82,9 +81,8 @@ def main(argv=None):
         e, length, n, dt, t = args.worker
         worker(e, float(length), int(n), float(dt), float(t))
         return
-    load = os.getloadavg()
-    commit = subprocess.run(["git", "-C", engines.ROOT, "describe", "--always", "--dirty"], capture_output=True,
-                            text=True).stdout.strip()
+    info = machine()
+    load = info["load_average"]
     rows = []
     for engine in [e.strip() for e in args.engines.split(",") if e.strip()]:
         for length, n in RUNS:
@@ -97,7 +95,7 @@ def main(argv=None):
                 row = json.loads(run.stdout.splitlines()[-1])
             rows.append(row)
             print(json.dumps(row), flush=True)
-    print(f"\ndeep-water tow, commit {commit}, {platform.processor() or platform.machine()}, "
+    print(f"\ndeep-water tow, commit {info['commit']}, {info['cpu']}, "
           f"load average at start {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}, at end "
           + " ".join(f"{x:.2f}" for x in os.getloadavg()))
     print("| code | length (m) | elements | dt (s) | simulated (s) | CPU s per sim s | wall s per sim s "
@@ -117,9 +115,8 @@ def main(argv=None):
           + ", ".join(f"{e} p = {p:.2f}" if p is not None else f"{e} p = –" for e, p in exponents.items()))
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit,
-                       "machine": platform.processor() or platform.machine(), "load_average_start": load,
-                       "load_average_end": os.getloadavg(), "rows": rows, "exponents": exponents}, fh, indent=1)
+            json.dump({"machine": info, "load_average_end": os.getloadavg(), "rows": rows, "exponents": exponents},
+                      fh, indent=1)
 
 
 if __name__ == "__main__":
