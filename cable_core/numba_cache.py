@@ -1,8 +1,8 @@
 """Where numba caches the compiled kernel: a per-user folder named after the content of the code it compiles.
 
-numba's own cache sits next to each source file and is keyed on that one file, so a package copied
-afresh (the core bundled in each extraction of the FMU) never hits it, and editing a helper that the
-kernel compiles in (axial.py, seabed.py) left a stale kernel in place. Here the cache of every compiled
+numba's own cache sits next to each source file (or under a hash of its folder's path) and is keyed on
+that one file, so a package copied afresh (the core bundled in each extraction of the FMU) never hits it,
+and editing a helper that the kernel compiles in (axial.py, seabed.py) left a stale kernel in place. Here the cache of every compiled
 function of this package lives in
 
     <root>/<package name>-<digest>/      root: $CABLE_CORE_CACHE_DIR, else $XDG_CACHE_HOME/cable-sim/numba,
@@ -13,8 +13,9 @@ constants the kernel compiles (``kernel_sources``: kernels.py and the modules of
 at module level, transitively). A copy of the same code elsewhere finds the same folder; a change to any
 of those files gives a new one. The package's name is part of the key because numba's cached code refers
 to its module by name (the FMU's copy is ``cabletow_core_<build tag>``). Folders unused for
-``PRUNE_AFTER_DAYS``, and all but the ``KEEP_FOLDERS`` most recently used, are removed. If the folder cannot be created or written, nothing is cached (the
-kernel compiles in every process, ~7 s) and ``STATUS`` says why.
+``PRUNE_AFTER_DAYS``, and all but the ``KEEP_FOLDERS`` most recently used, are removed. If the folder
+cannot be created or written, nothing is cached (the kernel compiles in every process, ~7 s) and
+``STATUS`` says why.
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 PACKAGE = __name__.rpartition(".")[0]
 ROOT_VARIABLE = "CABLE_CORE_CACHE_DIR"
 PRUNE_AFTER_DAYS = 30
-KEEP_FOLDERS = 16                 # ~1 MB each
+KEEP_FOLDERS = 64                 # <= ~1 MB each; every FMU build adds one
 
 CACHE_DIR: Path | None = None     # the folder in use once install() succeeded
 DIGEST = ""                       # its key, also numba's source stamp

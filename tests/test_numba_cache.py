@@ -68,17 +68,18 @@ def test_an_unwritable_cache_folder_compiles_without_a_cache(tmp_path):
 
 
 def test_old_and_surplus_cache_folders_are_pruned(tmp_path):
-    """Of 20 folders (one 40 days old), the one in use and the KEEP_FOLDERS - 1 most recently used others
-    stay; the old one and the least recently used go."""
+    """Of KEEP_FOLDERS + 4 folders (the oldest 40 days old), the one in use and the KEEP_FOLDERS - 1 most
+    recently used others stay; the old one and the least recently used go."""
     import time
     from cable_core import numba_cache
     now = time.time()
+    count = numba_cache.KEEP_FOLDERS + 4
     folders = []
-    for k in range(20):
-        folder = tmp_path / f"cable_core-{k:02d}"
+    for k in range(count):
+        folder = tmp_path / f"cable_core-{k:03d}"
         folder.mkdir()
         (folder / "x.nbi").write_text("")
-        age = 40 * 86400.0 if k == 19 else 60.0 * k          # folder 0 the newest
+        age = 40 * 86400.0 if k == count - 1 else 60.0 * k          # folder 0 the newest
         os.utime(folder, (now - age, now - age))
         folders.append(folder)
     in_use = folders[10]
