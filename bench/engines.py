@@ -67,7 +67,7 @@ def _run_ours(scenario, n, dt, integrator, duration):
     if not diverged and not np.all(np.isfinite(tt)):
         diverged = "non-finite tension"
     has_body = scenario["bottom"]["type"] == "body"
-    return {"time": np.asarray(times, float), "tension_top": tt,
+    return {"time": np.asarray(times, float), "tension_top": tt, "work": sim.work, "evaluation": sim.model.evaluation,
             "body_depth": np.asarray(out["body_depth"], float) if has_body else None,
             "wall": wall, "cpu": cpu, "init_wall": init_wall, "diverged": diverged,
             "duration": float(times[-1]) if len(times) else 0.0}

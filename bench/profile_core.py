@@ -1,8 +1,11 @@
 """Profile the core with pyinstrument on a benchmark case (default: towed 120 m at 1.543 m/s), printed
-(not asserted).
+(not asserted), with the run's work counters (Simulation.work); or, with --step-cost, time one implicit
+step on the compiled path against the numpy path in the same process (ratios: the machine is shared).
 
 Usage: python bench/profile_core.py [--case towed|mooring] [--integrator implicit|rk4] [--elements 20]
                                     [--dt 0.05] [--time 20] [--numpy] [--html results/bench/profile.html]
+       python bench/profile_core.py --step-cost [--scenario scenarios/paper_release_1p543.toml]
+                                    [--length 120] [--elements 24] [--time 20]
 """
 import argparse
 import os
@@ -17,16 +20,60 @@ sys.path.insert(0, ROOT)
 import cases  # noqa: E402
 
 
+def work_text(work: dict) -> str:
+    """Simulation.work in one line, per accepted step where it is a rate."""
+    steps = max(work["steps"], 1)
+    return (f"{work['steps']} steps, {work['rejected_steps']} rejected (halved); per step "
+            f"{work['newton_iterations'] / steps:.2f} Newton iterations, {work['lu_factorizations'] / steps:.2f} "
+            f"LU factorizations, {work['function_evaluations'] / steps:.2f} force evaluations")
+
+
+def step_cost(args):
+    """Time the first `args.time` s of the scenario (the transient from its start) on both paths."""
+    import cable_core
+    overrides = {"cable.elements": args.elements, "solver.duration": args.time}
+    if args.length:
+        overrides["cable.length"] = args.length
+    sc = cable_core.load_scenario(args.scenario, overrides=overrides)
+    print(f"{sc.name} ({os.path.relpath(args.scenario, ROOT)}), {args.elements + 1} nodes, dt "
+          f"{sc.solver.dt:g} s, {args.time:g} s from the start; load average {os.getloadavg()[0]:.2f}")
+    rows = {}
+    for compiled in (True, False):
+        sim = cable_core.Simulation(sc, compiled=compiled)
+        sim.step(sc.solver.dt)                              # compiled (or loaded from cache) before timing
+        start = sim.work
+        wall, cpu = time.perf_counter(), time.process_time()
+        sim.step(args.time)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        work = {k: v - start[k] for k, v in sim.work.items()}
+        steps = work["steps"]
+        rows[compiled] = cpu / steps
+        path = "compiled step (numba)" if compiled else "numpy reference"
+        print(f"  {path:22s} {1e6 * wall / steps:7.0f} us wall, {1e6 * cpu / steps:7.0f} us CPU per step, "
+              f"{args.time / cpu:6.0f}x real time (CPU); {work_text(work)}; status {sim.status}; "
+              f"tension_top {sim.outputs()['tension_top']:.6f} N")
+    print(f"  numpy / compiled CPU per step: {rows[False] / rows[True]:.1f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="towed", choices=("towed", "mooring"))
     ap.add_argument("--integrator", default="implicit", choices=("implicit", "rk4"))
-    ap.add_argument("--elements", type=int, default=20)
+    ap.add_argument("--elements", type=int, default=None, help="default 20; 24 with --step-cost (5 m)")
     ap.add_argument("--dt", type=float, default=None, help="s (default 0.05 implicit, 1e-3 rk4)")
     ap.add_argument("--time", type=float, default=20.0, help="simulated seconds (default 20)")
     ap.add_argument("--numpy", action="store_true", help="the numpy path instead of the numba kernel")
     ap.add_argument("--html", default=None, help="also write an HTML profile here")
+    ap.add_argument("--step-cost", action="store_true",
+                    help="time the compiled and the numpy implicit step on --scenario (no profiler)")
+    ap.add_argument("--scenario", default=os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"))
+    ap.add_argument("--length", type=float, default=120.0, help="m, with --step-cost (0: the scenario's)")
     args = ap.parse_args(argv)
+    if args.step_cost:
+        args.elements = args.elements or 24
+        step_cost(args)
+        return
+    args.elements = args.elements or 20
     import cable_core
     from pyinstrument import Profiler
     dt = args.dt or (0.05 if args.integrator == "implicit" else 1e-3)
@@ -42,9 +89,10 @@ def main(argv=None):
     sim.run()
     wall = time.perf_counter() - t0
     prof.stop()
-    print(f"{sc.name}, {args.integrator}, {'numpy' if args.numpy else 'kernel'}, {args.elements} elements, "
+    print(f"{sc.name}, {args.integrator}, {sim.model.evaluation}, {args.elements} elements, "
           f"dt {dt:g} s, {args.time:g} s simulated: run {wall:.2f} s ({wall / args.time:.4f} s per sim s), "
           f"set-up {init:.2f} s")
+    print(f"work: {work_text(sim.work)}; status {sim.status}")
     print(prof.output_text(unicode=False, color=False, show_all=False))
     if args.html:
         os.makedirs(os.path.dirname(os.path.abspath(args.html)), exist_ok=True)

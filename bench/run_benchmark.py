@@ -108,10 +108,11 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
             fig = figures(case, r)
             err = errors(case, criterion, fig, ref)
             row = {"n": n, "dt": dt, "wall": r["wall"], "s_per_s": r["wall"] / duration,
-                   "cpu_per_s": r["cpu"] / duration, "init_wall": r["init_wall"], "err": err}
+                   "cpu_per_s": r["cpu"] / duration, "init_wall": r["init_wall"], "err": err,
+                   "work": r.get("work")}
             rows.append(row)
             log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
-                f"{row['cpu_per_s']:.4f} CPU s/s")
+                f"{row['cpu_per_s']:.4f} CPU s/s" + (f", {work_line(r['work'])}" if r.get("work") else ""))
             if err["max"] <= TOL:
                 passed = row
                 break
@@ -135,6 +136,12 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                     break
             return passed, rows
     return None, rows
+
+
+def work_line(work):
+    """The work counters of one of our runs (Simulation.work) in one line."""
+    return (f"{work['steps']} steps ({work['rejected_steps']} rejected), {work['newton_iterations']} Newton "
+            f"iterations, {work['lu_factorizations']} LU, {work['function_evaluations']} nfev")
 
 
 def scaling(engine, scenario, sim_time, log):

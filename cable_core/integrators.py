@@ -17,6 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
+from .model import Evaluation
+from .torsion import torque
+
 
 @dataclass
 class DynamicState:
@@ -29,6 +33,17 @@ class DynamicState:
 
     def copy(self) -> "DynamicState":
         return DynamicState(self.q.copy(), self.v.copy(), self.acc.copy(), self.a.copy())
+
+
+@dataclass
+class WorkCounters:
+    """Work done by an integrator (cumulative, rejected steps included): Newton iterations, LU
+    factorizations of the Newton (or mass) matrix, force evaluations (nfev) and Jacobian evaluations
+    (njev), as scipy's OdeSolver counts them."""
+    newton_iterations: int = 0
+    lu_factorizations: int = 0
+    function_evaluations: int = 0
+    jacobian_evaluations: int = 0
 
 
 class StepFailure(Exception):
@@ -49,25 +64,42 @@ def prescribed_kinematics(model, t: float):
     return out
 
 
+# the causes of a failed step, by the status code of the compiled step (kernels.STEP_*)
+CAUSES = {kernels.STEP_NONFINITE_RESIDUAL: "non-finite residual in Newton iteration",
+          kernels.STEP_SINGULAR: "singular Newton matrix",
+          kernels.STEP_NONFINITE_STATE: "non-finite positions or velocities"}
+
+
+def unconverged(max_iterations: int, correction: float) -> str:
+    """The cause of a Newton that did not converge; correction: its last (m)."""
+    return f"Newton did not converge in {max_iterations} iterations (last correction {correction:.3g} m)"
+
+
+def moved_too_far(distance: float, longest: float) -> str:
+    """The cause of a step in which a node moved `distance` (m), over the longest element (m)."""
+    return (f"a node moved {distance:.3g} m in one step, more than an element length ({longest:.3g} m): "
+            "the step is unstable")
+
+
 def check_step(model, old_q: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
     """Reject a step whose result is not a cable state: non-finite values, or a node that moved
     farther than the longest element in one step (an explicit blow-up that is still finite)."""
     if not np.isfinite(q.sum() + v.sum()):
         bad = ~np.all(np.isfinite(q) & np.isfinite(v), axis=1)
-        raise StepFailure("non-finite positions or velocities", int(np.argmax(bad)))
+        raise StepFailure(CAUSES[kernels.STEP_NONFINITE_STATE], int(np.argmax(bad)))
     d = q - old_q
     moved2 = np.einsum("kc,kc->k", d, d)
     node = int(np.argmax(moved2))
     longest = model.L.max()
     if moved2[node] > longest * longest:
-        raise StepFailure(f"a node moved {np.sqrt(moved2[node]):.3g} m in one step, more than an element "
-                          f"length ({longest:.3g} m): the step is unstable", node)
+        raise StepFailure(moved_too_far(np.sqrt(moved2[node]), longest), node)
 
 
-def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, payout_rate: float = 0.0) -> np.ndarray:
+def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, payout_rate: float = 0.0,
+                  counters: WorkCounters | None = None) -> np.ndarray:
     """Nodal accelerations (m/s^2) solving the equations of motion f(q, v, q_tt) = 0, which are linear
     in q_tt (banded mass system); prescribed nodes get their kinematic acceleration. payout_rate (m/s)
-    as for CableModel.evaluate."""
+    as for CableModel.evaluate; counters, if given, counts the evaluation and the factorization."""
     acc = np.zeros_like(q)
     for node, motion in ((0, model.top_motion), (model.n_nodes - 1, model.bottom_motion)):
         if motion is not None:
@@ -76,6 +108,9 @@ def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, payout_rate: fl
     fixed = model.prescribed_nodes()
     f = ev.f
     f[fixed] = 0.0
+    if counters is not None:
+        counters.function_evaluations += 1
+        counters.lu_factorizations += 1
     try:
         return acc + model.newton_solve(ev.H_A, -ev.nodal_da, f, fixed)
     except np.linalg.LinAlgError:
@@ -87,11 +122,15 @@ class RK4:
 
     name = "rk4"
 
+    def __init__(self):
+        self.counters = WorkCounters()
+        self.last_evaluation = None      # (only the compiled implicit step hands its last one on)
+
     def _derivative(self, model, q, v, t, payout_rate):
         q, v = q.copy(), v.copy()
         for node, pos, vel in prescribed_kinematics(model, t):
             q[node], v[node] = pos, vel
-        return v, accelerations(model, q, v, t, payout_rate)
+        return v, accelerations(model, q, v, t, payout_rate, self.counters)
 
     def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
         k1q, k1v = self._derivative(model, s.q, s.v, t, payout_rate)
@@ -103,7 +142,7 @@ class RK4:
         for node, pos, vel in prescribed_kinematics(model, t + h):
             q[node], v[node] = pos, vel
         check_step(model, s.q, q, v)
-        acc = accelerations(model, q, v, t + h, payout_rate)      # at the new state: the end reactions need it
+        acc = accelerations(model, q, v, t + h, payout_rate, self.counters)  # at the new state: the end reactions need it
         return DynamicState(q, v, acc, acc.copy())
 
 
@@ -115,6 +154,10 @@ class GeneralizedAlpha:
     estimate from the contraction rate of the last two, is below newton_tol * cable length (m).
     The unknowns are the accelerations at t_{n+1}; corrections are solved for as position increments
     dq = beta' d(q_tt), with beta' = h^2 beta (1 - alpha_f) / (1 - alpha_m).
+
+    On the compiled path (model.evaluation == "numba") the whole step is one call of
+    kernels._alpha_step (the same predictor, Newton loop, stopping test and checks, with a band LU of
+    its own); otherwise it runs here on numpy and LAPACK, the reference.
     """
 
     name = "implicit"
@@ -127,8 +170,15 @@ class GeneralizedAlpha:
         self.newton_tol = newton_tol
         self.max_iterations = max_iterations
         self.last_iterations = 0
+        self.counters = WorkCounters()
+        self.last_evaluation = None      # the compiled step's evaluation of the state it returned
+        self._counts = np.zeros(3, dtype=np.int64)     # the compiled step's counts of one call
+        self._info = np.zeros(1)
 
     def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
+        self.last_evaluation = None
+        if model.evaluation == "numba":
+            return self._compiled_step(model, s, t, h, payout_rate)
         am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
         beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
         gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
@@ -149,17 +199,22 @@ class GeneralizedAlpha:
             q[node], v[node] = pos, vel
         tol = self.newton_tol * max(float(model.L.sum()), 1.0)
         last_size = 0.0
+        work = self.counters
         for it in range(1, self.max_iterations + 1):
             ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate)
+            work.newton_iterations += 1
+            work.function_evaluations += 1
+            work.jacobian_evaluations += 1
+            work.lu_factorizations += 1
             f = ev.f                                          # (newton_solve ignores the fixed rows)
             if not np.isfinite(f.sum()):
-                raise StepFailure("non-finite residual in Newton iteration", int(np.argmax(~np.isfinite(f).all(1))))
+                raise StepFailure(CAUSES[kernels.STEP_NONFINITE_RESIDUAL], int(np.argmax(~np.isfinite(f).all(1))))
             H = ev.H_X + (gamma_p / beta_p) * ev.H_V + ev.H_A / beta_p
             D = -ev.nodal_dq - (gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
             try:
                 dq = model.newton_solve(H, D, f, fixed)
             except np.linalg.LinAlgError:
-                raise StepFailure("singular Newton matrix", int(np.argmax(np.abs(f).max(1)))) from None
+                raise StepFailure(CAUSES[kernels.STEP_SINGULAR], int(np.argmax(np.abs(f).max(1)))) from None
             q += dq
             v += (gamma_p / beta_p) * dq
             acc += dq / beta_p
@@ -172,11 +227,47 @@ class GeneralizedAlpha:
                 break
             last_size = size
         else:
-            raise StepFailure(f"Newton did not converge in {self.max_iterations} iterations "
-                              f"(last correction {np.max(np.abs(dq)):.3g} m)", int(np.argmax(np.abs(f).max(1))))
+            raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), int(np.argmax(np.abs(f).max(1))))
         self.last_iterations = it
         a_new = ((1.0 - af) / (1.0 - am)) * acc + a_known
         for node, pos, vel in kin:
             a_new[node] = acc[node]
         check_step(model, s.q, q, v)
+        return DynamicState(q, v, acc, a_new)
+
+    def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float) -> DynamicState:
+        """The step in one call of kernels._alpha_step; its status code becomes the StepFailure the
+        numpy path raises, and the evaluation of the new state is kept as last_evaluation."""
+        n = model.n_nodes
+        kin = prescribed_kinematics(model, t + h)
+        kin_nodes = np.array([node for node, _, _ in kin], dtype=np.int64)
+        kin_q = np.array([pos for _, pos, _ in kin], dtype=float).reshape(-1, 3)
+        kin_v = np.array([vel for _, _, vel in kin], dtype=float).reshape(-1, 3)
+        q, v, acc, a_new, f, p_nodes = (np.empty((n, 3)) for _ in range(6))
+        tension = np.empty(n - 1)
+        ends = np.empty((2, 3))
+        Q = torque(model.props.GJ, model.L, *model.twist_ends(t + h))
+        counts, info = self._counts, self._info
+        counts[:] = 0
+        status, node = kernels._alpha_step(
+            s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
+            self.newton_tol * max(float(model.L.sum()), 1.0), self.max_iterations, kin_nodes, kin_q, kin_v,
+            model.b, *model.records, model.band_pattern(model.prescribed_nodes()).band, model.point_nodes,
+            model._point_forces, Q, payout_rate, q, v, acc, a_new, f, tension, p_nodes, ends, counts, info)
+        work = self.counters
+        work.newton_iterations += int(counts[0])
+        work.jacobian_evaluations += int(counts[0])
+        work.lu_factorizations += int(counts[1])
+        work.function_evaluations += int(counts[2])
+        if status == kernels.STEP_NO_CONVERGENCE:
+            raise StepFailure(unconverged(self.max_iterations, info[0]), int(node))
+        if status == kernels.STEP_MOVED:
+            raise StepFailure(moved_too_far(info[0], model.L.max()), int(node))
+        if status != kernels.STEP_OK:
+            raise StepFailure(CAUSES[status], int(node))
+        self.last_iterations = int(counts[0])
+        zero = np.zeros((n, 3, 3))
+        self.last_evaluation = Evaluation(f=f, tension=tension, tangents=kernels.unit_rows(p_nodes), torque=Q,
+                                          end_forces=(ends[0], ends[1]), nodal_dq=zero, nodal_dv=zero,
+                                          nodal_da=zero)
         return DynamicState(q, v, acc, a_new)

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import os
 import time
+from collections import namedtuple
 
 import numpy as np
 
 from .axial import axial_force, axial_tension, element_damping
+from .ends import CONSTANT_DRAG_FADE
 from .hydro import SPEED_EPS
-from .seabed import CONTACT_BLEND
+from .seabed import BODY_CONTACT_LENGTH, CONTACT_BLEND
 
 try:
     import numba
@@ -29,15 +31,62 @@ except ImportError:            # the package works without numba, on the numpy p
 
 ENABLED = numba is not None and os.environ.get("CABLE_CORE_JIT", "1") != "0"
 
-# the kernel's seabed arguments when there is none (normal, point, k, c, mu_axial, mu_lateral, v_s)
-NO_SEABED = (np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0, 0.0, 0.0, 0.0, 1.0)
+# The kernels' grouped arguments (records; numba takes named tuples as typed structs). SI units.
+Mesh = namedtuple("Mesh", "C_bands lu_dl lu_d lu_du lu_du2 lu_ipiv L weights phi dphi d2phi dphi_ends bending")
+Material = namedtuple("Material", "EA slack_width damping_ratio EI mass_per_length m_n m_t")
+Hydro = namedtuple("Hydro", "half_rho_d cd_n cd_t speed_eps weight buoyancy diameter current current_z current_u")
+Seabed = namedtuple("Seabed", "present normal point k c mu_axial mu_lateral v_s body_k body_c")
+Body = namedtuple("Body", "present mass weight buoyancy size thrust drag half_rho_cda drag_force fade")
+Band = namedtuple("Band", "kl ku h_pos d_pos c_pos c_val")
+Records = namedtuple("Records", "mesh material hydro seabed body")
+BODY_DRAG = {"none": 0, "quadratic": 1, "constant": 2}      # TowedBody.model -> Body.drag
 
 # want_jacobian of CableModel.evaluate -> the kernel's integer mode
 JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
 
 
 def _njit(function):
-    return numba.njit(cache=True, nogil=True)(function) if numba is not None else function
+    # error_model "numpy": a division by zero gives inf / NaN, as on the numpy path (where the step's
+    # checks turn it into a StepFailure), not a ZeroDivisionError
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(function) if numba is not None else function
+
+
+def mesh_record(spline, quad) -> Mesh:
+    """The mesh of a CurvatureSystem (three or more nodes) and its ElementQuadrature."""
+    return Mesh(spline.C_bands, *spline.lu_factors, quad.L, quad.weights, quad.phi, quad.dphi, quad.d2phi,
+                quad.dphi_ends, quad.bending)
+
+
+def material_record(props) -> Material:
+    """The cable's axial law, bending and (added) mass of element.CableProperties."""
+    return Material(float(props.EA), float(props.slack_width), float(props.damping_ratio), float(props.EI),
+                    float(props.mass_per_length), float(props.ca_n * props.rho_area),
+                    float(props.ca_t * props.rho_area))
+
+
+def hydro_record(props, current) -> Hydro:
+    """Drag, weight, buoyancy and the current (hydro.CurrentField) of the cable."""
+    return Hydro(float(props.half_rho_d), float(props.cd_n), float(props.cd_t), SPEED_EPS,
+                 np.asarray(props.weight, dtype=float), float(props.buoyancy), float(props.diameter),
+                 current.uniform, current.z, current.u)
+
+
+def seabed_record(plane) -> Seabed:
+    """The contact law's parameters of a seabed.SeabedPlane (None: no seabed)."""
+    if plane is None:
+        return Seabed(False, np.array([0.0, 0.0, 1.0]), np.zeros(3), 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0)
+    normal, point, k, c, mu_a, mu_l, v_s = plane.parameters()
+    return Seabed(True, normal, point, k, c, mu_a, mu_l, v_s, float(plane.body_stiffness),
+                  float(plane.damping * BODY_CONTACT_LENGTH))
+
+
+def body_record(body) -> Body:
+    """The towed body (ends.TowedBody; None: no body) as the compiled step reads it."""
+    if body is None:
+        return Body(False, 0.0, np.zeros(3), 0.0, 1.0, np.zeros(3), 0, 0.0, 0.0, CONSTANT_DRAG_FADE)
+    return Body(True, float(body.mass), body.weight.astype(float), float(body.buoyancy), float(body.size),
+                body.thrust.astype(float), BODY_DRAG[body.model], float(body.half_rho_cda),
+                float(body.drag_force), CONSTANT_DRAG_FADE)
 
 
 _axial_force = _njit(axial_force)         # the axial law of axial.py, compiled for the element loop
@@ -124,6 +173,17 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
 
 
 @_njit
+def _current_velocity(z, hydro, u):
+    """u <- the current (m/s) at height z (m): uniform, or the profile interpolated (hydro.CurrentField)."""
+    if hydro.current_z.size == 0:
+        for c in range(3):
+            u[c] = hydro.current[c]
+    else:
+        for c in range(3):
+            u[c] = np.interp(z, hydro.current_z, hydro.current_u[:, c])
+
+
+@_njit
 def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
     """In place B <- S^-1 B (or S^-T B) from LAPACK dgttrf's LU factors of S (LAPACK dgtts2)."""
     n = d.shape[0]
@@ -155,15 +215,18 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 
 
 @_njit
-def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L, weights, phi, dphi, d2phi, dphi_ends, bending,
-                  EA, slack_width, damping_ratio, EI, torque, mass_per_length, m_n, m_t, half_rho_d, cd_n, cd_t, weight,
-                  buoyancy, diameter,
-                  current, current_z, current_u, speed_eps, payout_rate,
-                  has_seabed, sb_normal, sb_point, sb_k, sb_c, sb_mu_a, sb_mu_l, sb_vs, mode,
+def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode,
                   f, tension, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
     by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3), which
-    start at zero. C_bands[2 + o, k] is the entry (k, k + o) of C_op."""
+    start at zero. mesh, material, hydro, seabed: the records of this module (Mesh, ...); torque Q in
+    N m, payout_rate in m/s."""
+    C_bands, L, weights, bending = mesh.C_bands, mesh.L, mesh.weights, mesh.bending
+    phi, dphi, d2phi, dphi_ends = mesh.phi, mesh.dphi, mesh.d2phi, mesh.dphi_ends
+    EA, slack_width, damping_ratio = material.EA, material.slack_width, material.damping_ratio
+    EI, mass_per_length, m_n, m_t = material.EI, material.mass_per_length, material.m_n, material.m_t
+    half_rho_d, cd_n, cd_t, speed_eps = hydro.half_rho_d, hydro.cd_n, hydro.cd_t, hydro.speed_eps
+    weight, buoyancy, diameter = hydro.weight, hydro.buoyancy, hydro.diameter
     n = q.shape[0]
     ne, ng = phi.shape[0], phi.shape[1]
     # nodal curvatures and their rates, S M = C_op r + b (eq. 31), for r = q, v, acc at once
@@ -179,7 +242,7 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                     R[k, 6 + c] += c_ko * acc[col, c]
         for c in range(3):
             R[k, c] += b[k, c]
-    _tridiagonal_solve(lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, R, False)
+    _tridiagonal_solve(mesh.lu_dl, mesh.lu_d, mesh.lu_du, mesh.lu_du2, mesh.lu_ipiv, R, False)
     M, Mv, Ma = R[:, 0:3], R[:, 3:6], R[:, 6:9]
     G_r = np.zeros((n, 3))
     G_M = np.zeros((n, 3))
@@ -252,12 +315,7 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
             F[1] = lam * t[1] + torque * (p[2] * rpp[0] - p[0] * rpp[2])
             F[2] = lam * t[2] + torque * (p[0] * rpp[1] - p[1] * rpp[0])
             # Morison drag on the relative velocity (hydro.morison_drag)
-            if current_z.size == 0:
-                for c in range(3):
-                    u[c] = current[c]
-            else:
-                for c in range(3):
-                    u[c] = np.interp(r[2], current_z, current_u[:, c])
+            _current_velocity(r[2], hydro, u)
             vt_mag = 0.0
             for c in range(3):
                 vrel[c] = u[c] - vel[c]
@@ -281,8 +339,9 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                 for k in range(3):
                     load[i] -= mass[i, k] * ac[k]
             load[2] -= (1.0 - wet) * buoyancy
-            if has_seabed:                                       # seabed contact (seabed.py)
-                touching = _contact_load(r, vel, t, sb_normal, sb_point, sb_k, sb_c, sb_mu_a, sb_mu_l, sb_vs,
+            if seabed.present:                                   # seabed contact (seabed.py)
+                touching = _contact_load(r, vel, t, seabed.normal, seabed.point, seabed.k, seabed.c,
+                                         seabed.mu_axial, seabed.mu_lateral, seabed.v_s,
                                          contact, dc_dr, dc_dv, dc_dt)
                 if touching:
                     for i in range(3):
@@ -383,7 +442,7 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                 p_nodes[0, c] = p0
             p_nodes[e + 1, c] = p1
     # f = G_r + C_op^T S^-T G_M: the chain rule through eq. 31
-    _tridiagonal_solve(lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, G_M, True)
+    _tridiagonal_solve(mesh.lu_dl, mesh.lu_d, mesh.lu_du, mesh.lu_du2, mesh.lu_ipiv, G_M, True)
     for k in range(n):
         for c in range(3):
             f[k, c] = G_r[k, c]
@@ -395,33 +454,350 @@ def _cable_forces(q, v, acc, b, C_bands, lu_dl, lu_d, lu_du, lu_du2, lu_ipiv, L,
                     f[col, c] += C_bands[2 + o, k] * G_M[k, c]
 
 
-def cable_forces(spline, b, quad, props, current, seabed, q, v, acc, torque, payout_rate, want_jacobian):
-    """Generalized nodal forces f (N), element tensions (N), nodal unit tangents and the element
-    Jacobians (None unless asked for; as element.element_forces) from nodal positions q (m),
-    velocities v (m/s) and accelerations acc (m/s^2), all (N+1, 3); spline: the CurvatureSystem
-    (three or more nodes), b its boundary vector of eq. 31; seabed: the contact parameters of
-    seabed.SeabedPlane.parameters() or None; torque Q in N m; payout_rate (m/s) as element.element_state."""
+@_njit
+def _body_force(v_rel, z, body, force, d_dv):
+    """ends.TowedBody.force: the body's external force (N) at relative velocity v_rel (m/s) and height
+    z (m) into force (3,), its v_rel derivative into d_dv (3, 3); returns d(force_z)/dz (N/m)."""
+    wet = min(max(0.5 - z / body.size, 0.0), 1.0)                 # hydro.wet_fraction
+    dwet_dz = -1.0 / body.size if 0.0 < wet < 1.0 else 0.0
+    w2 = v_rel[0] * v_rel[0] + v_rel[1] * v_rel[1] + v_rel[2] * v_rel[2]
+    for i in range(3):
+        drag = 0.0
+        if body.drag == 1:                                         # quadratic: 1/2 rho CdA |v| v
+            speed = np.sqrt(w2 + SPEED_EPS ** 2)
+            drag = body.half_rho_cda * (speed * v_rel[i])
+            for k in range(3):
+                d_dv[i, k] = -body.half_rho_cda * ((speed if i == k else 0.0) + v_rel[i] * v_rel[k] / speed)
+        elif body.drag == 2:                                       # constant force along v
+            speed = np.sqrt(w2 + body.fade ** 2)
+            drag = body.drag_force * v_rel[i] / speed
+            for k in range(3):
+                d_dv[i, k] = -body.drag_force * ((1.0 if i == k else 0.0) / speed
+                                                 - v_rel[i] * v_rel[k] / speed ** 3)
+        else:
+            for k in range(3):
+                d_dv[i, k] = 0.0
+        lift = -(1.0 - wet) * body.buoyancy if i == 2 else 0.0
+        force[i] = body.weight[i] + lift + body.thrust[i] + wet * drag
+        for k in range(3):
+            d_dv[i, k] *= wet
+    return body.buoyancy * dwet_dz
+
+
+@_njit
+def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
+                  payout_rate, mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
+                  nodal_da):
+    """CableModel.evaluate compiled: the cable's forces (_cable_forces; end_forces (2, 3) gets its
+    forces on the end nodes), then the point loads (rows point_nodes, loads (k, 3), N) and the body at
+    the bottom node (drag, weight, inertia, seabed contact) with their nodal Jacobians
+    nodal_dq, nodal_dv, nodal_da (N+1, 3, 3), which start at zero."""
+    _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode,
+                  f, tension, p_nodes, H_X, H_V, H_A)
+    n = q.shape[0]
+    for c in range(3):
+        end_forces[0, c] = f[0, c]
+        end_forces[1, c] = f[n - 1, c]
+    for k in range(point_nodes.size):
+        for c in range(3):
+            f[point_nodes[k], c] += point_loads[k, c]
+    if not body.present:
+        return
+    u = np.empty(3)
+    _current_velocity(q[n - 1, 2], hydro, u)
+    for c in range(3):
+        u[c] -= v[n - 1, c]
+    fb = np.empty(3)
+    dfb_dv = np.empty((3, 3))
+    dfb_dz = _body_force(u, q[n - 1, 2], body, fb, dfb_dv)
+    for i in range(3):
+        f[n - 1, i] += fb[i] - body.mass * acc[n - 1, i]
+        for k in range(3):
+            nodal_dv[n - 1, i, k] += dfb_dv[i, k]
+        nodal_da[n - 1, i, i] -= body.mass
+    nodal_dq[n - 1, 2, 2] += dfb_dz
+    if seabed.present:                 # the body as a point on the seabed (SeabedPlane.body_contact, no axis)
+        dc_dr = np.empty((3, 3))
+        dc_dv = np.empty((3, 3))
+        dc_dt = np.empty((3, 3))
+        _contact_load(q[n - 1], v[n - 1], np.zeros(3), seabed.normal, seabed.point, seabed.body_k,
+                      seabed.body_c, seabed.mu_axial, seabed.mu_lateral, seabed.v_s, fb, dc_dr, dc_dv, dc_dt)
+        for i in range(3):
+            f[n - 1, i] += fb[i]
+            for k in range(3):
+                nodal_dq[n - 1, i, k] += dc_dr[i, k]
+                nodal_dv[n - 1, i, k] += dc_dv[i, k]
+
+
+@_njit
+def _band_factor(ab, kl, ku, ipiv):
+    """LU factorization with partial pivoting of a band matrix in place (LAPACK dgbtf2, unblocked, as
+    dgbtrf runs it for these bands), skipping the zeros of the sparse band. Storage is dgbtrf's,
+    transposed: entry (i, j) at ab[j, kl + ku + i - j], kl rows of fill-in workspace. Returns 0, or
+    1 + the first column with a zero pivot."""
+    n = ab.shape[0]
+    kv = ku + kl
+    for j in range(ku + 1, min(kv, n)):           # the fill-in workspace starts at zero
+        for i in range(kv - j, kl):
+            ab[j, i] = 0.0
+    ju = 0
+    for j in range(n):
+        if j + kv < n:
+            for i in range(kl):
+                ab[j + kv, i] = 0.0
+        km = min(kl, n - 1 - j)
+        p = 0                                     # the pivot: the first largest in column j
+        best = abs(ab[j, kv])
+        for i in range(1, km + 1):
+            if abs(ab[j, kv + i]) > best:
+                best = abs(ab[j, kv + i])
+                p = i
+        ipiv[j] = j + p
+        if ab[j, kv + p] == 0.0:
+            return j + 1
+        ju = max(ju, min(j + ku + p, n - 1))
+        if p != 0:                                # interchange rows j and j + p in columns j..ju
+            for c in range(j, ju + 1):
+                row = kv + j - c
+                ab[c, row], ab[c, row + p] = ab[c, row + p], ab[c, row]
+        while km > 0 and ab[j, kv + km] == 0.0:   # the column's last nonzero below the diagonal
+            km -= 1
+        if km > 0:
+            inv = 1.0 / ab[j, kv]
+            for i in range(1, km + 1):
+                ab[j, kv + i] *= inv
+            for c in range(j + 1, ju + 1):        # rank-one update of the trailing band
+                u = ab[c, kv + j - c]
+                if u != 0.0:
+                    row = kv + j - c
+                    for i in range(1, km + 1):
+                        ab[c, row + i] -= ab[j, kv + i] * u
+    return 0
+
+
+@_njit
+def _band_solve(ab, kl, ku, ipiv, x):
+    """x <- A^-1 x from _band_factor's factors (LAPACK dgbtrs, no transpose)."""
+    n = ab.shape[0]
+    kv = kl + ku
+    for j in range(n - 1):                        # L y = P x
+        p = ipiv[j]
+        if p != j:
+            x[p], x[j] = x[j], x[p]
+        xj = x[j]
+        if xj != 0.0:
+            for i in range(1, min(kl, n - 1 - j) + 1):
+                x[j + i] -= ab[j, kv + i] * xj
+    for j in range(n - 1, -1, -1):                # U x = y
+        x[j] /= ab[j, kv]
+        xj = x[j]
+        if xj != 0.0:
+            for i in range(1, min(kv, j) + 1):
+                x[j - i] -= ab[j, kv - i] * xj
+
+
+@_njit
+def _assemble(H, D, band, ab):
+    """The augmented Newton matrix of model.py in _band_factor's storage: -H (ne, 4, 4, 3, 3), D
+    (N+1, 3, 3) and the constant eq.-31 couplings summed at the positions of model.BandedPattern, in its
+    order (so the entries equal its bincount's)."""
+    flat = ab.reshape(ab.size)
+    flat[:] = 0.0
+    h = H.reshape(H.size)
+    for i in range(h.size):
+        if band.h_pos[i] >= 0:
+            flat[band.h_pos[i]] += -h[i]
+    d = D.reshape(D.size)
+    for i in range(d.size):
+        if band.d_pos[i] >= 0:
+            flat[band.d_pos[i]] += d[i]
+    for i in range(band.c_pos.size):
+        flat[band.c_pos[i]] += band.c_val[i]
+
+
+# status codes of _alpha_step -> the StepFailure it stands for (integrators.py)
+STEP_OK, STEP_NONFINITE_RESIDUAL, STEP_SINGULAR, STEP_NO_CONVERGENCE, STEP_NONFINITE_STATE, STEP_MOVED = range(6)
+
+
+@_njit
+def _worst_node(f):
+    """The node (row of f (N+1, 3)) with the largest |component|, the first non-finite one before any
+    (numpy's argmax of |f|.max(1))."""
+    node = 0
+    worst = -1.0
+    for k in range(f.shape[0]):
+        for c in range(3):
+            if not np.isfinite(f[k, c]):
+                return k
+            if abs(f[k, c]) > worst:
+                worst = abs(f[k, c])
+                node = k
+    return node
+
+
+@_njit
+def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
+                kin_nodes, kin_q, kin_v, b, mesh, material, hydro, seabed, body, band, point_nodes,
+                point_loads, torque, payout_rate, q, v, acc, a_new, f, tension, p_nodes, end_forces,
+                counters, info):
+    """One generalized-alpha step from the state (q_n, v_n, acc_n, a_n) over h (s): the whole of
+    integrators.GeneralizedAlpha.step (predictor, Newton on the banded augmented system of model.py,
+    its stopping test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
+    their positions and velocities at t + h. Fills q, v, acc, a_new (N+1, 3) and the forces, tensions
+    and nodal slopes of the new state; counters[0:3] += Newton iterations, LU factorizations, force
+    evaluations of the iterations (that of the new state, for the outputs, is not counted: the numpy
+    path's Simulation makes it outside the step). Returns (status, node): a STEP_* code and the node it concerns; info[0] carries the
+    last Newton correction (m) or the distance moved (m)."""
+    n = q_n.shape[0]
+    ne = n - 1
+    nb = n * 9
+    beta_p = h * h * beta * (1.0 - alpha_f) / (1.0 - alpha_m)     # d q_{n+1} / d acc_{n+1}
+    gamma_p = h * gamma * (1.0 - alpha_f) / (1.0 - alpha_m)       # d v_{n+1} / d acc_{n+1}
+    ratio = gamma_p / beta_p
+    # predictor (constant acceleration); q = q0 + beta' acc, v = v0 + gamma' acc (Arnold & Bruls 2007)
+    a_known = np.empty((n, 3))
+    for k in range(n):
+        for c in range(3):
+            a_known[k, c] = (alpha_f * acc_n[k, c] - alpha_m * a_n[k, c]) / (1.0 - alpha_m)
+            acc[k, c] = acc_n[k, c]
+    for i in range(kin_nodes.size):
+        for c in range(3):
+            acc[kin_nodes[i], c] = (kin_v[i, c] - v_n[kin_nodes[i], c]) / h
+    q0 = np.empty((n, 3))
+    v0 = np.empty((n, 3))
+    for k in range(n):
+        for c in range(3):
+            q0[k, c] = q_n[k, c] + h * v_n[k, c] + h * h * ((0.5 - beta) * a_n[k, c] + beta * a_known[k, c])
+            v0[k, c] = v_n[k, c] + h * ((1.0 - gamma) * a_n[k, c] + gamma * a_known[k, c])
+            q[k, c] = q0[k, c] + beta_p * acc[k, c]
+            v[k, c] = v0[k, c] + gamma_p * acc[k, c]
+    fixed = np.zeros(n, dtype=np.bool_)
+    for i in range(kin_nodes.size):
+        fixed[kin_nodes[i]] = True
+        for c in range(3):
+            q[kin_nodes[i], c] = kin_q[i, c]
+            v[kin_nodes[i], c] = kin_v[i, c]
+    shape = (ne, 4, 4, 3, 3)
+    H_X, H_V, H_A, H = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
+    nodal = np.empty((4, n, 3, 3))
+    nodal_dq, nodal_dv, nodal_da, D = nodal[0], nodal[1], nodal[2], nodal[3]
+    ab = np.empty((nb, 2 * band.kl + band.ku + 1))
+    ipiv = np.empty(nb, dtype=np.int64)
+    x = np.empty(nb)
+    last_size = 0.0
+    size = 0.0
+    converged = False
+    for it in range(1, max_iterations + 1):
+        H_X[:] = 0.0
+        H_V[:] = 0.0
+        H_A[:] = 0.0
+        nodal[:] = 0.0
+        _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
+                      payout_rate, 2, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
+                      nodal_da)
+        counters[0] += 1
+        counters[2] += 1
+        if not np.isfinite(f.sum()):
+            for k in range(n):
+                if not (np.isfinite(f[k, 0]) and np.isfinite(f[k, 1]) and np.isfinite(f[k, 2])):
+                    return STEP_NONFINITE_RESIDUAL, k
+        # (D - P^T H P) dq = f, H = H_X + gamma'/beta' H_V + H_A / beta' (model.py's augmented system)
+        H[:] = H_X + ratio * H_V + H_A / beta_p
+        D[:] = -nodal_dq - ratio * nodal_dv - nodal_da / beta_p
+        _assemble(H, D, band, ab)
+        counters[1] += 1
+        if _band_factor(ab, band.kl, band.ku, ipiv) != 0:
+            return STEP_SINGULAR, _worst_node(f)
+        x[:] = 0.0
+        for k in range(n):
+            if not fixed[k]:
+                for c in range(3):
+                    x[9 * k + c] = f[k, c]
+        _band_solve(ab, band.kl, band.ku, ipiv, x)
+        size = 0.0
+        for k in range(n):
+            for c in range(3):
+                dq = 0.0 if fixed[k] else x[9 * k + c]     # exactly 0 on the fixed rows
+                q[k, c] += dq
+                v[k, c] += ratio * dq
+                acc[k, c] += dq / beta_p
+                if abs(dq) > size or dq != dq:         # the largest |dq|, NaN if any is
+                    size = abs(dq)
+        # stop when the error left after this correction is below tol: the correction itself, or its
+        # estimate theta / (1 - theta) |dq| from the contraction theta of the last two corrections
+        # (Hairer & Wanner, Solving ODEs II, Sec. IV.8)
+        theta = size / last_size if it > 1 else 1.0
+        if size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol):
+            converged = True
+            break
+        last_size = size
+    if not converged:
+        info[0] = size
+        return STEP_NO_CONVERGENCE, _worst_node(f)
+    for k in range(n):
+        for c in range(3):
+            a_new[k, c] = ((1.0 - alpha_f) / (1.0 - alpha_m)) * acc[k, c] + a_known[k, c]
+    for i in range(kin_nodes.size):
+        for c in range(3):
+            a_new[kin_nodes[i], c] = acc[kin_nodes[i], c]
+    # integrators.check_step: a cable state, and no node farther than the longest element
+    if not np.isfinite(q.sum() + v.sum()):
+        for k in range(n):
+            for c in range(3):
+                if not (np.isfinite(q[k, c]) and np.isfinite(v[k, c])):
+                    return STEP_NONFINITE_STATE, k
+    node = 0
+    moved2 = -1.0
+    for k in range(n):
+        d2 = 0.0
+        for c in range(3):
+            d2 += (q[k, c] - q_n[k, c]) * (q[k, c] - q_n[k, c])
+        if d2 > moved2:
+            moved2 = d2
+            node = k
+    longest = mesh.L.max()
+    if moved2 > longest * longest:
+        info[0] = np.sqrt(moved2)
+        return STEP_MOVED, node
+    # the forces of the new state, for the outputs (no Jacobian)
+    nodal[:] = 0.0
+    no_jacobian = np.zeros((0, 4, 4, 3, 3))
+    _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
+                  payout_rate, 0, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian, end_forces,
+                  nodal_dq, nodal_dv, nodal_da)
+    return STEP_OK, 0
+
+
+def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian):
+    """CableModel.evaluate's numbers, compiled (_nodal_forces): the generalized nodal forces f (N),
+    element tensions (N), nodal unit tangents, the cable's forces on the end nodes (2, 3), the nodal
+    Jacobians (dq, dv, dq_tt: each (N+1, 3, 3)) and the element Jacobians (None unless asked for; as
+    element.element_forces), from nodal positions q (m), velocities v (m/s) and accelerations acc
+    (m/s^2), all (N+1, 3). records: the model's Records (three or more nodes); b the boundary vector
+    of eq. 31; point_nodes, point_loads: rows of f and their loads (k, 3) in N; torque Q in N m;
+    payout_rate (m/s) as element.element_state."""
     n, ne = q.shape[0], q.shape[0] - 1
     mode = JACOBIAN_MODE[want_jacobian]
     f = np.empty((n, 3))
     tension = np.empty(ne)
     p_nodes = np.empty((n, 3))
+    end_forces = np.empty((2, 3))
+    nodal = np.zeros((3, n, 3, 3))
     shape = (ne, 4, 4, 3, 3)
     H_A = np.zeros(shape if mode >= 1 else (0, 4, 4, 3, 3))
     H_X = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
     H_V = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
-    _cable_forces(contiguous(q), contiguous(v), contiguous(acc), b, spline.C_bands, *spline.lu_factors,
-                  quad.L, quad.weights, quad.phi, quad.dphi, quad.d2phi, quad.dphi_ends, quad.bending,
-                  float(props.EA), float(props.slack_width), float(props.damping_ratio), float(props.EI), float(torque), float(props.mass_per_length),
-                  float(props.ca_n * props.rho_area), float(props.ca_t * props.rho_area),
-                  float(props.half_rho_d), float(props.cd_n), float(props.cd_t),
-                  np.asarray(props.weight, dtype=float), float(props.buoyancy), float(props.diameter),
-                  current.uniform, current.z, current.u,
-                  SPEED_EPS, float(payout_rate), seabed is not None, *(seabed or NO_SEABED), mode, f, tension, p_nodes, H_X, H_V, H_A)
-    tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
-    return (f, tension, tangents, H_X if mode == 2 else None, H_V if mode == 2 else None,
-            H_A if mode >= 1 else None)
+    _nodal_forces(contiguous(q), contiguous(v), contiguous(acc), b, *records, point_nodes, point_loads,
+                  float(torque), float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces,
+                  nodal[0], nodal[1], nodal[2])
+    return (f, tension, unit_rows(p_nodes), end_forces, nodal, H_X if mode == 2 else None,
+            H_V if mode == 2 else None, H_A if mode >= 1 else None)
+
+
+def unit_rows(p: np.ndarray) -> np.ndarray:
+    """The rows of p (k, 3) scaled to unit length (nodal slopes -> unit tangents)."""
+    return p / np.sqrt(np.einsum("kc,kc->k", p, p))[:, None]
 
 
 def warm_up() -> float:

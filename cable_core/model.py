@@ -75,7 +75,7 @@ class CableModel:
             water_density=rho, cd_n=c.cd_normal, cd_t=c.cd_tangential,
             ca_n=c.ca_normal, ca_t=c.ca_tangential, weight=(0.0, 0.0, -wet), buoyancy=rho * A * env.gravity)
         self.n_gauss = sc.solver.gauss_points
-        self.current = CurrentField(env.current, env.current_profile)
+        self._current = CurrentField(env.current, env.current_profile)
         self.top_clamped = sc.top.bending == "clamped"
         self.bottom_clamped = sc.bottom.bending == "clamped"
         self.top_tangent = np.array(sc.top.tangent, dtype=float)
@@ -86,7 +86,9 @@ class CableModel:
         self.body = TowedBody(sc.body, rho, env.gravity) if sc.bottom.type == "body" else None
         self.seabed = SeabedPlane(sc.seabed) if sc.seabed is not None else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
+        self._point_forces = np.array([load for _, load in self.point_loads], dtype=float).reshape(-1, 3)
         self._band_pattern = None       # BandedPattern of the Newton matrix, kept across equal-size meshes
+        self.records = None             # kernels.Records of the compiled path (three or more nodes)
         self.set_lengths(np.full(c.elements, c.length / c.elements))
 
     # ----------------------------------------------------------------- geometry
@@ -96,11 +98,32 @@ class CableModel:
         self.quad = ElementQuadrature(self.L, self.n_gauss)
         self.spline = CurvatureSystem(self.L, self.top_clamped, self.bottom_clamped)
         self.b = self.spline.boundary_rhs(self.top_tangent, self.bottom_tangent)
+        # the point loads' rows of f (counted from the bottom node in the scenario)
+        self.point_nodes = np.array([self.L.size - k for k, _ in self.point_loads], dtype=np.int64)
+        if self.compiled and self.spline.lu_factors is not None:
+            p = self.props
+            self.records = kernels.Records(
+                kernels.mesh_record(self.spline, self.quad), kernels.material_record(p),
+                kernels.hydro_record(p, self.current), kernels.seabed_record(self.seabed),
+                kernels.body_record(self.body))
+        else:
+            self.records = None
+
+    @property
+    def current(self) -> CurrentField:
+        """The water's velocity field (static.py swaps it for statics without current)."""
+        return self._current
+
+    @current.setter
+    def current(self, field: CurrentField) -> None:
+        self._current = field
+        if self.records is not None:
+            self.records = self.records._replace(hydro=kernels.hydro_record(self.props, field))
 
     @property
     def evaluation(self) -> str:
         """How evaluate() runs now: "numba" (the kernel; three or more nodes) or "numpy"."""
-        return "numba" if self.compiled and self.spline.lu_factors is not None else "numpy"
+        return "numba" if self.records is not None else "numpy"
 
     @property
     def n_nodes(self) -> int:
@@ -133,16 +156,21 @@ class CableModel:
         element's unstretched length grows (the axial damper acts on the material strain rate)."""
         p = self.props
         Q = torque(p.GJ, self.L, *self.twist_ends(t))
-        forces = kernels.cable_forces if self.evaluation == "numba" else self._cable_forces
+        if self.records is not None:          # compiled: cable, point loads and body in one call
+            f, tension, tangents, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
+                self.records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,
+                want_jacobian)
+            return Evaluation(f=f, tension=tension, tangents=tangents, torque=Q, end_forces=(ends[0], ends[1]),
+                              nodal_dq=nodal[0], nodal_dv=nodal[1], nodal_da=nodal[2], H_X=H_X, H_V=H_V, H_A=H_A)
         contact = self.seabed.parameters() if self.seabed is not None else None
-        f, tension, tangents, H_X, H_V, H_A = forces(self.spline, self.b, self.quad, p, self.current, contact,
-                                                     q, v, acc, Q, payout_rate, want_jacobian)
+        f, tension, tangents, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
+                                                                 contact, q, v, acc, Q, payout_rate, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dq = np.zeros((self.n_nodes, 3, 3))
         nodal_dv = np.zeros((self.n_nodes, 3, 3))
         nodal_da = np.zeros((self.n_nodes, 3, 3))
-        for k_bottom, load in self.point_loads:
-            f[self.n_nodes - 1 - k_bottom] += load
+        for node, load in zip(self.point_nodes, self._point_forces):
+            f[node] += load
         if self.body is not None:
             u_body = self.current.velocity(q[-1, 2])
             fb, dfb_dv, dfb_dz = self.body.force(u_body - v[-1], q[-1, 2])
@@ -160,8 +188,8 @@ class CableModel:
 
     @staticmethod
     def _cable_forces(spline, b, quad, p, current, seabed, q, v, acc, Q, payout_rate, want_jacobian):
-        """The numpy twin of kernels.cable_forces (same arguments and results): element.py's
-        vectorised element forces, assembled at the nodes through eq. 31."""
+        """The cable's part of evaluate on numpy (kernels._cable_forces is its compiled twin):
+        element.py's vectorised element forces, assembled at the nodes through eq. 31."""
         M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
         X, V = gather_element_dofs(q, M), gather_element_dofs(v, Mv)
         st = element_state(quad, X, p, V, payout_rate)
@@ -171,7 +199,7 @@ class CableModel:
         # nodal tangents from the spline's slope at the element ends
         p_ends = np.einsum("ekj,ejc->ekc", quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
-        tangents = p_nodes / np.sqrt(np.einsum("kc,kc->k", p_nodes, p_nodes))[:, None]
+        tangents = kernels.unit_rows(p_nodes)
         f = spline.generalized_nodal(*scatter_element_forces(G))
         return f, st.tension, tangents, H_X, H_V, H_A
 
@@ -249,17 +277,23 @@ class CableModel:
         return float(strain + gravity)
 
     # ----------------------------------------------------------------- Newton matrix
-    def newton_solve(self, H: np.ndarray, D: np.ndarray, rhs: np.ndarray, fixed: list[int]) -> np.ndarray:
-        """Solve (D - P^T H P) dq = rhs for dq (N+1, 3), with dq = 0 at the fixed nodes.
-
-        H: element Jacobian (ne, 4, 4, 3, 3) in (r_a, r_b, M_a, M_b) groups; D: nodal blocks (N+1, 3, 3).
-        """
+    def band_pattern(self, fixed: list[int]) -> "BandedPattern":
+        """The BandedPattern of the Newton matrix for this mesh and these fixed nodes (kept while they
+        stay; its couplings follow the current element lengths)."""
         key = tuple(fixed)
         pattern = self._band_pattern
         if pattern is None or pattern.fixed != key or pattern.n != self.n_nodes:
             pattern = self._band_pattern = BandedPattern(self.spline, self.n_nodes, key)
         elif pattern.spline is not self.spline:          # new lengths, same pattern (payout)
             pattern.set_spline(self.spline)
+        return pattern
+
+    def newton_solve(self, H: np.ndarray, D: np.ndarray, rhs: np.ndarray, fixed: list[int]) -> np.ndarray:
+        """Solve (D - P^T H P) dq = rhs for dq (N+1, 3), with dq = 0 at the fixed nodes.
+
+        H: element Jacobian (ne, 4, 4, 3, 3) in (r_a, r_b, M_a, M_b) groups; D: nodal blocks (N+1, 3, 3).
+        """
+        pattern = self.band_pattern(fixed)
         b = np.zeros((self.n_nodes, BLOCK))
         b[:, DQ:DQ + 3] = rhs
         b[pattern.fixed_nodes, DQ:DQ + 3] = 0.0
@@ -327,6 +361,15 @@ class BandedPattern:
         self.ku = int(max(0, (cols - rows).max()))
         self.shape = (2 * self.kl + self.ku + 1, nb)
         self.index = (self.kl + self.ku + rows - cols) * nb + cols
+        # the same places in the compiled band LU's storage (kernels._band_factor: LAPACK's, transposed),
+        # per entry of H and D (-1: a dropped row) and for the constant couplings
+        compiled = cols * self.shape[0] + self.kl + self.ku + rows - cols
+        n_h, n_d = int(self.h_keep.sum()), int(self.d_keep.sum())
+        self.h_pos = np.full(self.h_keep.size, -1, dtype=np.int64)
+        self.h_pos[self.h_keep] = compiled[:n_h]
+        self.d_pos = np.full(self.d_keep.size, -1, dtype=np.int64)
+        self.d_pos[self.d_keep] = compiled[n_h:n_h + n_d]
+        self.c_pos = compiled[n_h + n_d:].astype(np.int64)
         self.ones = np.ones(fixed_rows.size)
         self.set_spline(spline)
 
@@ -336,6 +379,7 @@ class BandedPattern:
         values = [np.repeat(sign * getattr(spline, op).entries(transpose)[2], 3)[keep]
                   for (_, _, op, sign, transpose), keep in zip(self.COUPLINGS, self.coupling_keep)]
         self.constant = np.concatenate(values + [self.ones])
+        self.band = kernels.Band(self.kl, self.ku, self.h_pos, self.d_pos, self.c_pos, self.constant)
 
     def matrix(self, H: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Band storage of the augmented matrix for element Jacobian H and nodal blocks D."""

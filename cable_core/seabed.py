@@ -33,6 +33,7 @@ CONTACT_BLEND = 1e-4
 # Height (m) above the seabed, in cable diameters, within which a point counts as lying on it in the
 # outputs (grounded_length, touchdown): the spline between grounded nodes rings by a few mm
 GROUNDED_BAND = 0.1
+NO_AXIS = np.zeros(3)       # the body's "tangent" in the contact law: no axial sliding direction
 
 
 class SeabedPlane:
@@ -58,9 +59,9 @@ class SeabedPlane:
 
     def body_contact(self, r: np.ndarray, v: np.ndarray):
         """The seabed's force (N) on the body, a point at r (m) moving at v (m/s), and its r and v
-        derivatives (3, 3). The body has no axis: the normal as its "tangent" makes all sliding
-        lateral (isotropic friction, friction_lateral)."""
-        force, dF_dr, dF_dv, _ = contact_load(r, v, self.normal, self.normal, self.point, self.body_stiffness,
+        derivatives (3, 3). The body has no axis: a zero "tangent" makes all sliding lateral
+        (isotropic friction, friction_lateral), exactly (the normal as tangent left round-off in it)."""
+        force, dF_dr, dF_dv, _ = contact_load(r, v, NO_AXIS, self.normal, self.point, self.body_stiffness,
                                               self.damping * BODY_CONTACT_LENGTH, self.mu_axial,
                                               self.mu_lateral, self.slip_velocity)
         return force, dF_dr, dF_dv

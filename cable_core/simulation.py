@@ -103,6 +103,8 @@ class Simulation:
         self._length_rate = 0.0         # payout rate (m/s) of the last internal step: the damper's input
         self.time = float(sc.solver.t_start)
         self.steps = 0
+        self.rejected_steps = 0         # internal steps retried halved (failed, or a snap to resolve)
+        self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
         if sc.initial.method == "static":
@@ -115,10 +117,20 @@ class Simulation:
         for node, motion in ((0, self.model.top_motion), (-1, self.model.bottom_motion)):
             if motion is not None:
                 v[node] = motion.velocity(self.time)
-        acc = accelerations(self.model, q, v, self.time)      # consistent start for generalized-alpha
+        acc = accelerations(self.model, q, v, self.time, counters=self.integrator.counters)  # consistent start
         self.state = DynamicState(q, v, acc, acc.copy())
         self.monitor = RunMonitor()
         self.monitor.observe(self.time, self.outputs())
+
+    @property
+    def work(self) -> dict:
+        """Work done so far (cumulative over every internal step, rejected ones included): accepted and
+        rejected internal steps, Newton iterations, LU factorizations (nlu), force evaluations (nfev)
+        and Jacobian evaluations (njev); counts, as scipy's OdeSolver's. Not part of the state."""
+        c = self.integrator.counters
+        return {"steps": self.steps, "rejected_steps": self.rejected_steps,
+                "newton_iterations": c.newton_iterations, "lu_factorizations": c.lu_factorizations,
+                "function_evaluations": c.function_evaluations, "jacobian_evaluations": c.jacobian_evaluations}
 
     @property
     def extremes(self) -> dict:
@@ -166,8 +178,13 @@ class Simulation:
         dt = checked_duration("dt", dt)
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
-        for _ in range(n):
-            self._internal_step(h, MAX_STEP_HALVINGS)
+        try:
+            for _ in range(n):
+                self._internal_step(h, MAX_STEP_HALVINGS)
+        except (SolverDivergence, ReelInLimitError):
+            self.status = "failed"
+            raise
+        self.status = "running"
 
     def _internal_step(self, h: float, halvings_left: int) -> None:
         saved = self.checkpoint()
@@ -186,11 +203,14 @@ class Simulation:
                     motion.advance(t, h)
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
                 self.state = self.integrator.step(self.model, self.state, t, h, rate)
-            if halvings_left > 0 and self._snapped(tension_before, self._evaluation().tension):
+            if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
+                self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
+            if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
             self.rollback(saved)
             if halvings_left > 0:
+                self.rejected_steps += 1
                 self._internal_step(0.5 * h, halvings_left - 1)
                 self._internal_step(0.5 * h, halvings_left - 1)
                 return
@@ -229,14 +249,15 @@ class Simulation:
         """Unit tangents (N+1, 3) of the centreline at the nodes, pointing from top to bottom."""
         return self._evaluation().tangents.copy()
 
-    def _evaluation(self):
-        """The model evaluated at the current state, computed once per state (outputs and tangents
-        are both asked for after every step by the ROS node and the FMU)."""
+    def _evaluation(self, t: float | None = None):
+        """The model evaluated at the current state, at its time t (s; default self.time), computed
+        once per state (outputs and tangents are both asked for after every step by the ROS node and
+        the FMU)."""
         key = (self.state, self.model.L)
         if self._cache_key is None or any(a is not b for a, b in zip(key, self._cache_key)):
             self._cache_key = key
-            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time,
-                                               payout_rate=self._length_rate)
+            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc,
+                                               self.time if t is None else t, payout_rate=self._length_rate)
         return self._cached
 
     def run(self, duration: float | None = None, progress=None) -> Result:

@@ -14,6 +14,7 @@ import pytest
 
 import cable_core
 from cable_core import kernels
+from cable_core.integrators import GeneralizedAlpha, StepFailure
 from cable_core.model import CableModel
 from support import scenario
 
@@ -138,3 +139,84 @@ def test_environment_switch_turns_the_kernel_off():
     run = _python("from cable_core import kernels; print(kernels.ENABLED)", CABLE_CORE_JIT="0")
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "False"
+
+
+SHIPPED = sorted(f for f in os.listdir(os.path.join(ROOT, "scenarios")) if f.endswith(".toml"))
+STATE_FIELDS = ("q", "v", "acc", "a")
+
+
+def _pair(path, **overrides):
+    """The compiled and the numpy Simulation of one scenario, both at the compiled one's start state."""
+    sc = cable_core.load_scenario(path, overrides=overrides or None)
+    compiled, reference = cable_core.Simulation(sc, compiled=True), cable_core.Simulation(sc, compiled=False)
+    reference.rollback(compiled.checkpoint())
+    return compiled, reference
+
+
+def _state_gap(a, b):
+    """Largest difference of the two simulations' nodal states in units of the cable length L: q in L,
+    v in L / dt, accelerations in L / dt^2 (the scales of a Newton correction; a state at rest has
+    velocities of round-off size, which a relative measure would blow up)."""
+    length, dt = float(b.model.L.sum()), b.scenario.solver.dt
+    scale = {"q": length, "v": length / dt, "acc": length / dt**2, "a": length / dt**2}
+    return max(np.max(np.abs(getattr(a.state, k) - getattr(b.state, k))) / scale[k] for k in STATE_FIELDS)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_compiled_step_equals_numpy_step_on_shipped_scenarios(name):
+    """Ten implicit steps of every shipped scenario from one state: the compiled step (kernels._alpha_step,
+    with its own band LU) and the numpy step (LAPACK dgbsv) give the same states, outputs and work.
+    The two differ by round-off only (the element sums' order, FMA in the LU): measured at most
+    1.4e-13 of the scales of _state_gap, for which 1e-10 leaves room for other builds while a wrong term,
+    a missed body or seabed force or another Newton path shows at 1e-6 or more. The outputs are
+    compared to 1e-6 of max(|value|, 1 N or 1 m): a tension is EA times a strain, so round-off in the
+    positions reaches it as ~EA * 1e-15 (measured 1.3e-8 N with EA = 2e7 N)."""
+    compiled, reference = _pair(os.path.join(ROOT, "scenarios", name))
+    assert compiled.model.evaluation == "numba" and reference.model.evaluation == "numpy"
+    duration = 10 * compiled.scenario.solver.dt
+    for sim in (compiled, reference):
+        sim.step(duration)
+    assert _state_gap(compiled, reference) <= 1e-10
+    out_c, out_n = compiled.outputs(), reference.outputs()
+    for key, value in out_n.items():
+        assert abs(out_c[key] - value) <= 1e-6 * max(abs(value), 1.0) or np.isnan(value) and np.isnan(out_c[key]), key
+    work_c, work_n = compiled.work, reference.work
+    for key in ("steps", "rejected_steps", "newton_iterations", "lu_factorizations", "jacobian_evaluations"):
+        assert work_c[key] == work_n[key], key
+
+
+def test_compiled_step_follows_payout_and_node_insertion():
+    """5 s of paying out 2 m/s on the towed case with 10 m elements: the first element grows, nodes are
+    inserted, and both paths step through it alike (same node count, states to 1e-10 as above)."""
+    compiled, reference = _pair(os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"),
+                                **{"cable.elements": 6, "winch.payout_schedule": [[0, 0.0], [1, 2.0]]})
+    for sim in (compiled, reference):
+        sim.step(5.0)
+    assert compiled.model.n_nodes == reference.model.n_nodes > 7
+    assert _state_gap(compiled, reference) <= 1e-10
+    assert compiled.work == reference.work
+
+
+@pytest.mark.parametrize("node", [2, 4])
+def test_compiled_step_reports_failures_as_the_numpy_step(node):
+    """Three broken steps on 10 m elements, each raising the numpy step's StepFailure (cause and node)
+    from the compiled step too: a node thrown sideways at 100 m/s (it moves 13 m in a 0.5 s step: the
+    node is named), a non-finite velocity (a non-finite residual; the curvature solve of eq. 31 spreads
+    it to every node, so the first is named) and a Newton allowed one iteration at a tight tolerance."""
+    compiled, reference = _pair(os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"),
+                                **{"cable.elements": 6})
+    failures = []
+    for sim in (compiled, reference):
+        causes = []
+        for speed, iterations, tol in ((100.0, 50, 1e-6), (np.nan, 50, 1e-6), (0.0, 1, 1e-14)):
+            state = sim.state.copy()
+            state.v[node, 1] = speed
+            with np.errstate(all="ignore"), pytest.raises(StepFailure) as failure:
+                GeneralizedAlpha(0.8, tol, iterations).step(sim.model, state, sim.time, 0.5)
+            causes.append((failure.value.cause, failure.value.node))
+        failures.append(causes)
+    assert failures[0] == failures[1]
+    (moved, moved_node), (nan, nan_node), (unconverged, _) = failures[0]
+    assert "moved 13" in moved and moved_node == node
+    assert "non-finite" in nan and nan_node == 0
+    assert "did not converge in 1 iterations" in unconverged
