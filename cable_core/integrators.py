@@ -246,6 +246,7 @@ class GeneralizedAlpha:
         q, v, acc, a_new, f, p_nodes = (np.empty((n, 3)) for _ in range(6))
         tension = np.empty(n - 1)
         ends = np.empty((2, 3))
+        nodal = np.empty((3, n, 3, 3))
         Q = torque(model.props.GJ, model.L, *model.twist_ends(t + h))
         counts, info = self._counts, self._info
         counts[:] = 0
@@ -253,7 +254,7 @@ class GeneralizedAlpha:
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
             self.newton_tol * max(float(model.L.sum()), 1.0), self.max_iterations, kin_nodes, kin_q, kin_v,
             model.b, *model.records, model.band_pattern(model.prescribed_nodes()).band, model.point_nodes,
-            model._point_forces, Q, payout_rate, q, v, acc, a_new, f, tension, p_nodes, ends, counts, info)
+            model._point_forces, Q, payout_rate, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info)
         work = self.counters
         work.newton_iterations += int(counts[0])
         work.jacobian_evaluations += int(counts[0])
@@ -266,8 +267,7 @@ class GeneralizedAlpha:
         if status != kernels.STEP_OK:
             raise StepFailure(CAUSES[status], int(node))
         self.last_iterations = int(counts[0])
-        zero = np.zeros((n, 3, 3))
         self.last_evaluation = Evaluation(f=f, tension=tension, tangents=kernels.unit_rows(p_nodes), torque=Q,
-                                          end_forces=(ends[0], ends[1]), nodal_dq=zero, nodal_dv=zero,
-                                          nodal_da=zero)
+                                          end_forces=(ends[0], ends[1]), nodal_dq=nodal[0], nodal_dv=nodal[1],
+                                          nodal_da=nodal[2])
         return DynamicState(q, v, acc, a_new)

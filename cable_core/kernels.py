@@ -597,20 +597,22 @@ def _band_solve(ab, kl, ku, ipiv, x):
 
 
 @_njit
-def _assemble(H, D, band, ab):
-    """The augmented Newton matrix of model.py in _band_factor's storage: -H (ne, 4, 4, 3, 3), D
-    (N+1, 3, 3) and the constant eq.-31 couplings summed at the positions of model.BandedPattern, in its
-    order (so the entries equal its bincount's)."""
+def _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, c_v, beta_p, band, ab):
+    """The augmented Newton matrix of model.py in _band_factor's storage, for the element Jacobian
+    H = H_X + c_v H_V + H_A / beta' (ne, 4, 4, 3, 3) and the nodal blocks D = -nodal_dq - c_v nodal_dv
+    - nodal_da / beta' (N+1, 3, 3), c_v = gamma'/beta' (integrators.py: the same operations, so the
+    same numbers): -H, D and the constant eq.-31 couplings summed at the positions of
+    model.BandedPattern, in its order (so the entries equal its bincount's)."""
     flat = ab.reshape(ab.size)
     flat[:] = 0.0
-    h = H.reshape(H.size)
-    for i in range(h.size):
+    h_x, h_v, h_a = H_X.reshape(H_X.size), H_V.reshape(H_V.size), H_A.reshape(H_A.size)
+    for i in range(h_x.size):
         if band.h_pos[i] >= 0:
-            flat[band.h_pos[i]] += -h[i]
-    d = D.reshape(D.size)
-    for i in range(d.size):
+            flat[band.h_pos[i]] += -(h_x[i] + c_v * h_v[i] + h_a[i] / beta_p)
+    d_q, d_v, d_a = nodal_dq.reshape(nodal_dq.size), nodal_dv.reshape(nodal_dv.size), nodal_da.reshape(nodal_da.size)
+    for i in range(d_q.size):
         if band.d_pos[i] >= 0:
-            flat[band.d_pos[i]] += d[i]
+            flat[band.d_pos[i]] += -d_q[i] - c_v * d_v[i] - d_a[i] / beta_p
     for i in range(band.c_pos.size):
         flat[band.c_pos[i]] += band.c_val[i]
 
@@ -639,12 +641,12 @@ def _worst_node(f):
 def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
                 kin_nodes, kin_q, kin_v, b, mesh, material, hydro, seabed, body, band, point_nodes,
                 point_loads, torque, payout_rate, q, v, acc, a_new, f, tension, p_nodes, end_forces,
-                counters, info):
+                nodal, counters, info):
     """One generalized-alpha step from the state (q_n, v_n, acc_n, a_n) over h (s): the whole of
     integrators.GeneralizedAlpha.step (predictor, Newton on the banded augmented system of model.py,
     its stopping test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
-    their positions and velocities at t + h. Fills q, v, acc, a_new (N+1, 3) and the forces, tensions
-    and nodal slopes of the new state; counters[0:3] += Newton iterations, LU factorizations, force
+    their positions and velocities at t + h. Fills q, v, acc, a_new (N+1, 3) and the forces, tensions,
+    nodal slopes, end forces and nodal Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:3] += Newton iterations, LU factorizations, force
     evaluations of the iterations (that of the new state, for the outputs, is not counted: the numpy
     path's Simulation makes it outside the step). Returns (status, node): a STEP_* code and the node it concerns; info[0] carries the
     last Newton correction (m) or the distance moved (m)."""
@@ -678,9 +680,8 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
             q[kin_nodes[i], c] = kin_q[i, c]
             v[kin_nodes[i], c] = kin_v[i, c]
     shape = (ne, 4, 4, 3, 3)
-    H_X, H_V, H_A, H = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
-    nodal = np.empty((4, n, 3, 3))
-    nodal_dq, nodal_dv, nodal_da, D = nodal[0], nodal[1], nodal[2], nodal[3]
+    H_X, H_V, H_A = np.empty(shape), np.empty(shape), np.empty(shape)
+    nodal_dq, nodal_dv, nodal_da = nodal[0], nodal[1], nodal[2]
     ab = np.empty((nb, 2 * band.kl + band.ku + 1))
     ipiv = np.empty(nb, dtype=np.int64)
     x = np.empty(nb)
@@ -701,10 +702,9 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
             for k in range(n):
                 if not (np.isfinite(f[k, 0]) and np.isfinite(f[k, 1]) and np.isfinite(f[k, 2])):
                     return STEP_NONFINITE_RESIDUAL, k
-        # (D - P^T H P) dq = f, H = H_X + gamma'/beta' H_V + H_A / beta' (model.py's augmented system)
-        H[:] = H_X + ratio * H_V + H_A / beta_p
-        D[:] = -nodal_dq - ratio * nodal_dv - nodal_da / beta_p
-        _assemble(H, D, band, ab)
+        # Newton on the equations of motion f(q, q_t, q_tt) = 0 at the free nodes (eq. 32): solve
+        # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
+        _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
         counters[1] += 1
         if _band_factor(ab, band.kl, band.ku, ipiv) != 0:
             return STEP_SINGULAR, _worst_node(f)

@@ -41,27 +41,38 @@ MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
 
 
+def monitored_outputs(model: CableModel, q, ev) -> dict:
+    """The outputs RunMonitor observes after every internal step (monitor.EXTREME_OUTPUTS; names and
+    units in OUTPUT_UNITS) from the model's evaluation ev of positions q: the few of compute_outputs
+    the monitor needs, without the rest's cost."""
+    # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
+    # on the end node, i.e. the end reaction of the weak form (eq. 19)
+    force_top, force_bottom = ev.end_forces
+    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
+    return {"tension_top": math.hypot(*force_top), "tension_bottom": math.hypot(*force_bottom),
+            "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
+            "body_depth": float(-q[-1, 2]), "slack_length": float(model.L[slack].sum())}
+
+
 def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, ev=None) -> dict:
     """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t; ``ev`` is
     the model's evaluation of that state if already at hand."""
     ev = ev or model.evaluate(q, v, acc, t)
-    # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
-    # on the end node, i.e. the end reaction of the weak form (eq. 19)
-    force_top, force_bottom = ev.end_forces
+    m = monitored_outputs(model, q, ev)
+    force_top = ev.end_forces[0]
     top, bottom = q[0], q[-1]
-    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
-    slack_length = float(model.L[slack].sum())
+    slack_length = m["slack_length"]
     lowest = int(np.argmin(ev.tension))
     return {
         "time": float(t),
-        "tension_top": math.hypot(*force_top),
+        "tension_top": m["tension_top"],
         "force_top_x": float(force_top[0]), "force_top_y": float(force_top[1]),
         "force_top_z": float(force_top[2]),
-        "tension_bottom": math.hypot(*force_bottom),
-        "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
+        "tension_bottom": m["tension_bottom"],
+        "tension_min": m["tension_min"], "tension_max": m["tension_max"],
         "top_x": float(top[0]), "top_y": float(top[1]), "top_z": float(top[2]),
         "body_x": float(bottom[0]), "body_y": float(bottom[1]), "body_z": float(bottom[2]),
-        "body_depth": float(-bottom[2]),
+        "body_depth": m["body_depth"],
         "layback": math.hypot(bottom[0] - top[0], bottom[1] - top[1]),
         "cable_length": float(model.L.sum()),
         "n_nodes": float(model.n_nodes),
@@ -221,7 +232,7 @@ class Simulation:
             raise
         self.time = t + h
         self.steps += 1
-        self.monitor.observe(self.time, self.outputs())
+        self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
 
     def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in

@@ -7,6 +7,7 @@ from scipy.special import j0, jn_zeros
 import cable_core
 from cable_core.integrators import GeneralizedAlpha, accelerations
 from cable_core.model import CableModel
+from cable_core.simulation import MAX_STEP_HALVINGS
 from support import G, linear_modes, scenario, wet_weight_per_length
 
 # --------------------------------------------------------------------------- hanging chain
@@ -293,3 +294,35 @@ def test_bad_inputs_are_refused_by_name(kwargs, field):
         sim.set_inputs(**kwargs)
     with pytest.raises(cable_core.InputError, match="dt"):
         sim.step(-1.0)
+
+
+def test_work_counters_count_the_work_done():
+    """Simulation.work against counts taken outside the integrator (the numpy path's model calls, each
+    counted by a wrapper): Newton iterations = Jacobian evaluations = Newton-matrix solves of the steps;
+    force evaluations add the mass solves of the consistent start. A step that cannot converge is
+    halved MAX_STEP_HALVINGS times (each a rejected step) and then fails: status "failed"."""
+    sim = cable_core.Simulation(release_case(), compiled=False)
+    calls = {True: 0, "mass": 0, "solve": 0}
+    evaluate, solve = sim.model.evaluate, sim.model.newton_solve
+
+    def counted_evaluate(*args, want_jacobian=False, **kwargs):
+        if want_jacobian in calls:
+            calls[want_jacobian] += 1
+        return evaluate(*args, want_jacobian=want_jacobian, **kwargs)
+
+    def counted_solve(*args):
+        calls["solve"] += 1
+        return solve(*args)
+    sim.model.evaluate, sim.model.newton_solve = counted_evaluate, counted_solve
+    start = sim.work
+    assert sim.status == "ready" and start["function_evaluations"] == start["lu_factorizations"] == 1
+    sim.step(2.0)
+    work = {k: v - start[k] for k, v in sim.work.items()}
+    assert sim.status == "running" and work["steps"] == 40 and work["rejected_steps"] == 0
+    assert work["newton_iterations"] == work["jacobian_evaluations"] == calls[True] >= 40
+    assert work["lu_factorizations"] == calls["solve"]
+    assert work["function_evaluations"] == calls[True] + calls["mass"]
+    sim.integrator.max_iterations, sim.integrator.newton_tol = 1, 1e-14
+    with pytest.raises(cable_core.SolverDivergence):
+        sim.step(0.05)
+    assert sim.status == "failed" and sim.work["rejected_steps"] == MAX_STEP_HALVINGS
