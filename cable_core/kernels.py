@@ -37,7 +37,7 @@ Material = namedtuple("Material", "EA slack_width damping_ratio EI mass_per_leng
 Hydro = namedtuple("Hydro", "half_rho_d cd_n cd_t speed_eps weight buoyancy diameter current current_z current_u")
 Seabed = namedtuple("Seabed", "present normal point k c mu_axial mu_lateral v_s body_k body_c")
 Body = namedtuple("Body", "present mass weight buoyancy size thrust drag half_rho_cda drag_force fade")
-Band = namedtuple("Band", "kl ku h_pos d_pos c_pos c_val")
+Band = namedtuple("Band", "kl ku row_end h_pos d_pos c_pos c_val")
 Records = namedtuple("Records", "mesh material hydro seabed body")
 BODY_DRAG = {"none": 0, "quadratic": 1, "constant": 2}      # TowedBody.model -> Body.drag
 
@@ -530,21 +530,19 @@ def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes
 
 
 @_njit
-def _band_factor(ab, kl, ku, ipiv):
+def _band_factor(ab, kl, ku, ipiv, row_end):
     """LU factorization with partial pivoting of a band matrix in place (LAPACK dgbtf2, unblocked, as
-    dgbtrf runs it for these bands), skipping the zeros of the sparse band. Storage is dgbtrf's,
-    transposed: entry (i, j) at ab[j, kl + ku + i - j], kl rows of fill-in workspace. Returns 0, or
-    1 + the first column with a zero pivot."""
+    dgbtrf runs it for these bands), skipping the zeros of the sparse band: row_end[i] is the last
+    column of row i's structural nonzeros, and each row's last column is tracked through the row
+    interchanges and the fill (so only zeros are skipped: the factors are dgbtf2's). Storage is
+    dgbtrf's, transposed: entry (i, j) at ab[j, kl + ku + i - j], kl rows of fill-in workspace,
+    zero on entry. Returns 0, or 1 + the first column with a zero pivot."""
     n = ab.shape[0]
     kv = ku + kl
-    for j in range(ku + 1, min(kv, n)):           # the fill-in workspace starts at zero
-        for i in range(kv - j, kl):
-            ab[j, i] = 0.0
-    ju = 0
+    last = row_end.copy()
+    rows = np.empty(kl + 1, dtype=np.int64)
+    multipliers = np.empty(kl + 1)
     for j in range(n):
-        if j + kv < n:
-            for i in range(kl):
-                ab[j + kv, i] = 0.0
         km = min(kl, n - 1 - j)
         p = 0                                     # the pivot: the first largest in column j
         best = abs(ab[j, kv])
@@ -555,23 +553,29 @@ def _band_factor(ab, kl, ku, ipiv):
         ipiv[j] = j + p
         if ab[j, kv + p] == 0.0:
             return j + 1
-        ju = max(ju, min(j + ku + p, n - 1))
-        if p != 0:                                # interchange rows j and j + p in columns j..ju
-            for c in range(j, ju + 1):
+        if p != 0:                                # interchange rows j and j + p
+            for c in range(j, max(last[j], last[j + p]) + 1):
                 row = kv + j - c
                 ab[c, row], ab[c, row + p] = ab[c, row + p], ab[c, row]
+            last[j], last[j + p] = last[j + p], last[j]
         while km > 0 and ab[j, kv + km] == 0.0:   # the column's last nonzero below the diagonal
             km -= 1
         if km > 0:
             inv = 1.0 / ab[j, kv]
+            nonzero = 0                           # the multipliers l_i != 0 (about half of them)
             for i in range(1, km + 1):
                 ab[j, kv + i] *= inv
-            for c in range(j + 1, ju + 1):        # rank-one update of the trailing band
+                if ab[j, kv + i] != 0.0:
+                    rows[nonzero] = i
+                    multipliers[nonzero] = ab[j, kv + i]
+                    nonzero += 1
+                    last[j + i] = max(last[j + i], last[j])   # the fill of the update below
+            for c in range(j + 1, last[j] + 1):   # rank-one update of the trailing band
                 u = ab[c, kv + j - c]
                 if u != 0.0:
                     row = kv + j - c
-                    for i in range(1, km + 1):
-                        ab[c, row + i] -= ab[j, kv + i] * u
+                    for k in range(nonzero):
+                        ab[c, row + rows[k]] -= multipliers[k] * u
     return 0
 
 
@@ -706,7 +710,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
         counters[1] += 1
-        if _band_factor(ab, band.kl, band.ku, ipiv) != 0:
+        if _band_factor(ab, band.kl, band.ku, ipiv, band.row_end) != 0:
             return STEP_SINGULAR, _worst_node(f)
         x[:] = 0.0
         for k in range(n):
@@ -801,8 +805,9 @@ def unit_rows(p: np.ndarray) -> np.ndarray:
 
 
 def warm_up() -> float:
-    """Compile the kernel, or load it from numba's cache, on a small model; returns the seconds taken
-    (0 without numba). `make` runs it after installing, so that the first simulation starts at once."""
+    """Compile the kernels (the model evaluation and the implicit step), or load them from numba's
+    cache, on a small model; returns the seconds taken (0 without numba). `make` runs it after
+    installing, so that the first simulation starts at once."""
     if numba is None:
         return 0.0
     from .model import CableModel
@@ -811,9 +816,15 @@ def warm_up() -> float:
                                   "EI": 1.0, "elements": 3},
                         "top": {"type": "fixed", "position": [0.0, 0.0, 0.0]}, "bottom": {"type": "free"}})
     model = CableModel(sc, compiled=True)
-    q = np.zeros((model.n_nodes, 3))
-    q[:, 2] = -np.linspace(0.0, 10.0, model.n_nodes)
+    n = model.n_nodes
+    q = np.zeros((n, 3))
+    q[:, 2] = -np.linspace(0.0, 10.0, n)
+    zero = np.zeros_like(q)
     start = time.perf_counter()
-    model.evaluate(q, np.zeros_like(q), np.zeros_like(q), 0.0, want_jacobian=True)
+    model.evaluate(q, zero, zero, 0.0, want_jacobian=True)
+    state = [np.empty((n, 3)) for _ in range(6)]          # q, v, acc, a, f, nodal slopes of the step
+    _alpha_step(q, zero, zero, zero, 0.1, 0.0, 0.5, 0.25, 0.5, 1e-6, 5, np.zeros(1, dtype=np.int64), q[:1].copy(),
+                zero[:1].copy(), model.b, *model.records, model.band_pattern([0]).band, model.point_nodes,
+                model._point_forces, 0.0, 0.0, *state[:5], np.empty(n - 1), state[5], np.empty((2, 3)),
+                np.empty((3, n, 3, 3)), np.zeros(3, dtype=np.int64), np.zeros(1))
     return time.perf_counter() - start
-

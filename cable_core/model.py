@@ -370,6 +370,8 @@ class BandedPattern:
         self.d_pos = np.full(self.d_keep.size, -1, dtype=np.int64)
         self.d_pos[self.d_keep] = compiled[n_h:n_h + n_d]
         self.c_pos = compiled[n_h + n_d:].astype(np.int64)
+        self.row_end = np.full(nb, -1, dtype=np.int64)          # each row's last structural column
+        np.maximum.at(self.row_end, rows, cols)
         self.ones = np.ones(fixed_rows.size)
         self.set_spline(spline)
 
@@ -379,7 +381,7 @@ class BandedPattern:
         values = [np.repeat(sign * getattr(spline, op).entries(transpose)[2], 3)[keep]
                   for (_, _, op, sign, transpose), keep in zip(self.COUPLINGS, self.coupling_keep)]
         self.constant = np.concatenate(values + [self.ones])
-        self.band = kernels.Band(self.kl, self.ku, self.h_pos, self.d_pos, self.c_pos, self.constant)
+        self.band = kernels.Band(self.kl, self.ku, self.row_end, self.h_pos, self.d_pos, self.c_pos, self.constant)
 
     def matrix(self, H: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Band storage of the augmented matrix for element Jacobian H and nodal blocks D."""
