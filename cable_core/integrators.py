@@ -253,7 +253,7 @@ class GeneralizedAlpha:
         status, node = kernels._alpha_step(
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
             self.newton_tol * max(float(model.L.sum()), 1.0), self.max_iterations, kin_nodes, kin_q, kin_v,
-            model.b, *model.records, model.band_pattern(model.prescribed_nodes()).band, model.point_nodes,
+            model.b, model.plain_records, model.band_pattern(model.prescribed_nodes()).plain_band, model.point_nodes,
             model._point_forces, Q, payout_rate, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info)
         work = self.counters
         work.newton_iterations += int(counts[0])

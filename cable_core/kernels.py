@@ -41,6 +41,12 @@ Band = namedtuple("Band", "kl ku row_end h_pos d_pos c_pos c_val")
 Records = namedtuple("Records", "mesh material hydro seabed body")
 BODY_DRAG = {"none": 0, "quadratic": 1, "constant": 2}      # TowedBody.model -> Body.drag
 
+
+def plain(record: tuple) -> tuple:
+    """A record (or the Records of records) as plain tuples: numba's dispatcher types those in C, named
+    tuples in Python (~15 us per call of the step for all its records); the kernel names them again."""
+    return tuple(plain(r) if isinstance(r, tuple) else r for r in record)
+
 # want_jacobian of CableModel.evaluate -> the kernel's integer mode
 JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
 
@@ -643,17 +649,20 @@ def _worst_node(f):
 
 @_njit
 def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
-                kin_nodes, kin_q, kin_v, b, mesh, material, hydro, seabed, body, band, point_nodes,
-                point_loads, torque, payout_rate, q, v, acc, a_new, f, tension, p_nodes, end_forces,
-                nodal, counters, info):
+                kin_nodes, kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque,
+                payout_rate, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info):
     """One generalized-alpha step from the state (q_n, v_n, acc_n, a_n) over h (s): the whole of
     integrators.GeneralizedAlpha.step (predictor, Newton on the banded augmented system of model.py,
     its stopping test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
-    their positions and velocities at t + h. Fills q, v, acc, a_new (N+1, 3) and the forces, tensions,
-    nodal slopes, end forces and nodal Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:3] += Newton iterations, LU factorizations, force
-    evaluations of the iterations (that of the new state, for the outputs, is not counted: the numpy
-    path's Simulation makes it outside the step). Returns (status, node): a STEP_* code and the node it concerns; info[0] carries the
-    last Newton correction (m) or the distance moved (m)."""
+    their positions and velocities at t + h; records, band_fields: plain(Records) and plain(Band).
+    Fills q, v, acc, a_new (N+1, 3) and the forces, tensions, nodal slopes, end forces and nodal
+    Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:3] += Newton iterations, LU
+    factorizations, force evaluations of the iterations (that of the new state, for the outputs, is
+    not counted: the numpy path's Simulation makes it outside the step). Returns (status, node): a
+    STEP_* code and the node it concerns; info[0] carries the last Newton correction (m) or the
+    distance moved (m)."""
+    mesh, material, hydro = Mesh(*records[0]), Material(*records[1]), Hydro(*records[2])
+    seabed, body, band = Seabed(*records[3]), Body(*records[4]), Band(*band_fields)
     n = q_n.shape[0]
     ne = n - 1
     nb = n * 9
@@ -824,7 +833,7 @@ def warm_up() -> float:
     model.evaluate(q, zero, zero, 0.0, want_jacobian=True)
     state = [np.empty((n, 3)) for _ in range(6)]          # q, v, acc, a, f, nodal slopes of the step
     _alpha_step(q, zero, zero, zero, 0.1, 0.0, 0.5, 0.25, 0.5, 1e-6, 5, np.zeros(1, dtype=np.int64), q[:1].copy(),
-                zero[:1].copy(), model.b, *model.records, model.band_pattern([0]).band, model.point_nodes,
+                zero[:1].copy(), model.b, model.plain_records, model.band_pattern([0]).plain_band, model.point_nodes,
                 model._point_forces, 0.0, 0.0, *state[:5], np.empty(n - 1), state[5], np.empty((2, 3)),
                 np.empty((3, n, 3, 3)), np.zeros(3, dtype=np.int64), np.zeros(1))
     return time.perf_counter() - start

@@ -110,6 +110,17 @@ class CableModel:
             self.records = None
 
     @property
+    def records(self):
+        """The kernels.Records of the compiled path (None on numpy); also kept as plain_records, the
+        plain tuples the compiled step takes (kernels.plain)."""
+        return self._records
+
+    @records.setter
+    def records(self, value) -> None:
+        self._records = value
+        self.plain_records = None if value is None else kernels.plain(value)
+
+    @property
     def current(self) -> CurrentField:
         """The water's velocity field (static.py swaps it for statics without current)."""
         return self._current
@@ -382,6 +393,7 @@ class BandedPattern:
                   for (_, _, op, sign, transpose), keep in zip(self.COUPLINGS, self.coupling_keep)]
         self.constant = np.concatenate(values + [self.ones])
         self.band = kernels.Band(self.kl, self.ku, self.row_end, self.h_pos, self.d_pos, self.c_pos, self.constant)
+        self.plain_band = kernels.plain(self.band)
 
     def matrix(self, H: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Band storage of the augmented matrix for element Jacobian H and nodal blocks D."""
