@@ -170,7 +170,7 @@ def test_compiled_step_equals_numpy_step_on_shipped_scenarios(name):
     1.4e-13 of the scales of _state_gap, for which 1e-10 leaves room for other builds while a wrong term,
     a missed body or seabed force or another Newton path shows at 1e-6 or more. The outputs are
     compared to 1e-6 of max(|value|, 1 N or 1 m): a tension is EA times a strain, so round-off in the
-    positions reaches it as ~EA * 1e-15 (measured 1.3e-8 N with EA = 2e7 N)."""
+    positions reaches it as ~EA * 1e-15 (measured at most 1.3e-8 of that scale)."""
     compiled, reference = _pair(os.path.join(ROOT, "scenarios", name))
     assert compiled.model.evaluation == "numba" and reference.model.evaluation == "numpy"
     duration = 10 * compiled.scenario.solver.dt
