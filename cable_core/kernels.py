@@ -663,6 +663,9 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     distance moved (m)."""
     mesh, material, hydro = Mesh(*records[0]), Material(*records[1]), Hydro(*records[2])
     seabed, body, band = Seabed(*records[3]), Body(*records[4]), Band(*band_fields)
+    # the evaluation's modes as int64 values, not literals: numba would compile _nodal_forces once per
+    # literal, besides the int64 version evaluate calls (three compilations of the element loop)
+    all_jacobians, no_jacobians = np.int64(2), np.int64(0)          # (JACOBIAN_MODE[True], [False])
     n = q_n.shape[0]
     ne = n - 1
     nb = n * 9
@@ -707,7 +710,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         H_A[:] = 0.0
         nodal[:] = 0.0
         _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                      payout_rate, 2, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
+                      payout_rate, all_jacobians, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
                       nodal_da)
         counters[0] += 1
         counters[2] += 1
@@ -776,7 +779,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     nodal[:] = 0.0
     no_jacobian = np.zeros((0, 4, 4, 3, 3))
     _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                  payout_rate, 0, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian, end_forces,
+                  payout_rate, no_jacobians, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian, end_forces,
                   nodal_dq, nodal_dv, nodal_da)
     return STEP_OK, 0
 
