@@ -23,10 +23,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIELDS = ("f", "tension", "tangents", "end_forces", "H_X", "H_V", "H_A")
 
 CASES = {
-    # towed body, sheared current, clamped top, free-swivel twist
+    # towed body, sheared current, clamped top, free-swivel twist, two point loads
     "body_shear_clamped": dict(
         cable={"length": 40.0, "diameter": 0.02, "mass_per_length": 1.2, "EA": 2e6, "EI": 20.0,
-               "elements": 7, "cd_normal": 1.5, "cd_tangential": 0.03, "ca_normal": 1.0, "ca_tangential": 0.1},
+               "elements": 7, "cd_normal": 1.5, "cd_tangential": 0.03, "ca_normal": 1.0, "ca_tangential": 0.1,
+               "point_loads": [[2, 10.0, 0.0, -50.0], [0, 0.0, 5.0, 20.0]]},
         top={"type": "prescribed", "position": [0, 0, 0], "bending": "clamped", "tangent": [0.3, 0, -1]},
         bottom={"type": "body"},
         body={"mass": 50.0, "wet_weight": 300.0, "cda": 0.2},
