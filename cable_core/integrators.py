@@ -142,7 +142,8 @@ class RK4:
         for node, pos, vel in prescribed_kinematics(model, t + h):
             q[node], v[node] = pos, vel
         check_step(model, s.q, q, v)
-        acc = accelerations(model, q, v, t + h, payout_rate, self.counters)  # at the new state: the end reactions need it
+        # at the new state: the end reactions need it
+        acc = accelerations(model, q, v, t + h, payout_rate, self.counters)
         return DynamicState(q, v, acc, acc.copy())
 
 

@@ -1,12 +1,17 @@
-"""Compiled element loop (numba) for the hot path of ``CableModel.evaluate``.
+"""Compiled element loop (numba) for the hot path of ``CableModel.evaluate``, and the whole implicit
+step in one compiled call.
 
 The same equations as element.py (eqs. 19, 22-27 as corrected there, the drag of hydro.py) written as
 one loop over elements and Gauss points, with the curvature solves of eq. 31 (LAPACK's dgtts2 on the
 dgttrf factors of spline.CurvatureSystem), the gather of the element DOFs and the scatter of the
 element forces folded in: on the 3-20 element meshes the implicit integrator runs on, the numpy
 version spends most of its time in the fixed cost of ~60 array calls, which this loop does not have.
-element.py stays the readable reference and the fallback; tests/test_kernels.py checks that both give
-the same forces, tensions, tangents and Jacobians.
+_nodal_forces adds the point loads and the towed body (ends.TowedBody, seabed.SeabedPlane.body_contact);
+_alpha_step is integrators.GeneralizedAlpha.step (Newton on model.py's banded augmented system, with
+the band LU of _band_factor / _band_solve). element.py, model.py and integrators.py stay the readable
+reference and the fallback; tests/test_kernels.py checks that both give the same forces, tensions,
+tangents, Jacobians, steps and failures. Inputs come grouped in records (Mesh, Material, Hydro,
+Seabed, Body, Band).
 
 Used when numba is importable and the environment variable CABLE_CORE_JIT is not "0". Compiled on
 first use and cached on disk (numba's cache next to this file, or its per-user cache directory).
@@ -46,6 +51,7 @@ def plain(record: tuple) -> tuple:
     """A record (or the Records of records) as plain tuples: numba's dispatcher types those in C, named
     tuples in Python (~15 us per call of the step for all its records); the kernel names them again."""
     return tuple(plain(r) if isinstance(r, tuple) else r for r in record)
+
 
 # want_jacobian of CableModel.evaluate -> the kernel's integer mode
 JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
