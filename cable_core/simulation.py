@@ -42,29 +42,40 @@ MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
 
 
+def monitored_outputs(model: CableModel, q, ev) -> dict:
+    """The outputs RunMonitor observes after every internal step (monitor.EXTREME_OUTPUTS; names and
+    units in OUTPUT_UNITS) from the model's evaluation ev of positions q: the few of compute_outputs
+    the monitor needs, without the rest's cost."""
+    # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
+    # on the end node, i.e. the end reaction of the weak form (eq. 19)
+    force_top, force_bottom = ev.end_forces
+    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
+    return {"tension_top": math.hypot(*force_top), "tension_bottom": math.hypot(*force_bottom),
+            "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
+            "body_depth": float(-q[-1, 2]), "slack_length": float(model.L[slack].sum())}
+
+
 def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, payout_rate_actual,
                     ev=None) -> dict:
     """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t with the
     commanded and the actual payout rate (m/s); ``ev`` is the model's evaluation of that state if
     already at hand."""
     ev = ev or model.evaluate(q, v, acc, t)
-    # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
-    # on the end node, i.e. the end reaction of the weak form (eq. 19)
-    force_top, force_bottom = ev.end_forces
+    m = monitored_outputs(model, q, ev)
+    force_top = ev.end_forces[0]
     top, bottom = q[0], q[-1]
-    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
-    slack_length = float(model.L[slack].sum())
+    slack_length = m["slack_length"]
     lowest = int(np.argmin(ev.tension))
     return {
         "time": float(t),
-        "tension_top": math.hypot(*force_top),
+        "tension_top": m["tension_top"],
         "force_top_x": float(force_top[0]), "force_top_y": float(force_top[1]),
         "force_top_z": float(force_top[2]),
-        "tension_bottom": math.hypot(*force_bottom),
-        "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
+        "tension_bottom": m["tension_bottom"],
+        "tension_min": m["tension_min"], "tension_max": m["tension_max"],
         "top_x": float(top[0]), "top_y": float(top[1]), "top_z": float(top[2]),
         "body_x": float(bottom[0]), "body_y": float(bottom[1]), "body_z": float(bottom[2]),
-        "body_depth": float(-bottom[2]),
+        "body_depth": m["body_depth"],
         "layback": math.hypot(bottom[0] - top[0], bottom[1] - top[1]),
         "cable_length": float(model.L.sum()),
         "n_nodes": float(model.n_nodes),
@@ -110,6 +121,8 @@ class Simulation:
         self.time = float(sc.solver.t_start)
         self._payout_actual = self.payout_rate(self.time)    # the winch drive's rate (m/s): starts on its setpoint
         self.steps = 0
+        self.rejected_steps = 0         # internal steps retried halved (failed, or a snap to resolve)
+        self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
         if sc.initial.method == "static":
@@ -122,10 +135,20 @@ class Simulation:
         for node, motion in ((0, self.model.top_motion), (-1, self.model.bottom_motion)):
             if motion is not None:
                 v[node] = motion.velocity(self.time)
-        acc = accelerations(self.model, q, v, self.time)      # consistent start for generalized-alpha
+        acc = accelerations(self.model, q, v, self.time, counters=self.integrator.counters)  # consistent start
         self.state = DynamicState(q, v, acc, acc.copy())
         self.monitor = RunMonitor()
         self.monitor.observe(self.time, self.outputs())
+
+    @property
+    def work(self) -> dict:
+        """Work done so far (cumulative over every internal step, rejected ones included): accepted and
+        rejected internal steps, Newton iterations, LU factorizations (nlu), force evaluations (nfev)
+        and Jacobian evaluations (njev); counts, as scipy's OdeSolver's. Not part of the state."""
+        c = self.integrator.counters
+        return {"steps": self.steps, "rejected_steps": self.rejected_steps,
+                "newton_iterations": c.newton_iterations, "lu_factorizations": c.lu_factorizations,
+                "function_evaluations": c.function_evaluations, "jacobian_evaluations": c.jacobian_evaluations}
 
     @property
     def extremes(self) -> dict:
@@ -202,8 +225,13 @@ class Simulation:
         self._check_ramps(dt)
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         h = dt / n
-        for _ in range(n):
-            self._internal_step(h, MAX_STEP_HALVINGS)
+        try:
+            for _ in range(n):
+                self._internal_step(h, MAX_STEP_HALVINGS)
+        except (SolverDivergence, ReelInLimitError):
+            self.status = "failed"
+            raise
+        self.status = "running"
 
     def _internal_step(self, h: float, halvings_left: int) -> None:
         saved = self.checkpoint()
@@ -228,11 +256,14 @@ class Simulation:
                     motion.advance(t, h)
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
                 self.state = self.integrator.step(self.model, self.state, t, h, rate)
-            if halvings_left > 0 and self._snapped(tension_before, self._evaluation().tension):
+            if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
+                self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
+            if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
             self.rollback(saved)
             if halvings_left > 0:
+                self.rejected_steps += 1
                 self._internal_step(0.5 * h, halvings_left - 1)
                 self._internal_step(0.5 * h, halvings_left - 1)
                 return
@@ -243,7 +274,7 @@ class Simulation:
             raise
         self.time = t + h
         self.steps += 1
-        self.monitor.observe(self.time, self.outputs())
+        self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
 
     def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
@@ -271,14 +302,15 @@ class Simulation:
         """Unit tangents (N+1, 3) of the centreline at the nodes, pointing from top to bottom."""
         return self._evaluation().tangents.copy()
 
-    def _evaluation(self):
-        """The model evaluated at the current state, computed once per state (outputs and tangents
-        are both asked for after every step by the ROS node and the FMU)."""
+    def _evaluation(self, t: float | None = None):
+        """The model evaluated at the current state, at its time t (s; default self.time), computed
+        once per state (outputs and tangents are both asked for after every step by the ROS node and
+        the FMU)."""
         key = (self.state, self.model.L)
         if self._cache_key is None or any(a is not b for a, b in zip(key, self._cache_key)):
             self._cache_key = key
-            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc, self.time,
-                                               payout_rate=self._length_rate)
+            self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc,
+                                               self.time if t is None else t, payout_rate=self._length_rate)
         return self._cached
 
     def run(self, duration: float | None = None, progress=None) -> Result:
