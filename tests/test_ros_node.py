@@ -262,12 +262,13 @@ def drive_stamped(client, speed, seconds, lead, rate=20.0):
 
 
 def test_falling_behind_keeps_the_commanded_track(tmp_path):
-    # 0.1 ms physics steps: 200 sub-steps per 20 ms tick, far more than one core can do in real time;
+    # 0.05 ms physics steps: 400 sub-steps per 20 ms tick, far more than one core can do in real time
+    # (with the compiled step, 200 came close to keeping up on a fast machine);
     # the node catches up in coarse steps (up to 0.1 s) and the tow point stays on the commanded track
     # (max_lag 5 s: no backlog is dropped even if the machine stalls the node for a while; command_timeout
     # 5 s: a test process starved for more than the default 0.5 s between two commands must not make the
     # ship slow down on its own, as it did once under load, 2 cm short of the commanded track)
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.0001, "publish_rate": 50.0, "max_lag": 5.0,
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.00005, "publish_rate": 50.0, "max_lag": 5.0,
               "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0],
               "command_timeout": 5.0}
     proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow")
@@ -302,7 +303,9 @@ def test_falling_behind_keeps_the_commanded_track(tmp_path):
 
 
 def test_falling_behind_without_catch_up_drops_the_backlog(tmp_path):
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.0002, "publish_rate": 50.0, "max_lag": 0.5,
+    # 0.05 ms physics steps, 400 per 20 ms tick: the node cannot keep up (at 0.2 ms, 100 per tick, the
+    # compiled step nearly did: clock tracking 0.9 once)
+    params = {"scenario_overrides": COARSE, "physics_dt": 0.00005, "publish_rate": 50.0, "max_lag": 0.5,
               "catchup_step": 0.0}
     with running(tmp_path, "/drop", params) as (proc, client):
         values = wait_diagnostics(client, lambda v: v["level"] == 1 and float(v["dropped_time_s"]) > 0,
