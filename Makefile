@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed.stamp
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -e ".[all]"
-	$(VENV)/bin/python -c "from cable_core.kernels import warm_up; print(f'numba kernel ready in {warm_up():.1f} s')"
+	$(VENV)/bin/python -c "from cable_core import warm_up; print(f'numba kernel ready in {warm_up():.1f} s')"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -26,9 +26,9 @@ import numpy as np
 
 import cable_core
 from cable_core import sweep, validation
-from cable_core.errors import CableSimError, InputError, ReelInLimitError, ScenarioError, SolverDivergence
+from cable_core.errors import CableSimError, InputError, ScenarioError
 from cable_core.monitor import EXTREME_OUTPUTS     # the outputs whose extremes summary.json reports
-from cable_core.results import (SNAPSHOTS, SUMMARY, TIMESERIES, OutputError, OutputFolder, OutputFolderError,
+from cable_core.results import (SUMMARY, OutputError, OutputFolder, OutputFolderError,
                                 Recorder, RunWriter, record_run, write_json)
 
 EXIT_OK, EXIT_INPUT, EXIT_SOLVER, EXIT_OUTPUT = 0, 2, 3, 4

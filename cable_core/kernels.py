@@ -19,7 +19,6 @@ first use and cached on disk, per user, keyed on the content of the code compile
 from __future__ import annotations
 
 import os
-import time
 from collections import namedtuple
 
 import numpy as np
@@ -822,29 +821,3 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
 def unit_rows(p: np.ndarray) -> np.ndarray:
     """The rows of p (k, 3) scaled to unit length (nodal slopes -> unit tangents)."""
     return p / np.sqrt(np.einsum("kc,kc->k", p, p))[:, None]
-
-
-def warm_up() -> float:
-    """Compile the kernels (the model evaluation and the implicit step), or load them from numba's
-    cache, on a small model; returns the seconds taken (0 without numba). `make` runs it after
-    installing, so that the first simulation starts at once."""
-    if numba is None:
-        return 0.0
-    from .model import CableModel
-    from .scenario import load_scenario
-    sc = load_scenario({"cable": {"length": 10.0, "diameter": 0.01, "mass_per_length": 0.3, "EA": 1e5,
-                                  "EI": 1.0, "elements": 3},
-                        "top": {"type": "fixed", "position": [0.0, 0.0, 0.0]}, "bottom": {"type": "free"}})
-    model = CableModel(sc, compiled=True)
-    n = model.n_nodes
-    q = np.zeros((n, 3))
-    q[:, 2] = -np.linspace(0.0, 10.0, n)
-    zero = np.zeros_like(q)
-    start = time.perf_counter()
-    model.evaluate(q, zero, zero, 0.0, want_jacobian=True)
-    state = [np.empty((n, 3)) for _ in range(6)]          # q, v, acc, a, f, nodal slopes of the step
-    _alpha_step(q, zero, zero, zero, 0.1, 0.0, 0.5, 0.25, 0.5, 1e-6, 5, np.zeros(1, dtype=np.int64), q[:1].copy(),
-                zero[:1].copy(), model.b, model.plain_records, model.band_pattern([0]).plain_band, model.point_nodes,
-                model._point_forces, 0.0, 0.0, *state[:5], np.empty(n - 1), state[5], np.empty((2, 3)),
-                np.empty((3, n, 3, 3)), np.zeros(3, dtype=np.int64), np.zeros(1))
-    return time.perf_counter() - start

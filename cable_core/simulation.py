@@ -3,92 +3,30 @@ outputs, divergence handling and complete save / restore of the state."""
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import validation
+from . import kernels, validation
 from .drive import follow
 from .ends import interp_rows
 from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
 from .monitor import RunMonitor
+from .outputs import compute_outputs, monitored_outputs
 from .payout import change_length
 from .results import Recorder, record_run
+from .scenario import load_scenario
 from .static import initial_guess, solve_static
 from .validation import decode_state, encode_state
 from .validation import duration as checked_duration
-
-OUTPUT_UNITS = {
-    "time": "s",
-    "tension_top": "N", "force_top_x": "N", "force_top_y": "N", "force_top_z": "N",
-    "tension_bottom": "N", "tension_min": "N", "tension_max": "N",
-    "top_x": "m", "top_y": "m", "top_z": "m",
-    "body_x": "m", "body_y": "m", "body_z": "m", "body_depth": "m",
-    "layback": "m", "cable_length": "m", "n_nodes": "-",
-    "payout_rate": "m/s", "payout_rate_actual": "m/s", "ship_vx": "m/s", "ship_vy": "m/s", "ship_vz": "m/s",
-    "twist_torque": "N m",
-    "slack_length": "m", "slack_fraction": "-", "tension_min_s": "m",
-    # only with a [seabed] (SEABED_OUTPUTS; touchdown NaN while the cable does not touch it):
-    "touchdown_x": "m", "touchdown_y": "m", "grounded_length": "m", "seabed_force_total": "N",
-    "body_altitude": "m",
-}
-SEABED_OUTPUTS = ("touchdown_x", "touchdown_y", "grounded_length", "seabed_force_total", "body_altitude")
 
 # A failed step is retried with the step halved up to this many times before SolverDivergence; a step
 # in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped).
 MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
-
-
-def monitored_outputs(model: CableModel, q, ev) -> dict:
-    """The outputs RunMonitor observes after every internal step (monitor.EXTREME_OUTPUTS; names and
-    units in OUTPUT_UNITS) from the model's evaluation ev of positions q: the few of compute_outputs
-    the monitor needs, without the rest's cost."""
-    # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
-    # on the end node, i.e. the end reaction of the weak form (eq. 19)
-    force_top, force_bottom = ev.end_forces
-    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
-    return {"tension_top": math.hypot(*force_top), "tension_bottom": math.hypot(*force_bottom),
-            "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
-            "body_depth": float(-q[-1, 2]), "slack_length": float(model.L[slack].sum())}
-
-
-def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, payout_rate_actual,
-                    ev=None) -> dict:
-    """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t with the
-    commanded and the actual payout rate (m/s); ``ev`` is the model's evaluation of that state if
-    already at hand."""
-    ev = ev or model.evaluate(q, v, acc, t)
-    m = monitored_outputs(model, q, ev)
-    force_top = ev.end_forces[0]
-    top, bottom = q[0], q[-1]
-    slack_length = m["slack_length"]
-    lowest = int(np.argmin(ev.tension))
-    return {
-        "time": float(t),
-        "tension_top": m["tension_top"],
-        "force_top_x": float(force_top[0]), "force_top_y": float(force_top[1]),
-        "force_top_z": float(force_top[2]),
-        "tension_bottom": m["tension_bottom"],
-        "tension_min": m["tension_min"], "tension_max": m["tension_max"],
-        "top_x": float(top[0]), "top_y": float(top[1]), "top_z": float(top[2]),
-        "body_x": float(bottom[0]), "body_y": float(bottom[1]), "body_z": float(bottom[2]),
-        "body_depth": m["body_depth"],
-        "layback": math.hypot(bottom[0] - top[0], bottom[1] - top[1]),
-        "cable_length": float(model.L.sum()),
-        "n_nodes": float(model.n_nodes),
-        "payout_rate": float(payout_rate),
-        "payout_rate_actual": float(payout_rate_actual),
-        "ship_vx": float(ship_velocity[0]), "ship_vy": float(ship_velocity[1]),
-        "ship_vz": float(ship_velocity[2]),
-        "twist_torque": float(ev.torque),
-        "slack_length": slack_length,
-        "slack_fraction": slack_length / float(model.L.sum()),
-        "tension_min_s": float(model.L[:lowest].sum() + 0.5 * model.L[lowest]),
-        **(model.seabed_contact(q, v) if model.seabed is not None else {}),
-    }
 
 
 @dataclass
@@ -405,3 +343,18 @@ class Simulation:
         except Exception as exc:   # a state the checks let through but this build cannot use
             self.rollback(saved)
             raise InputError("state", f"does not fit this simulation ({type(exc).__name__}: {exc})") from None
+
+
+def warm_up() -> float:
+    """Compile the numba kernels (the model evaluation and the implicit step), or load them from their
+    cache, by one step of a small simulation; returns the seconds taken (0 without numba). `make`
+    runs it after installing, so that the first simulation starts at once."""
+    if not kernels.ENABLED:
+        return 0.0
+    sc = load_scenario({"cable": {"length": 10.0, "diameter": 0.01, "mass_per_length": 0.3, "EA": 1e5,
+                                  "EI": 1.0, "elements": 3},
+                        "top": {"type": "prescribed", "position": [0.0, 0.0, 0.0]}, "bottom": {"type": "free"},
+                        "solver": {"dt": 0.1}})
+    start = time.perf_counter()
+    Simulation(sc, compiled=True).step(0.1)
+    return time.perf_counter() - start

@@ -16,6 +16,7 @@ from scipy.optimize import brentq
 from .errors import ScenarioError, SolverDivergence
 from .hydro import CurrentField
 from .model import CableModel
+from .outputs import compute_outputs
 
 
 @dataclass
@@ -243,7 +244,6 @@ def solve_static(sc, model: CableModel | None = None) -> StaticSolution:
     The current is included only if ``initial.with_current``; all nodes move with
     ``initial.ship_velocity`` (a steady tow), so the drag acts on current minus that velocity.
     """
-    from .simulation import compute_outputs   # outputs are shared with the dynamic simulation
     if sc.top.type == "free" and sc.bottom.type in ("free", "body"):
         raise ScenarioError("top.type", "a static equilibrium needs at least one end fixed or prescribed")
     model = model or CableModel(sc)

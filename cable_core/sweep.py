@@ -28,7 +28,8 @@ from .errors import CableSimError, ScenarioError
 from .monitor import EXTREME_OUTPUTS
 from .results import OutputError, json_safe, write_atomic, write_json
 from .scenario import Scenario, key_unit, load_scenario, parse_value
-from .simulation import OUTPUT_UNITS, Simulation
+from .outputs import OUTPUT_UNITS
+from .simulation import Simulation
 from .static import solve_static
 
 MODES = ("static", "dynamic")

@@ -168,7 +168,7 @@ def test_run_csv_has_units_and_the_expected_rows(short_run):
         assert name in cable_core.OUTPUT_UNITS
     assert header[0] == "time [s]"
     assert "tension_top [N]" in header and "body_depth [m]" in header
-    from cable_core.simulation import SEABED_OUTPUTS     # (the paper's tow has no seabed)
+    from cable_core.outputs import SEABED_OUTPUTS     # (the paper's tow has no seabed)
     assert set(cable_core.OUTPUT_UNITS) - set(SEABED_OUTPUTS) <= {h.split(" [")[0] for h in header}
     t = column(header, data, "time")
     np.testing.assert_allclose(t, np.linspace(0.0, 2.0, 21), atol=1e-9)
