@@ -223,30 +223,24 @@ class Progress:
 # ----------------------------------------------------------------------------------------------
 
 def extremes(sim, recorder: Recorder) -> tuple[dict, str]:
-    """Min / max (and their times) of EXTREME_OUTPUTS: those the core tracked over every solver step
-    (Simulation.extremes), combined with the recorded rows (states it passed through as well)."""
+    """Min / max (and their times) of EXTREME_OUTPUTS over every solver step (Simulation.extremes),
+    merged with the recorded rows (states the solver passed through, the initial one included; on a
+    tie the solver step's time wins), and what they cover: "every solver step", or "recorded rows"
+    before the first step."""
     t = recorder.array("time")
     out = {}
     for name in EXTREME_OUTPUTS:
+        e = sim.extremes.get(name)
+        candidates = [(e["min"], e["time_of_min"], e["max"], e["time_of_max"])] if e else []
         values = recorder.array(name)
         if recorder.rows and np.isfinite(values).any():
             lo, hi = int(np.nanargmin(values)), int(np.nanargmax(values))
-            out[name] = {"min": float(values[lo]), "time_of_min": float(t[lo]),
-                         "max": float(values[hi]), "time_of_max": float(t[hi])}
-    tracked = getattr(sim, "extremes", None)
-    if not isinstance(tracked, dict) or not tracked:
-        return out, "recorded rows"
-    for name, e in tracked.items():
-        merged = dict(out.get(name, {}))
-        try:
-            if "min" in e and (not merged or e["min"] <= merged["min"]):
-                merged["min"], merged["time_of_min"] = float(e["min"]), float(e["time_of_min"])
-            if "max" in e and (not merged or "max" not in merged or e["max"] >= merged["max"]):
-                merged["max"], merged["time_of_max"] = float(e["max"]), float(e["time_of_max"])
-        except (TypeError, ValueError, KeyError):
-            continue
-        out[name] = merged
-    return out, "every solver step"
+            candidates.append((values[lo], t[lo], values[hi], t[hi]))
+        if candidates:
+            low, high = min(candidates, key=lambda c: c[0]), max(candidates, key=lambda c: c[2])
+            out[name] = {"min": float(low[0]), "time_of_min": float(low[1]),
+                         "max": float(high[2]), "time_of_max": float(high[3])}
+    return out, "every solver step" if sim.extremes else "recorded rows"
 
 
 def seabed_of(sc) -> tuple:

@@ -570,7 +570,7 @@ def test_summary_extremes_take_the_cores_every_step_values():
     assert ext["tension_top"] == {"min": 9.0, "time_of_min": 0.5, "max": 12.0, "time_of_max": 1.0}
     assert ext["body_depth"] == {"min": 4.0, "time_of_min": 1.0, "max": 5.0, "time_of_max": 0.0}
     assert ext["slack_length"]["max"] == 2.5
-    assert cli.extremes(SimpleNamespace(), rec)[1] == "recorded rows"
+    assert cli.extremes(SimpleNamespace(extremes={}), rec)[1] == "recorded rows"        # no step yet
 
 
 # ----------------------------------------------------------------------------------------------
