@@ -283,7 +283,11 @@ class Solver:
 
     integrator: str = _key("choice", "-", "'implicit' (generalized-alpha + Newton) or 'rk4' (explicit)",
                            "implicit", choices=("implicit", "rk4"))
-    dt: float = _key("float", "s", "internal time step", 0.02, lo=1e-6, hi=10.0)
+    dt: float = _key("float", "s", "internal time step; with a tolerance, the longest one", 0.02, lo=1e-6, hi=10.0)
+    tolerance: float = _key("float", "m", "local error tolerance of error-controlled steps: each internal step's "
+                            "estimated position error (largest over the free nodes) is kept below it, with steps "
+                            "chosen up to dt; 0: fixed steps of dt (docs/model.md)", 0.0, lo=0.0, hi=1.0,
+                            when=("integrator", ("implicit",)))
     t_start: float = _key("float", "s", "start time (schedules use absolute time)", 0.0, lo=-1e7, hi=1e7)
     duration: float = _key("float", "s", "default run length", 10.0, lo=0.0, lo_open=True, hi=1e7)
     rho_inf: float = _key("float", "-", "generalized-alpha spectral radius at infinite frequency", 0.7,

@@ -27,6 +27,21 @@ from .validation import duration as checked_duration
 # in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped).
 MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
+# error-controlled steps (solver.tolerance > 0): the step-size controller's safety factor and its bounds on
+# the ratio of successive steps (the generalized-alpha scheme degrades on abrupt ratio changes); the
+# shortest step, as a fraction of solver.dt, below which a step over the tolerance is accepted
+STEP_SAFETY = 0.9
+STEP_RATIO_MIN, STEP_RATIO_MAX = 0.5, 1.5
+MIN_STEP_FRACTION = 2.0 ** -10
+
+
+class _Rejected(Exception):
+    """An error-controlled internal step was undone: its local error estimate (m) exceeded
+    solver.tolerance, or (error None) it failed or a slack element snapped taut within it."""
+
+    def __init__(self, error: float | None):
+        self.error = error
+        super().__init__(error)
 
 
 @dataclass
@@ -59,7 +74,8 @@ class Simulation:
         self.time = float(sc.solver.t_start)
         self._payout_actual = self.payout_rate(self.time)    # the winch drive's rate (m/s): starts on its setpoint
         self.steps = 0
-        self.rejected_steps = 0         # internal steps retried halved (failed, or a snap to resolve)
+        self.rejected_steps = 0         # internal steps retried shorter (failed, a snap to resolve, over tolerance)
+        self._h_next = float(sc.solver.dt)   # error-controlled steps: the controller's next step (s)
         self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
@@ -153,6 +169,8 @@ class Simulation:
     def step(self, dt: float) -> None:
         """Advance by dt seconds in equal internal steps no longer than solver.dt. Time accumulates the
         internal steps, so one step(2.0) and ten step(0.2) with solver.dt = 0.1 are bit-identical.
+        With solver.tolerance > 0 the internal steps are error-controlled instead (_controlled_steps),
+        and the step ends exactly at the time it started plus dt.
 
         Raises SolverDivergence / ReelInLimitError (a command that reels in below winch.min_length;
         when only the drive, still running down after the command stopped reeling in, would, the winch
@@ -162,16 +180,66 @@ class Simulation:
         dt = checked_duration("dt", dt)
         self._check_ramps(dt)
         n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
-        h = dt / n
         try:
-            for _ in range(n):
-                self._internal_step(h, MAX_STEP_HALVINGS)
+            if self.scenario.solver.tolerance > 0.0:
+                self._controlled_steps(self.time + dt)
+            else:
+                for _ in range(n):
+                    self._internal_step(dt / n, MAX_STEP_HALVINGS)
         except (SolverDivergence, ReelInLimitError):
             self.status = "failed"
             raise
         self.status = "running"
 
-    def _internal_step(self, h: float, halvings_left: int) -> None:
+    def _controlled_steps(self, t_end: float) -> None:
+        """Advance to t_end (s) in error-controlled internal steps: each step's local position error
+        estimate e (m, _local_error) must be at most solver.tolerance, else the step is undone and
+        retried shorter (at half the step if it failed or a slack element snapped taut in it); the
+        next step is h * clip(STEP_SAFETY (tol / e)^(1/3), STEP_RATIO_MIN, STEP_RATIO_MAX), at most
+        solver.dt. The steps left to t_end are shortened to equal ones
+        where the next would overshoot it (the guess is kept, but no step is more than STEP_RATIO_MAX
+        times the one before), and the last ends on t_end exactly. Steps at or below
+        MIN_STEP_FRACTION * solver.dt are accepted unchecked (and halved on failure or snap as fixed
+        steps are)."""
+        sv = self.scenario.solver
+        tol, h_min = sv.tolerance, MIN_STEP_FRACTION * sv.dt
+        while self.time < t_end:
+            remaining = t_end - self.time
+            n = max(1, math.ceil(remaining / min(self._h_next, sv.dt) - 1e-9))
+            h = remaining / n
+            try:
+                error = self._internal_step(h, MAX_STEP_HALVINGS, tol if h > h_min else 0.0,
+                                            t_end if n == 1 else None)
+            except _Rejected as rejected:
+                self.rejected_steps += 1
+                self._h_next = h * (STEP_RATIO_MIN if rejected.error is None else
+                                    max(STEP_RATIO_MIN, STEP_SAFETY * (tol / rejected.error) ** (1.0 / 3.0)))
+                continue
+            if error is None:               # (unchecked) resolved by halving: go on at half the step
+                factor = STEP_RATIO_MIN
+            elif error == 0.0:
+                factor = STEP_RATIO_MAX
+            else:
+                factor = min(STEP_RATIO_MAX, max(STEP_RATIO_MIN, STEP_SAFETY * (tol / error) ** (1.0 / 3.0)))
+            if factor >= 1.0:               # a step shortened to land on t_end keeps the guess, within the ratio
+                self._h_next = min(sv.dt, STEP_RATIO_MAX * h, max(self._h_next, h * factor))
+            else:
+                self._h_next = max(h_min, h * factor)
+
+    def _local_error(self, before: DynamicState, after: DynamicState, h: float) -> float:
+        """Local position error estimate (m) of one generalized-alpha step of h s (Zienkiewicz & Xie
+        1991): h^2 |beta - 1/6| |acc_{n+1} - acc_n|, the distance between the scheme's update and the
+        cubic through the two accelerations, largest over the free nodes' components."""
+        d = after.acc - before.acc
+        d[self.model.prescribed_nodes()] = 0.0
+        return h * h * abs(self.integrator.beta - 1.0 / 6.0) * float(np.abs(d).max())
+
+    def _internal_step(self, h: float, halvings_left: int, tolerance: float = 0.0,
+                       t_end: float | None = None) -> float | None:
+        """One internal step of h s (ending at t_end exactly, if given), halved on failure or snap;
+        returns its local error estimate (m), None if it was halved. With tolerance (m) > 0 (an
+        error-controlled step), a step whose estimate exceeds it, that fails or in which a slack
+        element snaps taut is undone instead and raises _Rejected."""
         saved = self.checkpoint()
         t = self.time
         tension_before = self._evaluation().tension
@@ -192,27 +260,34 @@ class Simulation:
             for motion in (self.model.top_motion, self.model.bottom_motion):
                 if motion is not None:
                     motion.advance(t, h)
+            before = self.state
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
                 self.state = self.integrator.step(self.model, self.state, t, h, rate)
+            error = self._local_error(before, self.state, h) if tolerance > 0.0 else 0.0
+            if error > tolerance > 0.0:
+                raise _Rejected(error)
             if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
                 self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
             if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
             self.rollback(saved)
+            if tolerance > 0.0:             # the controller retries it shorter
+                raise _Rejected(None) from None
             if halvings_left > 0:
                 self.rejected_steps += 1
                 self._internal_step(0.5 * h, halvings_left - 1)
-                self._internal_step(0.5 * h, halvings_left - 1)
-                return
+                self._internal_step(0.5 * h, halvings_left - 1, t_end=t_end)
+                return None
             element = min(failure.node, self.model.n_nodes - 2)
             raise SolverDivergence(t, max(element, 0), failure.cause) from None
-        except ReelInLimitError:
+        except (ReelInLimitError, _Rejected):
             self.rollback(saved)
             raise
-        self.time = t + h
+        self.time = t + h if t_end is None else t_end
         self.steps += 1
         self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
+        return error
 
     def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
@@ -287,6 +362,7 @@ class Simulation:
             "q": self.state.q.copy(), "v": self.state.v.copy(), "acc": self.state.acc.copy(),
             "a": self.state.a.copy(), "L": m.L.copy(), "time": np.array(self.time),
             "steps": np.array(self.steps),
+            "next_step": np.array(self._h_next),     # the step-size controller's guess (s)
             "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
             "payout_slope": np.array(self._payout_slope),
             "payout_command_time": np.array(self._payout_command_time),
@@ -311,6 +387,7 @@ class Simulation:
         self.state = DynamicState(d["q"].copy(), d["v"].copy(), d["acc"].copy(), d["a"].copy())
         self.time = float(d["time"])
         self.steps = int(d["steps"])
+        self._h_next = float(d["next_step"])
         self._length_rate = float(d["length_rate"])
         pc = float(d["payout_command"])
         self._payout_command = None if math.isnan(pc) else pc

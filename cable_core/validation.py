@@ -20,7 +20,7 @@ from .errors import InputError
 from .scenario import input_limits
 
 STATE_FORMAT = "cable-sim-state"
-STATE_VERSION = 2          # 2: the winch drive and the input slopes (simulation.checkpoint)
+STATE_VERSION = 3          # 2: the winch drive and the input slopes; 3: the step-size controller's next step
 # scenario keys that change what is recorded or for how long, not the state's future: a state saved
 # during a 700 s run may be restored into a 20 s run of the same scenario
 _NOT_IN_FINGERPRINT = {"name", "description", "solver.duration", "solver.output_interval",
@@ -203,6 +203,9 @@ def decode_state(blob, sim) -> dict:
         raise _bad("entry 'L': element lengths must be positive")
     out["time"] = array("time", ())
     out["steps"] = array("steps", ()).astype(np.int64)
+    out["next_step"] = array("next_step", ())
+    if not out["next_step"] > 0.0:
+        raise _bad("entry 'next_step' (s) must be positive")
     pc = d.get("payout_command")
     if pc is None or pc.shape != () or pc.dtype.kind != "f":
         raise _bad("entry 'payout_command' missing or not a number")

@@ -206,6 +206,68 @@ def test_newton_stop_leaves_less_than_its_tolerance():
     assert worst_tension < 1e-3
 
 
+# --------------------------------------------------------------------------- error-controlled steps
+def tow_positions(dt, tolerance=0.0, duration=10.0, every=0.5):
+    """Node positions (m) of the soft tow every `every` s, and the work counts of the run."""
+    sim = cable_core.Simulation(soft_tow("implicit", dt).with_overrides({"solver.tolerance": tolerance}))
+    out = []
+    for _ in range(round(duration / every)):
+        sim.step(every)
+        out.append(sim.node_positions())
+    return np.array(out), sim.work
+
+
+def test_error_controlled_steps_converge_in_the_tolerance():
+    """The soft tow (ship accelerating from rest for 5 s, a kink in its acceleration at 5 s, then
+    towing) with error-controlled steps up to 0.5 s, against fixed 2 ms steps (the reference: its own
+    error, from the dt^2 convergence of the fixed steps, ~4e-7 m, 80 times below the smallest error
+    checked). Each step's local error is below the tolerance, and a stable scheme adds them at most
+    linearly: the global error stays below (steps taken) x tolerance. A 10 times tighter tolerance
+    must give an error at least 3 times smaller (h ~ tol^(1/3) and a second-order scheme: tol^(2/3),
+    4.6; measured 4.4). At 1e-6 m the error (measured 3.4e-5 m) is below that of fixed 20 ms steps
+    (4.2e-5 m) with fewer steps, rejected ones included (measured 333 against 500)."""
+    ref, _ = tow_positions(2e-3)
+    errors = {}
+    for tol in (1e-5, 1e-6):
+        q, work = tow_positions(0.5, tol)
+        errors[tol] = np.abs(q - ref).max()
+        assert work["rejected_steps"] > 0                  # the controller was exercised
+        assert errors[tol] < work["steps"] * tol
+    assert errors[1e-6] < errors[1e-5] / 3.0
+    q, fixed = tow_positions(0.02)
+    _, work = tow_positions(0.5, 1e-6)
+    assert errors[1e-6] < np.abs(q - ref).max()
+    assert work["steps"] + work["rejected_steps"] < fixed["steps"]
+
+
+def test_error_controlled_steps_land_on_every_step_end():
+    """Calls of step(dt) of several lengths (an FMU's or a node's own dt, shorter and longer than the
+    controller's steps) end exactly on their end times; no internal step is longer than solver.dt or
+    more than 1.5 times the accepted one before it (the controller's ratio bound)."""
+    sim = cable_core.Simulation(soft_tow("implicit", 0.3).with_overrides({"solver.tolerance": 1e-5}))
+    accepted = []
+    observe = sim.monitor.observe
+    sim.monitor.observe = lambda t, out: (accepted.append(t), observe(t, out))
+    end = sim.time
+    for dt in (0.01, 0.01, 0.37, 2.0, 0.05, 1.3, 0.7):
+        end += dt
+        sim.step(dt)
+        assert sim.time == end and accepted[-1] == end
+    h = np.diff([0.0] + accepted)
+    assert h.max() <= 0.3 * (1 + 1e-12)
+    assert np.all(h[1:] <= 1.5 * h[:-1] * (1 + 1e-9))
+    assert sim.work["steps"] == len(accepted)
+
+
+@pytest.mark.parametrize("over, message", [({"solver.tolerance": -1e-3}, r"solver\.tolerance.*\[0, 1\]"),
+                                           ({"solver.tolerance": 2.0}, r"solver\.tolerance.*\[0, 1\]"),
+                                           ({"solver.tolerance": 1e-4, "solver.integrator": "rk4"},
+                                            r"solver\.tolerance.*implicit")])
+def test_bad_tolerance_is_refused_by_name(over, message):
+    with pytest.raises(cable_core.ScenarioError, match=message):
+        soft_tow("implicit", 0.02).with_overrides(over)
+
+
 # --------------------------------------------------------------------------- robustness
 def release_case(**over):
     return cable_core.load_scenario("scenarios/paper_release_1p543.toml",
@@ -263,13 +325,16 @@ def at_the_boundaries():
         "winch.payout_schedule": [[0, 0.0], [1, 2.0]]})
 
 
-@pytest.mark.parametrize("case, t_save", [(lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]}),
-                                            2.0), (at_the_boundaries, 5.0)], ids=["payout", "seabed_waterline"])
+@pytest.mark.parametrize("case, t_save", [
+    (lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]}), 2.0),
+    (at_the_boundaries, 5.0),
+    (lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]], "solver.tolerance": 1e-5,
+                             "solver.dt": 0.2}), 2.0)], ids=["payout", "seabed_waterline", "error_controlled"])
 def test_state_restore_is_bit_identical(case, t_save):
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
     saved state loaded into a fresh Simulation continues identically too, and so does a rollback to
     an in-memory checkpoint. Also with seabed contact (body and cable) and an element through the
-    waterline."""
+    waterline, and with error-controlled steps (the controller's next step is part of the state)."""
     sc = case()
     sim = cable_core.Simulation(sc)
     sim.step(t_save)
