@@ -89,6 +89,7 @@ def as_process(overrides: list[str], seconds: float, domain_id: int, workdir: Pa
             client.send_twist(SPEED)
             client.spin_for(1.0 / RATE)
         rows = [diagnostic_values(m) for t, m in client.received["/diagnostics"] if t > start + 1.5]
+        print(f"node process evaluates on {rows[0]['evaluation'] if rows else '?'}")
         print(f"\nB. node process in real time for {seconds:g} s, {len(rows)} diagnostics windows "
               f"(period_load = compute / wall time)")
         print("| window | period_load | step_time_mean_ms | step_time_max_ms | overruns | real_time_factor |")
