@@ -133,4 +133,6 @@ def ship_wrench(force_world, ship_quat, tow_offset) -> tuple[np.ndarray, np.ndar
     """Force of the cable on the ship expressed in the ship frame (N), and its torque about the
     ship-frame origin (N m) for a tow point at ``tow_offset`` (m, ship frame)."""
     force = quat_to_matrix(np.asarray(ship_quat, dtype=float)).T @ np.asarray(force_world, dtype=float)
-    return force, np.cross(np.asarray(tow_offset, dtype=float), force)
+    (ax, ay, az), (fx, fy, fz) = np.asarray(tow_offset, dtype=float).tolist(), force.tolist()
+    # offset x force written out: np.cross costs ~50 us on 3-vectors, a fifth of the messages' tick
+    return force, np.array([ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx])

@@ -8,9 +8,12 @@ step 0.02 s, publish rate 50 Hz. Two measurements:
 
 A. in this process: the node's own per-period work (one physics sub-step, reading tangents and
    outputs from the core, building and publishing every message), timed piece by piece over
-   ``seconds`` of simulated time;
+   ``seconds`` of simulated time, twice: periods back to back (warm caches), then with the rest of
+   each 20 ms period idle, as in real time (what the node process meets: the same work costs about
+   twice as much after sleeping on a shared machine);
 B. the node as a separate process in real time, driven by cmd_vel at 50 Hz from a client that
-   also subscribes to every output; its /diagnostics report the period load and overruns.
+   also subscribes to every output; its /diagnostics report the period load and overruns, and the
+   process's CPU time (all its threads: ticks, executor, DDS) is read from /proc.
 
 DDS stays on this machine (LOCALHOST discovery, a private domain id, logs in a temporary folder).
 """
@@ -39,6 +42,32 @@ def _row(name: str, samples) -> str:
             f"{a.max():7.2f} | {100 * a.mean() / period:5.1f} % |")
 
 
+def _periods(node, count: int, idle: bool):
+    """Per-period times (s) of physics sub-step, reading the core, messages; idle: sleep out each period."""
+    step, read, send = [], [], []
+    sim = node.sim
+    for _ in range(count):
+        t0 = time.perf_counter()
+        node._advance(sim, node.dt)
+        t1 = time.perf_counter()
+        state = sim.node_positions(), sim.node_tangents(), sim.outputs()
+        t2 = time.perf_counter()
+        node._send(sim.time, *state)
+        t3 = time.perf_counter()
+        step.append(t1 - t0)
+        read.append(t2 - t1)
+        send.append(t3 - t2)
+        if idle:
+            time.sleep(max(1.0 / RATE - (t3 - t0), 0.0))
+    return step, read, send
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time (s) of process pid, all threads (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def in_process(overrides: list[str], seconds: float, domain_id: int) -> None:
     """Measurement A: time the pieces of a CableNode's tick without spinning it."""
     import rclpy
@@ -52,27 +81,19 @@ def in_process(overrides: list[str], seconds: float, domain_id: int) -> None:
         node._t0_ros, node._t0_sim, node._ship_t = 0.0, node.sim.time, 0.0
         node.commands.add(0.0, "cmd_vel", np.array([SPEED, 0.0, 0.0]), np.zeros(3))
         node.commands.timeout = float("inf")
-        step, read, send = [], [], []
-        sim = node.sim
-        for k in range(int(round(seconds * RATE))):
-            t0 = time.perf_counter()
-            node._advance(node.sim, node.dt)
-            t1 = time.perf_counter()
-            state = sim.node_positions(), sim.node_tangents(), sim.outputs()
-            t2 = time.perf_counter()
-            node._send(k / RATE, *state)
-            send.append(time.perf_counter() - t2)
-            read.append(t2 - t1)
-            step.append(t1 - t0)
-        total = np.add(np.add(step, read), send)
-        print(f"A. in-process, {len(step)} periods, {node.sim.outputs()['n_nodes']:.0f} nodes, "
-              f"physics step {node.dt:g} s (ms; share = mean / {1e3 / RATE:g} ms period)")
-        print("| part                       |    mean |  median |     p95 |     max | share   |")
-        print("|---|---|---|---|---|---|")
-        print(_row("physics sub-step", step))
-        print(_row("tangents + outputs (core)", read))
-        print(_row("build + publish messages", send))
-        print(_row("whole period", total))
+        for idle in (False, True):
+            step, read, send = _periods(node, int(round(seconds * RATE)), idle)
+            total = np.add(np.add(step, read), send)
+            how = "each followed by idle time to fill the period" if idle else "back to back"
+            print(f"A. in-process, {len(step)} periods {how}, {node.sim.outputs()['n_nodes']:.0f} nodes, "
+                  f"physics step {node.dt:g} s (ms; share = mean / {1e3 / RATE:g} ms period)")
+            print("| part                       |    mean |  median |     p95 |     max | share   |")
+            print("|---|---|---|---|---|---|")
+            print(_row("physics sub-step", step))
+            print(_row("tangents + outputs (core)", read))
+            print(_row("build + publish messages", send))
+            print(_row("whole period", total))
+            print()
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
@@ -84,10 +105,11 @@ def as_process(overrides: list[str], seconds: float, domain_id: int, workdir: Pa
     client = Client(domain_id)
     try:
         client.wait_ready(proc)
-        start = time.monotonic()
+        start, cpu_start = time.monotonic(), _cpu_seconds(proc.proc.pid)
         while time.monotonic() - start < seconds:
             client.send_twist(SPEED)
             client.spin_for(1.0 / RATE)
+        cpu = (_cpu_seconds(proc.proc.pid) - cpu_start) / (time.monotonic() - start)
         rows = [diagnostic_values(m) for t, m in client.received["/diagnostics"] if t > start + 1.5]
         print(f"node process evaluates on {rows[0]['evaluation'] if rows else '?'}")
         print(f"\nB. node process in real time for {seconds:g} s, {len(rows)} diagnostics windows "
@@ -97,6 +119,7 @@ def as_process(overrides: list[str], seconds: float, domain_id: int, workdir: Pa
         for i, v in enumerate(rows):
             print(f"| {i} | {v['period_load']} | {v['step_time_mean_ms']} | {v['step_time_max_ms']} | "
                   f"{v['overruns_window']} | {v['real_time_factor']} |")
+        print(f"node process CPU time (all threads): {100 * cpu:.1f} % of a core over {seconds:g} s")
         times = [t for t, _ in client.received["cable/poses"] if t > start + 1.5]
         if len(times) > 1:
             print(f"cable/poses received at {(len(times) - 1) / (times[-1] - times[0]):.1f} Hz")
