@@ -63,6 +63,8 @@ class EndMotion:
     def _travel(self, t: float) -> np.ndarray:
         """Integral of the commanded velocity from base_time to t (trapezoidal: exact for a held
         input and within a linear piece of the schedule)."""
+        if t == self.base_time:         # none, without a schedule look-up (position(t) right after advance)
+            return np.zeros(3)
         return 0.5 * (t - self.base_time) * (self.commanded_velocity(self.base_time) + self.commanded_velocity(t))
 
     def position(self, t: float) -> np.ndarray:

@@ -241,9 +241,10 @@ class GeneralizedAlpha:
         numpy path raises, and the evaluation of the new state is kept as last_evaluation."""
         n = model.n_nodes
         kin = prescribed_kinematics(model, t + h)
-        kin_nodes = np.array([node for node, _, _ in kin], dtype=np.int64)
-        kin_q = np.array([pos for _, pos, _ in kin], dtype=float).reshape(-1, 3)
-        kin_v = np.array([vel for _, _, vel in kin], dtype=float).reshape(-1, 3)
+        k = len(kin)
+        kin_nodes, kin_q, kin_v = np.empty(k, dtype=np.int64), np.empty((k, 3)), np.empty((k, 3))
+        for row, (node, pos, vel) in enumerate(kin):
+            kin_nodes[row], kin_q[row], kin_v[row] = node, pos, vel
         q, v, acc, a_new, f, p_nodes = (np.empty((n, 3)) for _ in range(6))
         tension = np.empty(n - 1)
         ends = np.empty((2, 3))

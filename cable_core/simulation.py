@@ -240,18 +240,19 @@ class Simulation:
         returns its local error estimate (m), None if it was halved. With tolerance (m) > 0 (an
         error-controlled step), a step whose estimate exceeds it, that fails or in which a slack
         element snaps taut is undone instead and raises _Rejected."""
-        saved = self.checkpoint()
+        saved = self._step_snapshot()
         t = self.time
         tension_before = self._evaluation().tension
         try:
             winch = self.scenario.winch
-            actual, rate = follow(self._payout_actual, self.payout_rate(t), self.payout_rate(t + h), h,
+            setpoint_end = self.payout_rate(t + h)
+            actual, rate = follow(self._payout_actual, self.payout_rate(t), setpoint_end, h,
                                   winch.max_acceleration, winch.time_constant)
             self._payout_actual, self._length_rate = actual, rate     # rate: the step's mean
             if rate != 0.0:
                 new_length = self.model.L.sum() + rate * h
                 if new_length < winch.min_length:
-                    if self.payout_rate(t + h) < 0.0:         # the command itself reels in past the limit
+                    if setpoint_end < 0.0:                    # the command itself reels in past the limit
                         raise ReelInLimitError(t, new_length, winch.min_length)
                     # only the drive's run-down would: the winch brakes to rest at the limit
                     self._payout_actual = self._length_rate = rate = 0.0
@@ -271,7 +272,7 @@ class Simulation:
             if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
-            self.rollback(saved)
+            self._undo_step(saved)
             if tolerance > 0.0:             # the controller retries it shorter
                 raise _Rejected(None) from None
             if halvings_left > 0:
@@ -282,12 +283,30 @@ class Simulation:
             element = min(failure.node, self.model.n_nodes - 2)
             raise SolverDivergence(t, max(element, 0), failure.cause) from None
         except (ReelInLimitError, _Rejected):
-            self.rollback(saved)
+            self._undo_step(saved)
             raise
         self.time = t + h if t_end is None else t_end
         self.steps += 1
         self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
         return error
+
+    def _step_snapshot(self) -> tuple:
+        """What an internal step changes, for _undo_step: the state and the element lengths (a step
+        replaces these arrays, never writes into them), time, step count, winch drive and the end
+        motions' integrated positions (the inputs and the step-size guess stay within a step)."""
+        motions = tuple((motion, motion.base, motion.base_time)
+                        for motion in (self.model.top_motion, self.model.bottom_motion) if motion is not None)
+        return (self.state, self.model.L, self.time, self.steps, self._payout_actual, self._length_rate,
+                motions)
+
+    def _undo_step(self, saved: tuple) -> None:
+        """Return to the state taken by _step_snapshot() before an internal step."""
+        self.state, L, self.time, self.steps, self._payout_actual, self._length_rate, motions = saved
+        if L is not self.model.L:
+            self.model.set_lengths(L)
+        for motion, base, base_time in motions:
+            motion.base, motion.base_time = base, base_time
+        self._cache_key = None          # re-evaluated on demand, as after rollback()
 
     def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
@@ -295,8 +314,8 @@ class Simulation:
         half period, is then not resolved, and the implicit step would overshoot it by about
         EA v h / L. The step is then halved (down to MAX_STEP_HALVINGS)."""
         width = self.model.props.slack_width
-        if width <= 0.0 or before.size != after.size:      # compression allowed, or re-meshed
-            return False
+        if width <= 0.0 or before.size != after.size or before.min() > 0.0:   # compression allowed,
+            return False                                    # re-meshed, or no element was slack
         return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * self.model.props.EA)))
 
     # ----------------------------------------------------------------- outputs
@@ -319,9 +338,9 @@ class Simulation:
         """The model evaluated at the current state, at its time t (s; default self.time), computed
         once per state (outputs and tangents are both asked for after every step by the ROS node and
         the FMU)."""
-        key = (self.state, self.model.L)
-        if self._cache_key is None or any(a is not b for a, b in zip(key, self._cache_key)):
-            self._cache_key = key
+        state, L = self.state, self.model.L
+        if self._cache_key is None or self._cache_key[0] is not state or self._cache_key[1] is not L:
+            self._cache_key = (state, L)
             self._cached = self.model.evaluate(self.state.q, self.state.v, self.state.acc,
                                                self.time if t is None else t, payout_rate=self._length_rate)
         return self._cached
