@@ -1,6 +1,7 @@
 """Profile the core with pyinstrument on a benchmark case (default: towed 120 m at 1.543 m/s), printed
 (not asserted), with the run's work counters (Simulation.work); or, with --step-cost, time one implicit
-step on the compiled path against the numpy path in the same process (ratios: the machine is shared).
+step on the compiled path against the numpy path in the same process (ratios: the machine is shared),
+and split the compiled step's time into the compiled call, the integrator's Python and the bookkeeping.
 
 Usage: python bench/profile_core.py [--case towed|mooring] [--integrator implicit|rk4] [--elements 20]
                                     [--dt 0.05] [--time 20] [--numpy] [--html results/bench/profile.html]
@@ -53,6 +54,40 @@ def step_cost(args):
               f"{args.time / cpu:6.0f}x real time (CPU); {work_text(work)}; status {sim.status}; "
               f"tension_top {sim.outputs()['tension_top']:.6f} N")
     print(f"  numpy / compiled CPU per step: {rows[False] / rows[True]:.1f}")
+    split_compiled_step(sc, args.time)
+
+
+def split_compiled_step(sc, duration: float) -> None:
+    """Print where a compiled step's wall time goes, in a run of its own (the timers add ~1 us a step):
+    the compiled call kernels._alpha_step (argument typing included), the integrator's Python around
+    it (GeneralizedAlpha.step) and the Simulation's per-step bookkeeping (the rest of Simulation.step)."""
+    import cable_core
+    from cable_core import integrators, kernels
+    spent = {"kernel": 0.0, "integrator": 0.0}
+
+    def timed(name, function):
+        def wrapper(*a, **k):
+            start = time.perf_counter()
+            try:
+                return function(*a, **k)
+            finally:
+                spent[name] += time.perf_counter() - start
+        return wrapper
+    sim = cable_core.Simulation(sc, compiled=True)
+    sim.step(sc.solver.dt)
+    kernel, step = kernels._alpha_step, integrators.GeneralizedAlpha.step
+    kernels._alpha_step = timed("kernel", kernel)
+    integrators.GeneralizedAlpha.step = timed("integrator", step)
+    try:
+        steps, wall = sim.steps, time.perf_counter()
+        sim.step(duration)
+        wall, steps = time.perf_counter() - wall, sim.steps - steps
+    finally:
+        kernels._alpha_step, integrators.GeneralizedAlpha.step = kernel, step
+    us = {name: 1e6 * value / steps for name, value in spent.items()}
+    print(f"  compiled step split (wall, timed run): {1e6 * wall / steps:.0f} us = compiled call {us['kernel']:.0f} "
+          f"+ integrator's Python {us['integrator'] - us['kernel']:.0f} + Simulation's bookkeeping "
+          f"{1e6 * wall / steps - us['integrator']:.0f}")
 
 
 def main(argv=None):

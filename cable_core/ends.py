@@ -20,7 +20,7 @@ def interp_rows(rows: np.ndarray, t: float) -> np.ndarray:
         return rows[0, 1:].copy()
     if t >= times[-1]:
         return rows[-1, 1:].copy()
-    i = int(np.searchsorted(times, t, side="right")) - 1
+    i = int(times.searchsorted(t, side="right")) - 1
     w = (t - times[i]) / (times[i + 1] - times[i])
     return rows[i, 1:] + w * (rows[i + 1, 1:] - rows[i, 1:])
 

@@ -33,10 +33,12 @@ def monitored_outputs(model: CableModel, q, ev) -> dict:
     # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
     # on the end node, i.e. the end reaction of the weak form (eq. 19)
     force_top, force_bottom = ev.end_forces
-    slack = ev.tension <= 0.0                      # unstretched elements (axial.py: T = 0 iff strain <= 0)
-    return {"tension_top": math.hypot(*force_top), "tension_bottom": math.hypot(*force_bottom),
-            "tension_min": float(ev.tension.min()), "tension_max": float(ev.tension.max()),
-            "body_depth": float(-q[-1, 2]), "slack_length": float(model.L[slack].sum())}
+    tension_min = float(ev.tension.min())
+    # the unstretched elements' length (axial.py: T = 0 iff strain <= 0); none if the least tension is positive
+    slack_length = 0.0 if tension_min > 0.0 else float(model.L[ev.tension <= 0.0].sum())
+    return {"tension_top": math.hypot(*force_top.tolist()), "tension_bottom": math.hypot(*force_bottom.tolist()),
+            "tension_min": tension_min, "tension_max": float(ev.tension.max()),
+            "body_depth": float(-q[-1, 2]), "slack_length": slack_length}
 
 
 def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, payout_rate_actual,
