@@ -25,6 +25,21 @@ def interp_rows(rows: np.ndarray, t: float) -> np.ndarray:
     return rows[i, 1:] + w * (rows[i + 1, 1:] - rows[i, 1:])
 
 
+class Schedule:
+    """A schedule table (interp_rows) that keeps its last look-up: a step asks for the value at its end,
+    and the next step for the same time at its start."""
+
+    def __init__(self, rows: np.ndarray):
+        self.rows = rows
+        self._last = (math.nan, None)       # (time s, value)
+
+    def at(self, t: float) -> np.ndarray:
+        """interp_rows(rows, t), a new array."""
+        if t != self._last[0]:
+            self._last = (t, interp_rows(self.rows, t))
+        return self._last[1].copy()
+
+
 class EndMotion:
     """World-frame motion of a 'fixed' or 'prescribed' end (m, m/s).
 
@@ -36,8 +51,8 @@ class EndMotion:
     def __init__(self, spec, t0: float):
         self.prescribed = spec.type == "prescribed"
         self.base = np.array(spec.position, dtype=float)
-        self.schedule = np.asarray(spec.velocity_schedule, dtype=float).reshape(-1, 4) if self.prescribed \
-            else np.zeros((0, 4))
+        self.schedule = Schedule(np.asarray(spec.velocity_schedule, dtype=float).reshape(-1, 4) if self.prescribed
+                                 else np.zeros((0, 4)))
         self.amplitude = np.array(spec.oscillation_amplitude if self.prescribed else (0.0, 0.0, 0.0), float)
         self.omega = 2.0 * np.pi / spec.oscillation_period if self.prescribed else 0.0
         self.commanded: np.ndarray | None = None       # set_inputs override of the schedule (m/s) ...
@@ -58,7 +73,7 @@ class EndMotion:
         """Velocity of the integrated (non-oscillating) part at time t (m/s)."""
         if self.commanded is not None:
             return self.commanded + self.commanded_slope * (t - self.commanded_time)
-        return interp_rows(self.schedule, t)
+        return self.schedule.at(t)
 
     def _travel(self, t: float) -> np.ndarray:
         """Integral of the commanded velocity from base_time to t (trapezoidal: exact for a held
@@ -83,7 +98,7 @@ class EndMotion:
         acc = -self.amplitude * self.omega**2 * np.sin(self.omega * (t - self.t0))
         if self.commanded is not None:
             return acc + self.commanded_slope
-        rows = self.schedule
+        rows = self.schedule.rows
         if rows.shape[0] > 1 and rows[0, 0] <= t < rows[-1, 0]:
             i = int(np.searchsorted(rows[:, 0], t, side="right")) - 1
             acc = acc + (rows[i + 1, 1:] - rows[i, 1:]) / (rows[i + 1, 0] - rows[i, 0])

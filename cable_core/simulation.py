@@ -10,7 +10,7 @@ import numpy as np
 
 from . import kernels, validation
 from .drive import follow
-from .ends import interp_rows
+from .ends import Schedule
 from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
@@ -66,7 +66,7 @@ class Simulation:
                            GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol,
                                             sc.solver.max_newton_iterations))
         self.nominal_element = sc.winch.element_length
-        self._payout_schedule = np.asarray(sc.winch.payout_schedule, dtype=float).reshape(-1, 2)
+        self._payout_schedule = Schedule(np.asarray(sc.winch.payout_schedule, dtype=float).reshape(-1, 2))
         self._payout_command: float | None = None    # set_inputs' payout rate (m/s) ...
         self._payout_slope = 0.0                     # ... changing at this rate (m/s^2) ...
         self._payout_command_time = float(sc.solver.t_start)   # ... from this time (s)
@@ -149,7 +149,7 @@ class Simulation:
         linear in time), else the scenario schedule."""
         if self._payout_command is not None:
             return self._payout_command + self._payout_slope * (t - self._payout_command_time)
-        return float(interp_rows(self._payout_schedule, t)[0]) if self._payout_schedule.size else 0.0
+        return float(self._payout_schedule.at(t)[0]) if self._payout_schedule.rows.size else 0.0
 
     @property
     def payout_rate_actual(self) -> float:
