@@ -293,7 +293,6 @@ def run_summary(sim, recorder: Recorder, wall: float, files: list[str]) -> dict:
     sim_time = float(t[-1] - t[0])
     ext, over = extremes(sim, recorder)
     top = ext.get("tension_top", {})
-    events = getattr(sim, "slack_events", None)
     summary.update({
         "t_start": float(t[0]), "t_end": float(t[-1]), "sim_time_s": sim_time,
         "real_time_factor": sim_time / wall if wall > 0 else None,
@@ -301,7 +300,7 @@ def run_summary(sim, recorder: Recorder, wall: float, files: list[str]) -> dict:
         "extremes": ext, "extremes_over": over,
         "tension_top_min": top.get("min"), "time_of_tension_top_min": top.get("time_of_min"),
         "tension_top_max": top.get("max"), "time_of_tension_top_max": top.get("time_of_max"),
-        "slack_events": [dict(e) for e in events] if isinstance(events, list) else None,
+        "slack_events": [dict(e) for e in sim.slack_events],
         "units": {k: cable_core.OUTPUT_UNITS.get(k, "") for k in recorder.rows[-1]},
     })
     return summary

@@ -529,7 +529,7 @@ class CableNode(Node):
 
     def _snap(self):
         """(tension N, time s) of the latest snap load, if new since the last report."""
-        snaps = [e for e in getattr(self.sim, "slack_events", []) if e.get("snap_tension") is not None]
+        snaps = [e for e in self.sim.slack_events if e.get("snap_tension") is not None]
         if not snaps:
             return None, None
         latest = (float(snaps[-1]["snap_tension"]), float(snaps[-1]["time_of_snap"]))
@@ -581,6 +581,8 @@ class CableNode(Node):
             "tension_top_N": float(out["tension_top"]),
             "tension_bottom_N": float(out["tension_bottom"]),
             "body_depth_m": float(out["body_depth"]),
+            "payout_rate_mps": float(out["payout_rate"]),
+            "payout_rate_actual_mps": float(out["payout_rate_actual"]),
             "slack_length_m": float(out.get("slack_length", 0.0)),
             "slack_fraction": float(out.get("slack_fraction", 0.0)),
             "tension_min_s_m": float(out.get("tension_min_s", math.nan)),
@@ -589,7 +591,7 @@ class CableNode(Node):
             "grounded_length_m": float(out.get("grounded_length", 0.0)),
             "touchdown_x_m": float(out.get("touchdown_x", math.nan)),
             "touchdown_y_m": float(out.get("touchdown_y", math.nan)),
-            "slack_events": len(getattr(self.sim, "slack_events", [])),
+            "slack_events": len(self.sim.slack_events),
             "last_snap_tension_N": math.nan if latest_snap is None else latest_snap[0],
             "last_snap_time_s": math.nan if latest_snap is None else latest_snap[1],
             "command_source": self.commands.source,

@@ -211,6 +211,9 @@ def test_payout_lengthens_cable_and_adds_poses(simtime):
     assert len(msg.poses) >= n0 + 2                                           # 5 m elements
     values = wait_diagnostics(client, lambda v: True)
     assert float(values["cable_length_m"]) == pytest.approx(LENGTH + paid, abs=0.1)
+    # the command is 0 now; the drive, braking at 0.5 m/s^2 for 0.5 s from 1 - 0.5 e^-11 m/s, is at 0.75 m/s
+    assert float(values["payout_rate_mps"]) == 0.0
+    assert float(values["payout_rate_actual_mps"]) == pytest.approx(0.75 - 0.5 * math.exp(-11.0), abs=1e-3)
     assert client.latest("body/depth").data == pytest.approx(LENGTH + paid, abs=0.2)
 
 
