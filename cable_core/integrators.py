@@ -19,7 +19,6 @@ import numpy as np
 
 from . import kernels
 from .model import Evaluation
-from .torsion import torque
 
 
 @dataclass
@@ -249,7 +248,7 @@ class GeneralizedAlpha:
         tension = np.empty(n - 1)
         ends = np.empty((2, 3))
         nodal = np.empty((3, n, 3, 3))
-        Q = torque(model.props.GJ, model.L, *model.twist_ends(t + h))
+        Q = model.torque(t + h)
         counts, info = self._counts, self._info
         counts[:] = 0
         status, node = kernels._alpha_step(

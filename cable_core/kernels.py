@@ -141,10 +141,10 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
     va_mag = 0.0
     for i in range(3):
         e[i] /= elen
-        va_mag += (v[i] - vn * normal[i]) * e[i]
+        va_mag += vp[i] * e[i]
     for i in range(3):
         va[i] = va_mag * e[i]
-        vl[i] = v[i] - vn * normal[i] - va[i]
+        vl[i] = vp[i] - va[i]
     sa = np.sqrt(va[0] * va[0] + va[1] * va[1] + va[2] * va[2] + v_s * v_s)
     sl = np.sqrt(vl[0] * vl[0] + vl[1] * vl[1] + vl[2] * vl[2] + v_s * v_s)
     for i in range(3):
@@ -722,9 +722,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         counters[0] += 1
         counters[2] += 1
         if not np.isfinite(f.sum()):
-            for k in range(n):
-                if not (np.isfinite(f[k, 0]) and np.isfinite(f[k, 1]) and np.isfinite(f[k, 2])):
-                    return STEP_NONFINITE_RESIDUAL, k
+            return STEP_NONFINITE_RESIDUAL, _worst_node(f)      # its first non-finite row
         # Newton on the equations of motion f(q, q_t, q_tt) = 0 at the free nodes (eq. 32): solve
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)

@@ -46,8 +46,8 @@ class Evaluation:
     tangents: np.ndarray     # nodal unit tangents (N+1, 3)
     torque: float            # Q = GJ tau, N m
     end_forces: tuple        # cable-only generalized forces on the end nodes (top, bottom), N
-    nodal_dq: np.ndarray     # d f / d q of the forces applied at nodes (body on the seabed) (N+1, 3, 3)
-    nodal_dv: np.ndarray     # d f / d v of the forces applied at nodes (body drag) (N+1, 3, 3)
+    nodal_dq: np.ndarray     # d f / d q of the forces applied at nodes (body: seabed, waterline) (N+1, 3, 3)
+    nodal_dv: np.ndarray     # d f / d v of the forces applied at nodes (body: drag, seabed) (N+1, 3, 3)
     nodal_da: np.ndarray     # d f / d q_tt of the forces applied at nodes (body inertia) (N+1, 3, 3)
     H_X: np.ndarray | None = None   # dG/dX (ne, 4, 4, 3, 3), element Jacobians
     H_V: np.ndarray | None = None   # dG/dV
@@ -159,6 +159,10 @@ class CableModel:
                 if end.twist == "fixed" else None
         return angle(self.scenario.top), angle(self.scenario.bottom)
 
+    def torque(self, t: float) -> float:
+        """The torsion moment Q = GJ tau (N m) at time t (s), from the ends' twist angles."""
+        return torque(self.props.GJ, self.L, *self.twist_ends(t))
+
     # ----------------------------------------------------------------- forces
     def evaluate(self, q: np.ndarray, v: np.ndarray, acc: np.ndarray, t: float,
                  want_jacobian: bool | str = False, payout_rate: float = 0.0) -> Evaluation:
@@ -166,7 +170,7 @@ class CableModel:
         (m/s^2), time t (s), and optionally the Jacobian pieces; payout_rate (m/s): how fast the first
         element's unstretched length grows (the axial damper acts on the material strain rate)."""
         p = self.props
-        Q = torque(p.GJ, self.L, *self.twist_ends(t))
+        Q = self.torque(t)
         if self.records is not None:          # compiled: cable, point loads and body in one call
             f, tension, tangents, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
                 self.records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,

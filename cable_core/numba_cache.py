@@ -14,7 +14,7 @@ at module level, transitively). A copy of the same code elsewhere finds the same
 of those files gives a new one. The package's name is part of the key because numba's cached code refers
 to its module by name (the FMU's copy is ``cabletow_core_<build tag>``). Folders unused for
 ``PRUNE_AFTER_DAYS``, and all but the ``KEEP_FOLDERS`` most recently used, are removed. If the folder
-cannot be created or written, nothing is cached (the kernel compiles in every process, ~7 s) and
+cannot be created or written, nothing is cached (the kernels compile in every process, ~18 s) and
 ``STATUS`` says why.
 """
 from __future__ import annotations

@@ -46,7 +46,8 @@ def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate,
     """The output dict (names and units in OUTPUT_UNITS) of state (q, v, acc) at time t with the
     commanded and the actual payout rate (m/s); ``ev`` is the model's evaluation of that state if
     already at hand."""
-    ev = ev or model.evaluate(q, v, acc, t)
+    if ev is None:
+        ev = model.evaluate(q, v, acc, t)
     m = monitored_outputs(model, q, ev)
     force_top = ev.end_forces[0]
     top, bottom = q[0], q[-1]

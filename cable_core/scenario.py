@@ -569,7 +569,7 @@ def _resolve_body(v: dict[str, Any], given: set[str], env: Environment) -> Body:
     return Body(**v)
 
 
-def _resolve_seabed(v: dict[str, Any], given: set[str], cable: Cable, top: End, bottom: End) -> Seabed:
+def _resolve_seabed(v: dict[str, Any], cable: Cable, top: End, bottom: End) -> Seabed:
     if v["stiffness"] is DERIVED:
         v["stiffness"] = 3e6 * cable.diameter
     if v["damping"] is DERIVED:
@@ -634,7 +634,7 @@ def _build(raw: dict[str, Any], source_path: str | None) -> Scenario:
         body = _resolve_body(*_read_table(raw, "body"), env)
     elif "body" in raw:
         raise ScenarioError("body", f"[body] is only used when bottom.type = 'body' (it is {bottom.type!r})")
-    seabed = _resolve_seabed(*_read_table(raw, "seabed"), cable, top, bottom) if "seabed" in raw else None
+    seabed = _resolve_seabed(_read_table(raw, "seabed")[0], cable, top, bottom) if "seabed" in raw else None
     return Scenario(**top_values, environment=env, cable=cable, top=top, bottom=bottom, body=body, seabed=seabed,
                     winch=_resolve_winch(read["winch"][0], cable, top),
                     initial=Initial(**read["initial"][0]), solver=Solver(**read["solver"][0]),

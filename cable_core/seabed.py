@@ -14,8 +14,8 @@ the in-plane velocity. g is the smoothed direction of sliding: |g| -> 1 above v_
 below it, so that friction is a smooth function Newton can differentiate. The contact force is
 f_n n + F_f. Its derivatives in r, v and t are exact (the axial / lateral split turns with t).
 
-``contact_load`` works on arrays (..., 3), the numpy reference; kernels.py holds its scalar twin of the
-same name and arguments for the compiled element loop.
+``contact_load`` works on arrays (..., 3), the numpy reference; kernels.py holds its scalar twin
+``_contact_load`` (the same arguments, plus the arrays it writes its results into) for the compiled loop.
 """
 from __future__ import annotations
 

@@ -179,11 +179,11 @@ class Simulation:
         """
         dt = checked_duration("dt", dt)
         self._check_ramps(dt)
-        n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
         try:
             if self.scenario.solver.tolerance > 0.0:
                 self._controlled_steps(self.time + dt)
             else:
+                n = max(1, math.ceil(dt / self.scenario.solver.dt - 1e-9))
                 for _ in range(n):
                     self._internal_step(dt / n, MAX_STEP_HALVINGS)
         except (SolverDivergence, ReelInLimitError):
