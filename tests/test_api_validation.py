@@ -201,7 +201,7 @@ def test_state_is_tagged_and_restores_across_run_lengths():
     s.step(1.0)
     blob = s.get_state()
     with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-        assert str(z["format"]) == STATE_FORMAT and int(z["version"]) == STATE_VERSION
+        assert str(z["format"]) == STATE_FORMAT and int(z["version"]) == STATE_VERSION == 3
         assert str(z["fingerprint"]) == scenario_fingerprint(sc)
     longer = cable_core.Simulation(sc.with_overrides({"solver.duration": 700.0, "solver.output_interval": 1.0,
                                                       "name": "renamed"}))

@@ -532,9 +532,10 @@ def test_failed_static_start_writes_a_failed_summary(tmp_path, monkeypatch, caps
 def test_extremes_cover_every_solver_step(tmp_path, capsys):
     """The fast reel-in stops at 17.7 s and the line snaps taut about 2 s later (about 14 kN against a
     2.5 kN static load): with one output row every 5 s the summary's extremes are those of a run that
-    records every output step to 2 % (the core tracks them over every internal step,
+    records every output step to 0.5 % (the core tracks them over every internal step,
     Simulation.extremes; the two runs reach the same times by different sums, and a snap is sensitive
-    to that round-off: measured 0.3 %), while the rows alone miss the snap."""
+    to that round-off: measured 2e-4 at most, 0.3 % on an earlier build), and beat that run's 0.02 s rows
+    (by 8.9 %), while the coarse rows alone miss the snap, which comes 0.5-3 s after the stop (18.5 s)."""
     case = ROOT / "scenarios" / "slack_reel_in_stop.toml"
     coarse, fine = tmp_path / "coarse", tmp_path / "fine"
     common = ["--duration", "25", "--no-plots", "--quiet"]
@@ -545,11 +546,11 @@ def test_extremes_cover_every_solver_step(tmp_path, capsys):
     header, data = read_csv(fine / "timeseries.csv")
     for name in ("tension_top", "tension_bottom", "tension_max"):
         peak = summary["extremes"][name]["max"]
-        assert peak == pytest.approx(fine_summary["extremes"][name]["max"], rel=2e-2), name
-        assert peak >= 0.98 * column(header, data, name).max(), name
+        assert peak == pytest.approx(fine_summary["extremes"][name]["max"], rel=5e-3), name
+        assert peak >= column(header, data, name).max(), name
     coarse_rows = column(*read_csv(coarse / "timeseries.csv"), "tension_top")
     assert summary["tension_top_max"] > 1.2 * coarse_rows.max()        # the rows alone miss the snap
-    assert 17.7 < summary["time_of_tension_top_max"] < 25.0
+    assert 18.2 < summary["time_of_tension_top_max"] < 20.7
 
 
 def test_summary_extremes_take_the_cores_every_step_values():

@@ -141,8 +141,8 @@ def test_rebound_period_and_height():
 
 def test_snap_peak_converges_with_time_step_and_mesh():
     """The drop's peak converges as the step shrinks: steps of 50, 20, 8 and 1 ms (the snap step
-    halved down to 1/16 of them) give peaks within 3 %, 0.3 % and 0.05 % of the 1 ms one (measured
-    3.0 %, 0.27 %, 0.003 %: the errors shrink by 10x per 2.5x step). With 5, 10 and 20 elements the
+    halved down to 1/16 of them) give peaks within 3.5 %, 0.3 % and 0.05 % of the 1 ms one (measured
+    2.98 %, 0.26 %, 0.013 %: the errors shrink by 10-20x per 2.5x step). With 5, 10 and 20 elements the
     peak approaches the energy balance at first order (measured -1.0, -0.50, -0.24 %): the default
     damping is critical for each element, so its share of the bounce's damping halves with the
     element length; each halving must at least divide the error by 1.7."""

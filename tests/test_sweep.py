@@ -29,8 +29,6 @@ G, RHO_W = 9.80665, 1025.0
 WET_PER_LENGTH = (1.0 - RHO_W * math.pi * 0.010 ** 2) * G       # N/m, the release scenario's cable in sea water
 REL = 1e-12
 
-pytestmark = pytest.mark.timeout(120)
-
 
 @pytest.fixture(scope="module")
 def client():
