@@ -1,4 +1,4 @@
-"""The two codes behind one interface: ``run(engine, scenario, n, dt, duration=None) -> dict``.
+"""The three codes (ours, MoorDyn, CableDyn) behind one interface: ``run(engine, scenario, n, dt, duration=None) -> dict``.
 
 Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "cabledyn" (CableDyn, Fortran finite elements,
 implicit generalized-alpha), "ours-implicit" and "ours-rk4" (cable_core with solver.integrator

@@ -246,7 +246,7 @@ def extremes(sim, recorder: Recorder) -> tuple[dict, str]:
 def seabed_of(sc) -> tuple:
     """(what plot_shapes draws as the seabed, its label): the scenario's [seabed] (depth, slopes), else
     the depth of an anchored bottom end, else nothing."""
-    bed = getattr(sc, "seabed", None)
+    bed = sc.seabed
     if bed is not None:
         return (bed.depth, bed.slope_x, bed.slope_y), "seabed"
     if sc.bottom.type == "fixed":
@@ -269,7 +269,7 @@ def write_run_plots(out: Path, recorder: Recorder, sc) -> list[Path]:
                                   title=f"{sc.name}: cable shape (dot = bottom end)")]
     if sc.bottom.type in ("free", "body"):
         under = None
-        if getattr(sc, "seabed", None) is not None:     # the seabed depth under the bottom end
+        if sc.seabed is not None:     # the seabed depth under the bottom end
             b = sc.seabed
             under = b.depth - b.slope_x * recorder.array("body_x") - b.slope_y * recorder.array("body_y")
         paths.append(plotting.plot_timeseries(t, recorder.array("body_depth"), "body depth [m]",
@@ -675,7 +675,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
     p.set_defaults(func=cmd_sweep)
 
-    # further subcommands register here
     return parser
 
 

@@ -7,7 +7,8 @@ its error and the sweep goes on. Every finished case is logged at once in ``OUT/
 folder skips what is done. The result is one tidy table, one row per case (``SweepResult``), written
 as ``sweep.csv`` and ``sweep.parquet``.
 
-Only this module imports dask (and tqdm, pyarrow); the solver modules never do. docs/sweep.md has the
+Only this module imports dask (and tqdm, pyarrow; the CLI checks that distributed imports before a sweep
+starts); the solver modules never do. docs/sweep.md has the
 user's guide, including how to run on a cluster of other machines.
 """
 from __future__ import annotations
@@ -466,7 +467,7 @@ def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", clien
     logged, records, todo = log.load(), {}, {}
     for c in cases:
         rec = logged.get(c.hash)
-        if rec is not None and rec.get("mode") == mode and not (retry_failed and rec["status"] == "failed"):
+        if rec is not None and not (retry_failed and rec["status"] == "failed"):
             records[c.hash] = rec
         else:
             todo.setdefault(c.hash, c)

@@ -118,7 +118,7 @@ def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "Cabl
     runtime = runtime or python_runtime()
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if not cc:
-        raise RuntimeError("building CableTow.fmu needs a C compiler (gcc) for its loader")
+        raise RuntimeError(f"building {class_name}.fmu needs a C compiler (gcc) for its loader")
     header = out.with_suffix(".h")
     header.write_text("".join(f"#define CT_{name} {json.dumps(runtime[key], ensure_ascii=False)}\n" for name, key in
                               [("LIBPYTHON", "libpython"), ("PYTHONHOME", "home"), ("SEARCH_PATH", "search_path"),
@@ -132,7 +132,7 @@ def compile_shim(out: Path, runtime: dict | None = None, class_name: str = "Cabl
     try:
         run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     except OSError as exc:
-        raise RuntimeError(f"building CableTow.fmu needs a C compiler (gcc) for its loader: {exc}") from None
+        raise RuntimeError(f"building {class_name}.fmu needs a C compiler (gcc) for its loader: {exc}") from None
     if run.returncode != 0:
         raise RuntimeError(f"compiling the FMU's loader failed ({' '.join(cmd)}):\n{run.stderr}")
     return out
@@ -229,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
 
 def add_command(subparsers, formatter_class=argparse.HelpFormatter) -> None:
     """``cable-sim build-fmu``: registered through the ``cable_sim.commands`` entry point
-    (pyproject.toml), so that the core's command line imports nothing of the FMU."""
+    (pyproject.toml), so that the core's command line has no import of fmu in its source."""
     p = subparsers.add_parser("build-fmu", help="build the FMI 2.0 co-simulation FMU (needs the [fmu] extra)",
                               description=__doc__.splitlines()[0], formatter_class=formatter_class,
                               epilog="exit status: 0 built; 1 this machine cannot build it (no C compiler, "

@@ -92,16 +92,9 @@ def _param(name, key, unit, description, kind="real", index=None, display_unit=N
 
 
 def input_ranges() -> dict:
-    """{"ship_velocity": (lo, hi), "payout_rate": (lo, hi)} in m/s: ``cable_core.scenario.input_limits()``
-    when the core has it, else the same schema columns it reads (the schedules' velocity and rate)."""
-    limits = getattr(_schema, "input_limits", None)
-    if limits is not None:
-        lim = limits()
-        return {k: (float(lim[k]["lo"]), float(lim[k]["hi"])) for k in ("ship_velocity", "payout_rate")}
-    velocity = schema_spec("top.velocity_schedule").columns[1:]
-    rate = schema_spec("winch.payout_schedule").columns[1]
-    return {"ship_velocity": (max(c.lo for c in velocity), min(c.hi for c in velocity)),
-            "payout_rate": (rate.lo, rate.hi)}
+    """{"ship_velocity": (lo, hi), "payout_rate": (lo, hi)} in m/s: ``cable_core.scenario.input_limits()``."""
+    lim = _schema.input_limits()
+    return {k: (float(lim[k]["lo"]), float(lim[k]["hi"])) for k in ("ship_velocity", "payout_rate")}
 
 
 SCENARIO_PARAMETER = "scenario"
@@ -156,12 +149,13 @@ INPUTS = [
 # Each input's first time derivative over the next communication step (locals: the master sets them
 # through fmi2SetRealInputDerivatives, order 1, which the FMU's loader turns into fmi2SetReal on them;
 # canInterpolateInputs = true). ``key`` is the input's name.
-_SLOPE = _schema.input_limits()["payout_rate_derivative"]
+_LIMITS = _schema.input_limits()
 INPUT_DERIVATIVES = [
     Var(f"{var.name}_derivative", var.name, "m/s2", f"time derivative of {var.name} over the next communication "
         "step (set with fmi2SetRealInputDerivatives, order 1; 0 again after each step)",
-        min=_SLOPE["lo"], max=_SLOPE["hi"])
+        min=slope["lo"], max=slope["hi"])
     for var in INPUTS
+    for slope in [_LIMITS["payout_rate_derivative" if var.key == "payout_rate" else "ship_velocity_derivative"]]
 ]
 
 OUTPUTS = [

@@ -175,8 +175,10 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift():
     moves 11 m sideways (it is laid on the bottom) and is then held. Over the next 60 s its kinetic
     energy falls below 2 % of its largest value (the hanging part's slow swing is damped by drag, and
     the smoothed friction lets the grounded part creep with it at mm/s: there is no true sticking),
-    the line drifts less than 1 cm sideways (nothing pushes it in y), and the mechanical energy never
-    rises (within the contact springs' energy, w^2 L / (2k) = 0.01 J)."""
+    the line drifts less than 1 cm sideways (nothing pushes it in y), and the mechanical energy over the
+    hold never exceeds its value at the hold's start by more than 0.05 J (five times the contact springs'
+    energy w^2 L / (2k) = 0.01 J; between two samples it may rise, as the swing trades energy with the
+    springs, but no energy is gained overall)."""
     sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
                          "elements": 10},
                   top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
