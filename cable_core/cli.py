@@ -244,11 +244,11 @@ def extremes(sim, recorder: Recorder) -> tuple[dict, str]:
 
 
 def seabed_of(sc) -> tuple:
-    """(what plot_shapes draws as the seabed, its label): the scenario's [seabed] (depth, slopes), else
-    the depth of an anchored bottom end, else nothing."""
+    """(what plot_shapes draws as the seabed, its label): the scenario's [seabed] (its depth, or its
+    depth_at(x, y) when sloped), else the depth of an anchored bottom end, else nothing."""
     bed = sc.seabed
     if bed is not None:
-        return (bed.depth, bed.slope_x, bed.slope_y), "seabed"
+        return (bed.depth if bed.slope_x == bed.slope_y == 0.0 else bed.depth_at), "seabed"
     if sc.bottom.type == "fixed":
         return -sc.bottom.position[2], "seabed (anchor depth)"
     return None, "seabed"
@@ -270,8 +270,7 @@ def write_run_plots(out: Path, recorder: Recorder, sc) -> list[Path]:
     if sc.bottom.type in ("free", "body"):
         under = None
         if sc.seabed is not None:     # the seabed depth under the bottom end
-            b = sc.seabed
-            under = b.depth - b.slope_x * recorder.array("body_x") - b.slope_y * recorder.array("body_y")
+            under = sc.seabed.depth_at(recorder.array("body_x"), recorder.array("body_y"))
         paths.append(plotting.plot_timeseries(t, recorder.array("body_depth"), "body depth [m]",
                                               out / "body_depth.png", title=f"{sc.name}: bottom-end depth",
                                               invert_y=True, reference=under,

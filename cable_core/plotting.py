@@ -7,7 +7,7 @@ Depth is drawn positive down (y axis = depth = -z, increasing downwards).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import matplotlib
 
@@ -46,7 +46,7 @@ def plain_ticks(ax) -> None:
 
 def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray], path,
                 max_curves: int = 8, relative_to_top: bool = True, title: str | None = None,
-                seabed_depth: float | tuple[float, float, float] | None = None,
+                seabed_depth: float | Callable[[np.ndarray, float], np.ndarray] | None = None,
                 seabed_label: str = "seabed") -> Path:
     """Cable shapes in the x-depth plane at several times (paper Fig. 5), on equal axes.
 
@@ -54,9 +54,9 @@ def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray]
     ``snapshot_times[i]`` (s); node counts may differ between snapshots (payout). With
     ``relative_to_top`` the horizontal axis is x minus the top node's x at that time, so that shapes
     behind a moving ship overlay; use world x (False) when an end is anchored, so the anchor stays in
-    one place. ``seabed_depth`` draws the seabed: a depth (m, positive down) or (depth at x = y = 0,
-    slope_x, slope_y) of a sloped one (scenario [seabed]), under the last drawn shape when x is
-    relative to the top; the surface (depth 0) is drawn
+    one place. ``seabed_depth`` draws the seabed: a depth (m, positive down) or, for a sloped one, its
+    depth (m) as a function of world x, y (m; scenario.Seabed.depth_at), under the last drawn shape when
+    x is relative to the top; the surface (depth 0) is drawn
     when the cable comes within a quarter of its depth span of it. At most ``max_curves`` snapshots are
     drawn, evenly spread. Returns the written path.
     """
@@ -76,16 +76,14 @@ def plot_shapes(snapshot_times: Sequence[float], snapshots: Sequence[np.ndarray]
         if d.min() <= 0.25 * span:
             ax.axhline(0.0, color="tab:blue", lw=0.8, ls="--", label="surface")
     if seabed_depth is not None and chosen:
-        depth, sx, sy = ((float(seabed_depth), 0.0, 0.0) if np.ndim(seabed_depth) == 0
-                         else tuple(float(c) for c in seabed_depth))
-        if sx == 0.0 and sy == 0.0:
-            ax.axhline(depth, color="saddlebrown", lw=1.5, label=seabed_label)
+        if not callable(seabed_depth):
+            ax.axhline(float(seabed_depth), color="saddlebrown", lw=1.5, label=seabed_label)
         else:
             last = np.asarray(snapshots[chosen[-1]], dtype=float)
             shift = last[0, 0] if relative_to_top else 0.0
             lo, hi = ax.get_xlim()
             xs = np.linspace(lo, hi, 50)
-            ax.plot(xs, depth - sx * (xs + shift) - sy * float(last[:, 1].mean()), color="saddlebrown",
+            ax.plot(xs, seabed_depth(xs + shift, float(last[:, 1].mean())), color="saddlebrown",
                     lw=1.5, label=seabed_label)
     ax.set_aspect("equal", adjustable="datalim")
     ax.invert_yaxis()

@@ -236,6 +236,21 @@ class Seabed:
     body_stiffness: float = _key("float", "N/m", "contact stiffness of the towed body (a point) on the seabed",
                                  DERIVED, lo=0.0, lo_open=True, hi=1e12, default_doc="stiffness * 1 m")
 
+    def depth_at(self, x, y):
+        """Depth (m, positive down) of the seabed plane under the horizontal position x, y (m; floats or
+        arrays, which broadcast): depth - slope_x x - slope_y y, i.e. -z_b(x, y)."""
+        return self.depth - self.slope_x * x - self.slope_y * y
+
+    def normal(self) -> tuple[float, float, float]:
+        """The plane's upward unit normal (-slope_x, -slope_y, 1) / sqrt(1 + slope_x^2 + slope_y^2)."""
+        norm = math.sqrt(1.0 + self.slope_x**2 + self.slope_y**2)
+        return (-self.slope_x / norm, -self.slope_y / norm, 1.0 / norm)
+
+    def height(self, x, y, z):
+        """Height (m) of the point(s) x, y, z (m; floats or arrays, which broadcast) above the plane,
+        measured along its normal (negative below it)."""
+        return (z + self.depth_at(x, y)) * self.normal()[2]
+
 
 @dataclass(frozen=True, kw_only=True)
 class Winch:
@@ -579,18 +594,12 @@ def _resolve_seabed(v: dict[str, Any], cable: Cable, top: End, bottom: End) -> S
     sb = Seabed(**v)
     for which, end in (("top", top), ("bottom", bottom)):
         if end.position is not None:
-            height = seabed_height(sb, end.position)
+            height = sb.height(*(float(c) for c in end.position))
             if height < -1e-3:
                 raise ScenarioError(f"{which}.position", f"is {_g(-height)} m below the seabed (seabed.depth = "
                                     f"{_g(sb.depth)} m, slopes {_g(sb.slope_x)}, {_g(sb.slope_y)}); put it on "
                                     "or above the seabed")
     return sb
-
-
-def seabed_height(sb: Seabed, point) -> float:
-    """Height (m) of a world point above the seabed plane, measured along the plane's normal."""
-    x, y, z = (float(c) for c in point)
-    return (z + sb.depth - sb.slope_x * x - sb.slope_y * y) / math.sqrt(1.0 + sb.slope_x**2 + sb.slope_y**2)
 
 
 def _resolve_winch(v: dict[str, Any], cable: Cable, top: End) -> Winch:

@@ -19,8 +19,6 @@ f_n n + F_f. Its derivatives in r, v and t are exact (the axial / lateral split 
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .axial import axial_tension
@@ -40,8 +38,8 @@ class SeabedPlane:
     """The seabed of a scenario ([seabed] table) as the data the contact law needs (SI)."""
 
     def __init__(self, spec):
-        norm = math.sqrt(1.0 + spec.slope_x**2 + spec.slope_y**2)
-        self.normal = np.array([-spec.slope_x, -spec.slope_y, 1.0]) / norm      # upward unit normal
+        self.spec = spec                                                        # scenario.Seabed
+        self.normal = np.array(spec.normal())                                   # upward unit normal
         self.point = np.array([0.0, 0.0, -spec.depth])                          # a point of the plane
         self.stiffness, self.damping = spec.stiffness, spec.damping             # N/m^2, N s/m^2
         self.mu_axial, self.mu_lateral = spec.friction_axial, spec.friction_lateral
@@ -49,8 +47,9 @@ class SeabedPlane:
         self.body_stiffness = spec.body_stiffness                               # N/m
 
     def height(self, points: np.ndarray) -> np.ndarray:
-        """Height (m) of points (..., 3) above the plane, along its normal."""
-        return (np.asarray(points) - self.point) @ self.normal
+        """Height (m) of points (..., 3) above the plane, along its normal (scenario.Seabed.height)."""
+        p = np.asarray(points, dtype=float)
+        return self.spec.height(p[..., 0], p[..., 1], p[..., 2])
 
     def parameters(self) -> tuple:
         """(normal, point, k, c, mu_axial, mu_lateral, v_s): the contact law's arguments."""

@@ -604,8 +604,10 @@ def test_anchored_shapes_are_in_world_coordinates_on_equal_axes(figures):
 
 def test_a_sloped_seabed_is_drawn_with_its_slope(figures):
     from cable_core import plotting
+    from cable_core.scenario import Seabed
     shape = [np.c_[np.linspace(0.0, 40.0, 9), np.zeros(9), np.linspace(0.0, -30.0, 9)]]
-    plotting.plot_shapes([0.0], shape, "unused.png", relative_to_top=False, seabed_depth=(30.0, 0.1, 0.0))
+    seabed = Seabed(depth=30.0, slope_x=0.1, stiffness=1.0, damping=0.0, body_stiffness=1.0)
+    plotting.plot_shapes([0.0], shape, "unused.png", relative_to_top=False, seabed_depth=seabed.depth_at)
     bed = [line for line in figures[0].axes[0].lines if line.get_label() == "seabed"]
     assert len(bed) == 1
     x, depth = np.asarray(bed[0].get_xdata(), float), np.asarray(bed[0].get_ydata(), float)
