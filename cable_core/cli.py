@@ -567,10 +567,9 @@ def cmd_sweep(args) -> int:
         if key is not None and key not in [a.key for a in axes]:
             raise ScenarioError(option, f"{key!r} is not a varied key (varied: {', '.join(a.key for a in axes)})")
     try:
-        import distributed  # noqa: F401  (only to say early that the engine is missing)
+        sweep.require_extra()       # a missing engine or Parquet writer is said before anything starts
     except ImportError as exc:
-        print(f"error: the sweep engine is not installed ({exc}); install with: pip install 'cable-sim[sweep]'",
-              file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}_sweep"
     with SignalGuard() as guard, OutputFolder(out) as folder:

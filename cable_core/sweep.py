@@ -7,15 +7,16 @@ its error and the sweep goes on. Every finished case is logged at once in ``OUT/
 folder skips what is done. The result is one tidy table, one row per case (``SweepResult``), written
 as ``sweep.csv`` and ``sweep.parquet``.
 
-Only this module imports dask (and tqdm, pyarrow; the CLI checks that distributed imports before a sweep
-starts); the solver modules never do. docs/sweep.md has the
-user's guide, including how to run on a cluster of other machines.
+Only this module imports dask (and tqdm, pyarrow; ``require_extra`` checks that they import before a sweep
+starts, so that a missing one is found before any case runs); the solver modules never do. docs/sweep.md
+has the user's guide, including how to run on a cluster of other machines.
 """
 from __future__ import annotations
 
 import contextlib
 import csv
 import hashlib
+import importlib
 import io
 import json
 import math
@@ -41,10 +42,22 @@ TOW_SPEED = "tow.speed"
 VARY_HELP = ("KEY=START:STOP:STEP (STOP included) or KEY=V1,V2,... (TOML values; lists in brackets); KEY is "
              f"any scenario key (as for --set) or {TOW_SPEED} (m/s, a steady tow along +x)")
 MAX_CASES = 1_000_000
+EXTRA = "pip install '.[sweep]'"     # how to install what a sweep imports (in the project's folder)
 
 
 class EngineError(CableSimError, RuntimeError):
     """The dask cluster failed the sweep itself (not one case): the sweep stops, resumable."""
+
+
+def require_extra() -> None:
+    """Import what a sweep needs (distributed, pyarrow's Parquet writer, tqdm); ImportError naming the
+    missing one and the extra to install (EXTRA) if one does not import."""
+    for name in ("distributed", "pyarrow.parquet", "tqdm"):
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            raise ImportError(f"a sweep needs {name.split('.')[0]}, which does not import ({exc}); install "
+                              f"the sweep extra: {EXTRA}") from None
 
 
 # ---------------------------------------------------------------------------------------------- the grid
@@ -108,11 +121,11 @@ def parse_vary(spec: str) -> Axis:
     return Axis(key, texts)
 
 
-def _overrides(sc: Scenario, key: str, text: str) -> dict:
-    """The scenario overrides of one grid value (``tow.speed`` expands into two keys)."""
+def _overrides(sc: Scenario, key: str, u, text: str) -> dict:
+    """The scenario overrides of one grid value ``u`` (parsed from ``text``; ``tow.speed`` expands into
+    two keys)."""
     if key != TOW_SPEED:
-        return {key: parse_value(text)}
-    u = parse_value(text)
+        return {key: u}
     if isinstance(u, bool) or not isinstance(u, (int, float)):
         raise ScenarioError(TOW_SPEED, f"must be a number (m/s), got {text!r}")
     return {"initial.ship_velocity": [u, 0.0, 0.0], "top.velocity_schedule": [[sc.solver.t_start, u, 0.0, 0.0]]}
@@ -153,13 +166,14 @@ def plan(base: Scenario, axes: list[Axis], mode: str) -> list[Case]:
     n = math.prod(len(a.texts) for a in axes)
     if n > MAX_CASES:
         raise ScenarioError("--vary", f"the grid has {n} cases, more than {MAX_CASES}")
+    grid = [(a.key, a.values, a.texts) for a in axes]         # each value parsed once
     cases = []
     for index in range(n):
         overrides, values, rest = {}, {}, index
-        for axis in reversed(axes):
-            rest, j = divmod(rest, len(axis.texts))
-            values[axis.key] = parse_value(axis.texts[j])
-            overrides.update(_overrides(base, axis.key, axis.texts[j]))
+        for key, parsed, texts in reversed(grid):
+            rest, j = divmod(rest, len(texts))
+            values[key] = parsed[j]
+            overrides.update(_overrides(base, key, parsed[j], texts[j]))
         values = {k: values[k] for k in keys}
         try:
             sc = load_scenario(base, overrides)
@@ -458,9 +472,11 @@ def run_sweep(base: Scenario, axes: list[Axis], out, mode: str = "static", clien
     client: a dask ``Client`` to use (else ``connect(scheduler, n_workers)``, only when there is
     something to run). batch: cases per task (None: ``auto_batch``). Cases logged in ``out/cases.jsonl``
     are not run again (failed ones too, unless ``retry_failed``). Raises ScenarioError (naming the
-    key) for a bad grid, or for a scheduler that cannot be reached, before anything is written.
+    key) for a bad grid, or for a scheduler that cannot be reached, and ImportError (require_extra) for a
+    missing dask.distributed, pyarrow or tqdm, before anything is written.
     ``cases``: the grid's ``plan`` when the caller has it already.
     """
+    require_extra()
     out = Path(out)
     cases = plan(base, axes, mode) if cases is None else cases
     log = CaseLog(out)

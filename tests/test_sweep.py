@@ -13,6 +13,7 @@ import io
 import json
 import math
 import signal
+import sys
 from pathlib import Path
 
 import pytest
@@ -199,4 +200,27 @@ def test_bad_vary_is_refused_before_anything_runs(tmp_path, vary, key):
                         + ([] if vary.startswith("tow.speed") else ["--vary", "tow.speed=1,2"]))
     assert code == 2
     assert f"error: {key}" in err.getvalue()
+    assert not out.exists()
+
+
+class NoClient:
+    """Stands in for a dask Client: any use of it is an error (nothing may be submitted)."""
+
+    def __getattr__(self, name):
+        raise AssertionError(f"the sweep used the client ({name}) although it cannot write its table")
+
+
+def test_a_missing_parquet_writer_is_said_before_any_case_runs(tmp_path, monkeypatch):
+    """Without pyarrow (its import blocked) the API raises ImportError naming pyarrow and the extra to
+    install before it touches the client or writes anything, and the CLI exits 2 with that message."""
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)      # `import pyarrow.parquet` raises
+    axes = [sweep.parse_vary("tow.speed=0,1")]
+    out = tmp_path / "sweep"
+    with pytest.raises(ImportError, match=r"needs pyarrow.*pip install '\.\[sweep\]'"):
+        sweep.run_sweep(small_release(), axes, out, client=NoClient())
+    assert not out.exists()
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = cli.main(["sweep", str(RELEASE), "--vary", "tow.speed=0,1", "--out", str(out)])
+    assert code == 2 and "error: a sweep needs pyarrow" in err.getvalue() and "[sweep]" in err.getvalue()
     assert not out.exists()
