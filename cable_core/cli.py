@@ -610,6 +610,19 @@ def cmd_sweep(args) -> int:
 # entry point
 # ----------------------------------------------------------------------------------------------
 
+def add_plugin_commands(sub, fmt) -> None:
+    """The subcommands of the project's other packages (build-fmu: fmu.build.add_command), found through
+    their entry points (COMMAND_ENTRY_POINTS, pyproject.toml) so that the core imports none of them. A
+    plugin that fails to load or to add its subcommand is left out with one warning naming it; the
+    other subcommands work."""
+    for command in entry_points(group=COMMAND_ENTRY_POINTS):
+        try:
+            command.load()(sub, fmt)
+        except Exception as exc:        # whatever a broken plugin raises, the core's commands must work
+            print(f"warning: the cable-sim plugin {command.name!r} ({command.value}) failed to load and is "
+                  f"left out: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of ``cable-sim``."""
     fmt = argparse.RawDescriptionHelpFormatter
@@ -648,10 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     p.set_defaults(func=cmd_validate)
 
-    # subcommands of the project's other packages (build-fmu: fmu.build.add_command), found through their
-    # entry points (pyproject.toml) so that the core imports none of them
-    for command in entry_points(group=COMMAND_ENTRY_POINTS):
-        command.load()(sub, fmt)
+    add_plugin_commands(sub, fmt)
 
     p = sub.add_parser("sweep", help="run a grid of scenario variants on dask.distributed (docs/sweep.md)",
                        epilog=EXIT_CODES_HELP, formatter_class=fmt)

@@ -293,6 +293,25 @@ def test_build_fmu_prints_the_fmu_path(tmp_path):
         assert "modelDescription.xml" in z.namelist()
 
 
+def test_a_broken_plugin_is_one_warning_and_the_other_subcommands_work(tmp_path, monkeypatch, capsys):
+    """Two broken cable_sim.commands entry points, one whose module does not import and one whose
+    add_command raises, beside the real build-fmu one: each gives one warning naming it, and the core's
+    subcommands and build-fmu still parse and run."""
+    from importlib.metadata import EntryPoint
+    from cable_core import cli
+    group = cli.COMMAND_ENTRY_POINTS
+    plugins = [EntryPoint("missing", "no_such_module_of_cable_sim:add_command", group),
+               EntryPoint("raising", "math:sqrt", group),                 # sqrt(subparsers, fmt): TypeError
+               EntryPoint("build-fmu", "fmu.build:add_command", group)]
+    monkeypatch.setattr(cli, "entry_points", lambda group: [p for p in plugins if p.group == group])
+    assert run_main("validate", RELEASE) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 2
+    assert "'missing'" in warnings[0] and "ModuleNotFoundError" in warnings[0]
+    assert "'raising'" in warnings[1] and "TypeError" in warnings[1]
+    assert cli.build_parser().parse_args(["build-fmu", "--out", str(tmp_path)]).command == "build-fmu"
+
+
 def test_plotting_handles_ragged_snapshots(tmp_path):
     from cable_core import plotting
     s = [np.c_[np.zeros(n), np.zeros(n), -np.linspace(0, 10, n)] for n in (5, 9, 30)]
