@@ -4,7 +4,8 @@ Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "cabledyn" (CableDyn, Fortran f
 implicit generalized-alpha), "ours-implicit" and "ours-rk4" (cable_core with solver.integrator
 "implicit" / "rk4"). Every result dict has time (s), tension_top (N), body_depth (m or
 None), wall and cpu (s of wall clock and of process time, time stepping only), init_wall (s, set-up
-incl. the static initial condition) and diverged (False or a short reason). Also the step-size ladders each engine is searched over.
+incl. the static initial condition) and diverged (False or a short reason); ours also work (Simulation.work,
+printed by work_line). Also the step-size ladders each engine is searched over.
 """
 import math
 import os
@@ -48,6 +49,14 @@ def dt_ladder(engine, scenario, n):
     fractions = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12) if engine == "moordyn" else \
         (2.0, 1.4, 1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08)
     return [f * tau for f in fractions]
+
+
+def work_line(work: dict) -> str:
+    """Simulation.work (our runs' work counters) in one line, per accepted step where it is a rate."""
+    steps = max(work["steps"], 1)
+    return (f"{work['steps']} steps, {work['rejected_steps']} rejected (halved); per step "
+            f"{work['newton_iterations'] / steps:.2f} Newton iterations, {work['lu_factorizations'] / steps:.2f} "
+            f"LU factorizations, {work['function_evaluations'] / steps:.2f} force evaluations")
 
 
 def _run_ours(scenario, n, dt, integrator, duration):

@@ -19,14 +19,7 @@ sys.path.insert(0, HERE)
 sys.path.insert(0, ROOT)
 
 import cases  # noqa: E402
-
-
-def work_text(work: dict) -> str:
-    """Simulation.work in one line, per accepted step where it is a rate."""
-    steps = max(work["steps"], 1)
-    return (f"{work['steps']} steps, {work['rejected_steps']} rejected (halved); per step "
-            f"{work['newton_iterations'] / steps:.2f} Newton iterations, {work['lu_factorizations'] / steps:.2f} "
-            f"LU factorizations, {work['function_evaluations'] / steps:.2f} force evaluations")
+from engines import work_line  # noqa: E402
 
 
 def step_cost(args):
@@ -51,7 +44,7 @@ def step_cost(args):
         rows[compiled] = cpu / steps
         path = "compiled step (numba)" if compiled else "numpy reference"
         print(f"  {path:22s} {1e6 * wall / steps:7.0f} us wall, {1e6 * cpu / steps:7.0f} us CPU per step, "
-              f"{args.time / cpu:6.0f}x real time (CPU); {work_text(work)}; status {sim.status}; "
+              f"{args.time / cpu:6.0f}x real time (CPU); {work_line(work)}; status {sim.status}; "
               f"tension_top {sim.outputs()['tension_top']:.6f} N")
     print(f"  numpy / compiled CPU per step: {rows[False] / rows[True]:.1f}")
     split_compiled_step(sc, args.time)
@@ -127,7 +120,7 @@ def main(argv=None):
     print(f"{sc.name}, {args.integrator}, {sim.model.evaluation}, {args.elements} elements, "
           f"dt {dt:g} s, {args.time:g} s simulated: run {wall:.2f} s ({wall / args.time:.4f} s per sim s), "
           f"set-up {init:.2f} s")
-    print(f"work: {work_text(sim.work)}; status {sim.status}")
+    print(f"work: {work_line(sim.work)}; status {sim.status}")
     print(prof.output_text(unicode=False, color=False, show_all=False))
     if args.html:
         os.makedirs(os.path.dirname(os.path.abspath(args.html)), exist_ok=True)

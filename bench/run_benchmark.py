@@ -116,8 +116,9 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                    "cpu_per_s": r["cpu"] / duration, "init_wall": r["init_wall"], "err": err,
                    "work": r.get("work")}
             rows.append(row)
+            work = f", {engines.work_line(r['work'])}" if r.get("work") else ""
             log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
-                f"{row['cpu_per_s']:.4f} CPU s/s" + (f", {work_line(r['work'])}" if r.get("work") else ""))
+                f"{row['cpu_per_s']:.4f} CPU s/s{work}")
             if err["max"] <= TOL:
                 passed = row
                 break
@@ -141,12 +142,6 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                     break
             return passed, rows
     return None, rows
-
-
-def work_line(work):
-    """The work counters of one of our runs (Simulation.work) in one line."""
-    return (f"{work['steps']} steps ({work['rejected_steps']} rejected), {work['newton_iterations']} Newton "
-            f"iterations, {work['lu_factorizations']} LU, {work['function_evaluations']} nfev")
 
 
 def scaling(engine, scenario, sim_time, log):
