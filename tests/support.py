@@ -15,6 +15,18 @@ def scenario(cable: dict, top: dict, bottom: dict, **tables) -> cable_core.Scena
     return cable_core.load_scenario({"cable": cable, "top": top, "bottom": bottom, **tables})
 
 
+def outputs_gap(a: dict, b: dict) -> tuple[float, str]:
+    """The largest difference of two outputs dicts (name -> value), in units of max(|b's value|, 1)
+    (N, m, ...: round-off in a state at rest would blow up a purely relative measure), and its name;
+    NaN on both sides counts as equal, NaN on one side as inf."""
+    worst = (0.0, "")
+    for key, value in b.items():
+        if not (np.isnan(value) and np.isnan(a[key])):
+            gap = abs(a[key] - value) / max(abs(value), 1.0)
+            worst = max(worst, (gap if np.isfinite(gap) else np.inf, key))
+    return worst
+
+
 def wet_weight_per_length(sc) -> float:
     """(m - rho_w A) g in N/m, computed from the scenario's inputs."""
     c, env = sc.cable, sc.environment

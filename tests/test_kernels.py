@@ -16,7 +16,7 @@ import cable_core
 from cable_core import kernels
 from cable_core.integrators import GeneralizedAlpha, StepFailure
 from cable_core.model import CableModel
-from support import scenario
+from support import outputs_gap, scenario
 
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba not installed")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -178,9 +178,8 @@ def test_compiled_step_equals_numpy_step_on_shipped_scenarios(name):
     for sim in (compiled, reference):
         sim.step(duration)
     assert _state_gap(compiled, reference) <= 1e-10
-    out_c, out_n = compiled.outputs(), reference.outputs()
-    for key, value in out_n.items():
-        assert abs(out_c[key] - value) <= 1e-6 * max(abs(value), 1.0) or np.isnan(value) and np.isnan(out_c[key]), key
+    gap, name = outputs_gap(compiled.outputs(), reference.outputs())
+    assert gap <= 1e-6, name
     work_c, work_n = compiled.work, reference.work
     for key in ("steps", "rejected_steps", "newton_iterations", "lu_factorizations", "jacobian_evaluations"):
         assert work_c[key] == work_n[key], key

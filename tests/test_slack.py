@@ -1,6 +1,6 @@
 """Slack, compression and snap loads (issue 9): the tension-only axial law, snap loads against energy
-balances, the shipped slack scenarios, the slack outputs, and the numba and numpy paths on every
-scenario."""
+balances, the shipped slack scenarios, the slack outputs, and the statics of every scenario on the numba
+and numpy paths."""
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +10,7 @@ import cable_core
 from cable_core.axial import NEWTON_SLOPE_FLOOR, axial_energy, axial_force, axial_tension
 from cable_core.integrators import accelerations
 from cable_core.model import CableModel
-from support import scenario
+from support import outputs_gap, scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -222,20 +222,19 @@ def test_slack_outputs_measure_the_unstretched_elements():
 # --------------------------------------------------------------------------- one physics, two paths
 @pytest.mark.skipif(not cable_core.model.kernels.ENABLED, reason="numba kernel not available")
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
-def test_kernel_and_numpy_agree_on_every_scenario(path):
-    """Statics and 1 s of dynamics of every shipped scenario on the numba kernel and on numpy: same
-    positions and tensions to 1e-7 (round-off, amplified by Newton stops at 1e-6 L)."""
-    sc = cable_core.load_scenario(path, overrides=["solver.output_interval=0.5"])
-    runs = []
-    for compiled in (True, False):
-        sim = cable_core.Simulation(sc, compiled=compiled)
-        sim.step(1.0)
-        runs.append((sim.node_positions(), sim.outputs()))
-    (qa, oa), (qb, ob) = runs
-    scale = max(float(np.abs(qa).max()), 1.0)
-    assert np.abs(qa - qb).max() <= 1e-7 * scale
-    for name in ("tension_top", "tension_bottom", "tension_max"):
-        assert oa[name] == pytest.approx(ob[name], rel=1e-6, abs=1e-6)
+def test_kernel_and_numpy_statics_agree_on_every_scenario(path):
+    """The static initial condition of every shipped scenario solved on the numba kernel and on numpy
+    (test_kernels compares the dynamic steps from one shared state, not the statics): the same Newton
+    or relaxation path (iteration count), positions to 1e-12 of the cable length and every output to
+    1e-6 of max(|value|, 1 N or 1 m) (support.outputs_gap). The paths differ by round-off only: measured
+    3e-16 L, and at most 7e-9 of that output scale (rov_touchdown; a tension is EA times a strain, so
+    round-off in the positions reaches it amplified by EA)."""
+    sc = cable_core.load_scenario(path)
+    a, b = (cable_core.solve_static(sc, CableModel(sc, compiled=flag)) for flag in (True, False))
+    assert a.iterations == b.iterations
+    assert np.abs(a.positions - b.positions).max() <= 1e-12 * sc.cable.length
+    gap, name = outputs_gap(a.outputs, b.outputs)
+    assert gap <= 1e-6, name
 
 
 @pytest.mark.parametrize("compiled", [True, False])
