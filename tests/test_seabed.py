@@ -52,12 +52,16 @@ def test_elastic_catenary_on_a_frictionless_seabed():
     0.6 L_e for the touchdown and 1.2 L_e for the grounded length, plus the bias of the 'on the seabed'
     band (GROUNDED_BAND diameters: the catenary is that close to the seabed sqrt(2 H b / w) = 0.9 m
     before touching); tensions 0.3 / 0.15 / 0.05 %. The touchdown error must at least halve per mesh
-    halving. The penetration w / k = 0.4 mm changes nothing at these tolerances."""
+    halving. The penetration w / k = 0.4 mm changes nothing at these tolerances. The seabed carries the
+    grounded part's weight, w L_g of the closed form (the fairlead carries w L_s, the anchor nothing
+    vertically), to half an element's weight w L_e: the anchor, put on the seabed's surface rather than
+    at the resting penetration, holds up the cable next to it, and the touchdown is resolved to about
+    half an element (measured 0.41, 0.19, 0.17 w L_e); that error must shrink with the mesh."""
     sc = mooring(10)
     w = wet_weight_per_length(sc)
     ref = grounded_catenary(w)
     bias = np.sqrt(2.0 * ref["H"] * GROUNDED_BAND * WIRE["diameter"] / w)
-    errors = []
+    errors, support_errors = [], []
     for n, tol in ((10, 3e-3), (20, 1.5e-3), (40, 5e-4)):
         o = cable_core.solve_static(mooring(n)).outputs
         element = WIRE["length"] / n
@@ -67,10 +71,10 @@ def test_elastic_catenary_on_a_frictionless_seabed():
         assert abs(o["grounded_length"] - ref["L_g"]) <= 1.2 * element + bias
         assert abs(o["body_altitude"]) < 1e-3 and o["touchdown_y"] == pytest.approx(0.0, abs=1e-9)
         errors.append(abs(o["touchdown_x"] - ref["touchdown"]))
+        support_errors.append(abs(o["seabed_force_total"] - w * ref["L_g"]))
+        assert support_errors[-1] <= 0.5 * w * element
     assert errors[1] <= 0.5 * errors[0] and errors[2] <= 0.5 * errors[1], errors
-    # the seabed carries the grounded part's weight (the anchor and the fairlead the rest)
-    o = cable_core.solve_static(mooring(20)).outputs
-    assert o["seabed_force_total"] == pytest.approx(w * o["grounded_length"], rel=0.05)
+    assert support_errors[2] < support_errors[1] < support_errors[0], support_errors
 
 
 def catenary_with_friction(w, mu, span):
@@ -174,8 +178,8 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift():
     """A 30 m line hanging at rest 5 m above a 40 m deep seabed is lowered 14 m at 0.5 m/s while its top
     moves 11 m sideways (it is laid on the bottom) and is then held. Over the next 60 s its kinetic
     energy falls below 2 % of its largest value (the hanging part's slow swing is damped by drag, and
-    the smoothed friction lets the grounded part creep with it at mm/s: there is no true sticking),
-    the line drifts less than 1 cm sideways (nothing pushes it in y), and the mechanical energy over the
+    the smoothed friction lets the grounded part creep with it at mm/s: there is no true sticking;
+    test_a_line_on_a_transverse_slope_creeps_down_it measures that creep), and the mechanical energy over the
     hold never exceeds its value at the hold's start by more than 0.05 J (five times the contact springs'
     energy w^2 L / (2k) = 0.01 J; between two samples it may rise, as the swing trades energy with the
     springs, but no energy is gained overall)."""
@@ -189,15 +193,42 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift():
     sim = cable_core.Simulation(sc)
     sim.step(31.0)
     energies, kinetic = [], []
-    y0 = sim.state.q[:, 1].copy()
     for _ in range(60):
         sim.step(1.0)
         kinetic.append(sim.model.kinetic_energy(sim.state.q, sim.state.v))
         energies.append(kinetic[-1] + sim.model.potential_energy(sim.state.q))
     assert sim.outputs()["grounded_length"] > 2.0       # 30 m from 21 m above the bottom (the rest piled, slack)
     assert kinetic[-1] < 0.02 * max(kinetic)
-    assert np.abs(sim.state.q[:, 1] - y0).max() < 1e-2
     assert max(energies) <= energies[0] + 0.05
+
+
+@pytest.mark.parametrize("direction, mu", [((1.0, 0.0, 0.0), 0.9), ((0.0, 1.0, 0.05), 0.5)],
+                         ids=["across the slope (lateral friction)", "down the slope (axial friction)"])
+def test_a_line_on_a_transverse_slope_creeps_down_it(direction, mu):
+    """A 40 m line (in air: weight only) laid straight 1 mm above a seabed sloping 5 % in y, across the
+    slope (along x) or down it, both ends free. Coulomb friction would hold it (0.05 < mu); the smoothed law
+    (friction_velocity v_s) cannot, and the line creeps straight down the slope at the speed where the
+    friction mu f_n g(u), g(u) = u / sqrt(u^2 + v_s^2), f_n = w cos(theta), balances the weight's
+    component along the plane w sin(theta): u = v_s r / sqrt(1 - r^2), r = tan(theta) / mu, with the
+    lateral coefficient (0.9) across the slope and the axial one (0.5) down it: 2.78 and 5.02 mm/s. Every
+    point moves alike (no tension, no bending), so the discretisation is exact and what remains is the
+    start's transient (the fall onto the seabed; measured 1e-11 of u after 10 s). Tolerance 1e-4 of u on
+    every node's velocity vector: swapping the coefficients is off by 80 %, a friction on the weight w
+    instead of the normal force w cos(theta) by 1.2e-3."""
+    slope = 0.05
+    sc = scenario(cable={"length": 40.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                         "elements": 8},
+                  top={"type": "free"}, bottom={"type": "free"}, environment={"medium": "air"},
+                  initial={"method": "straight", "direction": list(direction)},     # parallel to the seabed
+                  seabed={"depth": 1e-3, "slope_y": slope, "friction_axial": 0.5, "friction_lateral": 0.9},
+                  solver={"dt": 0.05})
+    sim = cable_core.Simulation(sc)
+    sim.step(10.0)
+    r = slope / mu
+    u = sc.seabed.friction_velocity * r / np.sqrt(1.0 - r * r)
+    downhill = -np.array([0.0, 1.0, slope]) / np.hypot(1.0, slope)     # along the plane, down the slope
+    assert np.abs(sim.state.v - u * downhill).max() <= 1e-4 * u
+    assert sim.outputs()["grounded_length"] == pytest.approx(40.0, rel=1e-9)
 
 
 @pytest.mark.parametrize("offset", [10.0, 30.0])
