@@ -284,7 +284,8 @@ def test_ecos_command_line_runs_the_ssp_package_out_of_process(fmus, tmp_path):
     rows = (tmp_path / "CableTowShip.csv").read_text().splitlines()
     header = [h.strip() for h in rows[0].split(",")]
     last = rows[-1].split(",")
-    # 0.5 m/s through the winch drive from rest (see the libcosim test above): 60 + 0.5 (10 - 1 + e^-10) m
+    # 0.5 m/s through the winch drive from rest (see the libcosim test above): 60 + 0.5 (10 - 1 + e^-10) m,
+    # exact to 1e-9 there; ecos's CSV prints six decimals (64.500023), so to half a unit of the sixth
     assert float(last[header.index("cable::cable.unstretched_length[REAL]")]) == \
-        pytest.approx(60.0 + 0.5 * (9.0 + np.exp(-10.0)), abs=1e-5)
+        pytest.approx(60.0 + 0.5 * (9.0 + np.exp(-10.0)), abs=5e-7 + 1e-9)
     assert float(last[header.index("ship::velocity_x[REAL]")]) > 0.1          # the ship got going
