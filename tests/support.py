@@ -1,18 +1,40 @@
-"""Shared helpers of the physics tests: scenario construction and linearisation about a static state."""
+"""Shared helpers of the tests: constants, scenario construction, state set-up, output comparison and
+linearisation about a static state."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import scipy.linalg as sl
 
 import cable_core
+from cable_core.integrators import accelerations
 from cable_core.model import CableModel
 
-G = 9.80665
+ROOT = Path(__file__).resolve().parents[1]
+RELEASE = ROOT / "scenarios" / "paper_release_1p543.toml"    # the paper's release case: 60 m, 1200 N body
+G = 9.80665                                                  # m/s^2, the scenarios' gravity
+RHO_W = 1025.0                                               # kg/m^3, the scenarios' sea water
+RELEASE_WET_WEIGHT = (1.0 - RHO_W * np.pi * 0.010**2) * G    # N/m, RELEASE's cable (1 kg/m, 20 mm) in it
 
 
 def scenario(cable: dict, top: dict, bottom: dict, **tables) -> cable_core.Scenario:
     """A scenario from plain dicts (the TOML structure)."""
     return cable_core.load_scenario({"cable": cable, "top": top, "bottom": bottom, **tables})
+
+
+def release_case(elements: int = 6, **overrides) -> cable_core.Scenario:
+    """RELEASE with ``elements`` elements (cheap runs) and ``overrides`` (dotted keys, as for --set)."""
+    return cable_core.load_scenario(RELEASE, overrides={"cable.elements": elements, **overrides})
+
+
+def restart_at_rest(sim, q) -> None:
+    """Put the nodes of Simulation ``sim`` at ``q`` (m, (n, 3)) at rest, with the accelerations of that
+    state (the implicit integrator starts from them)."""
+    sim.state.q[:] = q
+    sim.state.v[:] = 0.0
+    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time)
+    sim.state.a[:] = sim.state.acc
 
 
 def outputs_gap(a: dict, b: dict) -> tuple[float, str]:

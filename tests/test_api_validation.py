@@ -13,18 +13,12 @@ import pytest
 import cable_core
 from cable_core import scenario as schema
 from cable_core.validation import STATE_FORMAT, STATE_VERSION, scenario_fingerprint
-
-RELEASE = "scenarios/paper_release_1p543.toml"
+from support import release_case
 
 
 def release(**overrides):
-    base = {"cable.elements": 5, "solver.output_interval": 0.5, "solver.duration": 2.0}
-    return cable_core.load_scenario(_root() / RELEASE, overrides={**base, **overrides})
-
-
-def _root():
-    from pathlib import Path
-    return Path(__file__).resolve().parents[1]
+    """The paper's release case in 5 elements, 2 s."""
+    return release_case(5, **{"solver.output_interval": 0.5, "solver.duration": 2.0, **overrides})
 
 
 def fingerprint_of(sim) -> tuple:

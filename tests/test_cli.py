@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import re
 import signal
@@ -23,12 +22,9 @@ import numpy as np
 import pytest
 
 from cable_core import kernels
+from support import RELEASE, RELEASE_WET_WEIGHT, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-RELEASE = ROOT / "scenarios" / "paper_release_1p543.toml"
-G, RHO_W = 9.80665, 1025.0
-WET_PER_LENGTH = (1.0 - RHO_W * math.pi * 0.010 ** 2) * G       # N/m, cable in sea water
-TOP_TENSION_AT_REST = 1200.0 + 60.0 * WET_PER_LENGTH            # N, about 1599 N
+TOP_TENSION_AT_REST = 1200.0 + 60.0 * RELEASE_WET_WEIGHT        # N, about 1599 N
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 

@@ -5,10 +5,9 @@ import pytest
 from scipy.special import j0, jn_zeros
 
 import cable_core
-from cable_core.integrators import GeneralizedAlpha, accelerations
-from cable_core.model import CableModel
+from cable_core.integrators import GeneralizedAlpha
 from cable_core.simulation import MAX_STEP_HALVINGS
-from support import G, linear_modes, scenario, wet_weight_per_length
+from support import linear_modes, release_case, restart_at_rest, scenario, wet_weight_per_length
 
 # --------------------------------------------------------------------------- hanging chain
 CHAIN_L = 10.0
@@ -105,9 +104,7 @@ def test_sinking_cable_added_mass_and_terminal_velocity():
     a0 = w / (c.mass_per_length + c.ca_normal * rho * area)
     v_t = np.sqrt(2 * w / (rho * c.diameter * c.cd_normal))
     sim = cable_core.Simulation(sc)
-    sim.state.q[:, 2] -= 10.0
-    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time)
-    sim.state.a[:] = sim.state.acc
+    restart_at_rest(sim, sim.state.q - [0.0, 0.0, 10.0])
     sim.step(0.02)
     assert -sim.state.v[:, 2].mean() / 0.02 == pytest.approx(a0, rel=1e-2)
     sim.step(30.0 * v_t / a0)       # thirty time constants
@@ -269,11 +266,6 @@ def test_bad_tolerance_is_refused_by_name(over, message):
 
 
 # --------------------------------------------------------------------------- robustness
-def release_case(**over):
-    return cable_core.load_scenario("scenarios/paper_release_1p543.toml",
-                                    overrides={"cable.elements": 6, **over})
-
-
 def test_slack_and_snap_stays_finite():
     """Heave the tow point down at 5 m/s for 4 s - faster than the 1200 N body sinks (3.3 m/s) - then
     back up: the cable goes slack and into compression, then snaps taut. Every output stays finite,

@@ -3,7 +3,6 @@
 import copy
 import math
 import tomllib
-from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -12,10 +11,9 @@ from scipy.optimize import brentq
 
 from cable_core.errors import ScenarioError
 from cable_core.scenario import TABLES, Scenario, load_scenario, schema_markdown
+from support import G, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
-G = 9.80665
 
 KEYS_DOTTED = st.sampled_from(sorted(f"{t}.{k}" for t, cls in TABLES.items() for k in cls.__dataclass_fields__))
 

@@ -1,18 +1,14 @@
 """Seabed contact (issue 15) against independent references: the elastic catenary with a grounded
 section on a frictionless seabed, Coulomb friction on a line dragged along the bottom, a line lowered
-onto the bottom coming to rest, and the shipped seabed scenarios."""
-from pathlib import Path
-
+onto the bottom coming to rest, a line creeping down a sloping seabed, and the shipped seabed scenarios."""
 import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
 import cable_core
 from cable_core.seabed import GROUNDED_BAND
-from support import G, scenario, wet_weight_per_length
+from support import G, RHO_W, ROOT, scenario, wet_weight_per_length
 
-ROOT = Path(__file__).resolve().parents[1]
-RHO = 1025.0
 # a 40 mm wire (6 kg/m, EA 7.5e7 N), 250 m from a fairlead at the surface to an anchor on the seabed at
 # 80 m depth, 220 m away: about 99 m of it lie on the bottom
 WIRE = {"length": 250.0, "diameter": 0.04, "mass_per_length": 6.0, "EA": 7.5e7, "EI": 30.0}
@@ -141,7 +137,7 @@ def dragged_line(velocity, mu_axial=0.5, mu_lateral=0.9):
     """A 40 m line lying straight along +x on a 50 m deep seabed, both ends dragged at ``velocity`` (m/s,
     world; ramped up over 5 s) at the line's resting penetration w / k, 0.1 % farther apart than its
     length so that it stays straight; no hydrodynamic drag, so that the seabed is the only resistance."""
-    w = (3.0 - RHO * np.pi * 0.03**2 / 4.0) * G
+    w = (3.0 - RHO_W * np.pi * 0.03**2 / 4.0) * G
     z = -50.0 - w / (3e6 * 0.03)                               # the default stiffness, 3e6 Pa/m * d
     ends = {"type": "prescribed", "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [5.0, *velocity]]}
     return scenario(cable={"length": 40.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,

@@ -8,9 +8,8 @@ import pytest
 
 import cable_core
 from cable_core.axial import NEWTON_SLOPE_FLOOR, axial_energy, axial_force, axial_tension
-from cable_core.integrators import accelerations
 from cable_core.model import CableModel
-from support import outputs_gap, scenario
+from support import G, RHO_W, outputs_gap, restart_at_rest, scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -55,7 +54,7 @@ def test_damped_law_is_kelvin_voigt_when_taut_and_never_pushes():
 # --------------------------------------------------------------------------- snap loads
 W_BODY, M_BODY, L_LINE, EA_LINE = 500.0, 100.0, 10.0, 1e5     # N, kg, m, N: k = EA / L = 1e4 N/m
 # line diameter (m) that gives the 0.01 kg/m line the body's W/M in water: both fall alike while slack
-D_LINE = float(np.sqrt(4.0 / np.pi * 0.01 * (1.0 - W_BODY / M_BODY / 9.80665) / 1025.0))
+D_LINE = float(np.sqrt(4.0 / np.pi * 0.01 * (1.0 - W_BODY / M_BODY / G) / RHO_W))
 
 
 def drop_case(compression="none", elements=10, dt=0.002):
@@ -77,12 +76,10 @@ def dropped(sc, height):
     at rest ``height`` above the point where the line becomes taut, the line slack (or, elastic,
     compressed)."""
     sim = cable_core.Simulation(sc)
-    q = sim.state.q
+    q = sim.state.q.copy()
     s = np.concatenate([[0.0], np.cumsum(sim.model.L)])
     q[:, 2] = -(L_LINE - height) / L_LINE * s            # the unstretched line, evenly shortened
-    sim.state.v[:] = 0.0
-    sim.state.acc[:] = accelerations(sim.model, q, sim.state.v, sim.time)
-    sim.state.a[:] = sim.state.acc
+    restart_at_rest(sim, q)
     return sim
 
 

@@ -11,10 +11,8 @@ import contextlib
 import csv
 import io
 import json
-import math
 import signal
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -23,11 +21,8 @@ pq = pytest.importorskip("pyarrow.parquet")
 
 import cable_core  # noqa: E402
 from cable_core import cli, sweep  # noqa: E402
+from support import RELEASE, RELEASE_WET_WEIGHT, release_case  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-RELEASE = ROOT / "scenarios" / "paper_release_1p543.toml"
-G, RHO_W = 9.80665, 1025.0
-WET_PER_LENGTH = (1.0 - RHO_W * math.pi * 0.010 ** 2) * G       # N/m, the release scenario's cable in sea water
 REL = 1e-12
 
 
@@ -40,11 +35,6 @@ def client():
         yield c
 
 
-def small_release(**extra):
-    """The paper's release scenario with 6 elements (cheap cases)."""
-    return cable_core.load_scenario(RELEASE, overrides={"cable.elements": 6, **extra})
-
-
 def close(a, b, rel=REL):
     return a == pytest.approx(b, rel=rel, abs=1e-9)
 
@@ -54,7 +44,7 @@ def test_static_sweep_equals_each_case_alone(client, tmp_path):
     tidy table (CSV and Parquet) holds those rows. Independent check: at tow speed 0 the cable hangs
     straight down, top tension = 1200 N + L x wet weight per metre (0.1 %: the elastic stretch is
     ~1e-4 of the length, the end element's tension differs from the top reaction by far less)."""
-    base = small_release()
+    base = release_case()
     axes = [sweep.parse_vary("tow.speed=0:2:1"), sweep.parse_vary("cable.length=40,80")]
     result = sweep.run_sweep(base, axes, tmp_path, mode="static", client=client, batch=2)
     assert (result.ran, result.skipped, result.failed) == (6, 0, 0)
@@ -68,7 +58,7 @@ def test_static_sweep_equals_each_case_alone(client, tmp_path):
         for name in ("tension_top", "body_depth", "layback", "tension_min", "slack_length"):
             assert close(r[name], alone.outputs[name]), name
         if r["tow.speed"] == 0:
-            assert r["tension_top"] == pytest.approx(1200.0 + r["cable.length"] * WET_PER_LENGTH, rel=1e-3)
+            assert r["tension_top"] == pytest.approx(1200.0 + r["cable.length"] * RELEASE_WET_WEIGHT, rel=1e-3)
     assert result.rows[4]["body_depth"] < result.rows[0]["body_depth"] - 10.0     # towing lifts the body
     with (tmp_path / sweep.TABLE_CSV).open() as fh:
         rows = list(csv.reader(fh))
@@ -86,7 +76,7 @@ def test_failing_case_is_recorded_and_the_sweep_goes_on(client, tmp_path):
     """Dynamic mode: reel-in at 2 m/s from t = 0 for 1.5 s; with winch.min_length = 58 m the cable
     (60 m) reaches the limit at t = 1 s (ReelInLimitError), with 50 m it does not. The failed row
     carries the error and the extremes up to the failure; the other rows equal Simulation.run alone."""
-    base = small_release(**{"winch.payout_schedule": [[0.0, -2.0]], "solver.duration": 1.5,
+    base = release_case(**{"winch.payout_schedule": [[0.0, -2.0]], "solver.duration": 1.5,
                             "solver.dt": 0.1, "solver.output_interval": 0.5, "top.velocity_schedule": []})
     axes = [sweep.parse_vary("winch.min_length=50,58"), sweep.parse_vary("body.wet_weight=800,1200")]
     result = sweep.run_sweep(base, axes, tmp_path, mode="dynamic", client=client)
@@ -159,7 +149,7 @@ def test_an_interruption_is_not_a_failed_case(client, tmp_path, monkeypatch):
     """SIGTERM while the sweep waits for its second task (the CLI's SignalGuard raises Interrupted
     there): the sweep stops with status 'interrupted', the first task's cases are logged as completed
     and nothing as failed, and the next run runs only the rest."""
-    base = small_release()
+    base = release_case()
     axes = [sweep.parse_vary("tow.speed=0.5,1,1.5,2")]
     real, calls = distributed.Future.result, []
 
@@ -217,7 +207,7 @@ def test_a_missing_parquet_writer_is_said_before_any_case_runs(tmp_path, monkeyp
     axes = [sweep.parse_vary("tow.speed=0,1")]
     out = tmp_path / "sweep"
     with pytest.raises(ImportError, match=r"needs pyarrow.*pip install '\.\[sweep\]'"):
-        sweep.run_sweep(small_release(), axes, out, client=NoClient())
+        sweep.run_sweep(release_case(), axes, out, client=NoClient())
     assert not out.exists()
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):

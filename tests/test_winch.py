@@ -7,13 +7,13 @@ import pytest
 
 import cable_core
 from cable_core.drive import follow
+from support import release_case
 
 
 def small(**over):
     """The paper's cable and body hanging below a ship at rest, in 4 elements (cheap)."""
-    return cable_core.load_scenario("scenarios/paper_release_1p543.toml", overrides={
-        "top.velocity_schedule": [], "winch.payout_schedule": [], "cable.elements": 4,
-        "winch.element_length": 15.0, "solver.output_interval": 0.1, **over})
+    return release_case(4, **{"top.velocity_schedule": [], "winch.payout_schedule": [],
+                              "winch.element_length": 15.0, "solver.output_interval": 0.1, **over})
 
 
 def drive_run(a, tau, h, steps, setpoint=1.0):
