@@ -244,11 +244,11 @@ def extremes(sim, recorder: Recorder) -> tuple[dict, str]:
 
 
 def seabed_of(sc) -> tuple:
-    """(what plot_shapes draws as the seabed, its label): the scenario's [seabed] (depth, slopes), else
-    the depth of an anchored bottom end, else nothing."""
+    """(what plot_shapes draws as the seabed, its label): the scenario's [seabed] (its depth, or its
+    depth_at(x, y) when sloped), else the depth of an anchored bottom end, else nothing."""
     bed = sc.seabed
     if bed is not None:
-        return (bed.depth, bed.slope_x, bed.slope_y), "seabed"
+        return (bed.depth if bed.slope_x == bed.slope_y == 0.0 else bed.depth_at), "seabed"
     if sc.bottom.type == "fixed":
         return -sc.bottom.position[2], "seabed (anchor depth)"
     return None, "seabed"
@@ -270,8 +270,7 @@ def write_run_plots(out: Path, recorder: Recorder, sc) -> list[Path]:
     if sc.bottom.type in ("free", "body"):
         under = None
         if sc.seabed is not None:     # the seabed depth under the bottom end
-            b = sc.seabed
-            under = b.depth - b.slope_x * recorder.array("body_x") - b.slope_y * recorder.array("body_y")
+            under = sc.seabed.depth_at(recorder.array("body_x"), recorder.array("body_y"))
         paths.append(plotting.plot_timeseries(t, recorder.array("body_depth"), "body depth [m]",
                                               out / "body_depth.png", title=f"{sc.name}: bottom-end depth",
                                               invert_y=True, reference=under,
@@ -568,10 +567,9 @@ def cmd_sweep(args) -> int:
         if key is not None and key not in [a.key for a in axes]:
             raise ScenarioError(option, f"{key!r} is not a varied key (varied: {', '.join(a.key for a in axes)})")
     try:
-        import distributed  # noqa: F401  (only to say early that the engine is missing)
+        sweep.require_extra()       # a missing engine or Parquet writer is said before anything starts
     except ImportError as exc:
-        print(f"error: the sweep engine is not installed ({exc}); install with: pip install 'cable-sim[sweep]'",
-              file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     out = Path(args.out) if args.out else Path("results") / f"{Path(args.scenario).stem}_sweep"
     with SignalGuard() as guard, OutputFolder(out) as folder:
@@ -612,6 +610,19 @@ def cmd_sweep(args) -> int:
 # entry point
 # ----------------------------------------------------------------------------------------------
 
+def add_plugin_commands(sub, fmt) -> None:
+    """The subcommands of the project's other packages (build-fmu: fmu.build.add_command), found through
+    their entry points (COMMAND_ENTRY_POINTS, pyproject.toml) so that the core imports none of them. A
+    plugin that fails to load or to add its subcommand is left out with one warning naming it; the
+    other subcommands work."""
+    for command in entry_points(group=COMMAND_ENTRY_POINTS):
+        try:
+            command.load()(sub, fmt)
+        except Exception as exc:        # whatever a broken plugin raises, the core's commands must work
+            print(f"warning: the cable-sim plugin {command.name!r} ({command.value}) failed to load and is "
+                  f"left out: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of ``cable-sim``."""
     fmt = argparse.RawDescriptionHelpFormatter
@@ -650,10 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     p.set_defaults(func=cmd_validate)
 
-    # subcommands of the project's other packages (build-fmu: fmu.build.add_command), found through their
-    # entry points (pyproject.toml) so that the core imports none of them
-    for command in entry_points(group=COMMAND_ENTRY_POINTS):
-        command.load()(sub, fmt)
+    add_plugin_commands(sub, fmt)
 
     p = sub.add_parser("sweep", help="run a grid of scenario variants on dask.distributed (docs/sweep.md)",
                        epilog=EXIT_CODES_HELP, formatter_class=fmt)

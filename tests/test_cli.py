@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import re
 import signal
@@ -23,12 +22,9 @@ import numpy as np
 import pytest
 
 from cable_core import kernels
+from support import RELEASE, RELEASE_WET_WEIGHT, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-RELEASE = ROOT / "scenarios" / "paper_release_1p543.toml"
-G, RHO_W = 9.80665, 1025.0
-WET_PER_LENGTH = (1.0 - RHO_W * math.pi * 0.010 ** 2) * G       # N/m, cable in sea water
-TOP_TENSION_AT_REST = 1200.0 + 60.0 * WET_PER_LENGTH            # N, about 1599 N
+TOP_TENSION_AT_REST = 1200.0 + 60.0 * RELEASE_WET_WEIGHT        # N, about 1599 N
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -291,6 +287,25 @@ def test_build_fmu_prints_the_fmu_path(tmp_path):
     assert path.suffix == ".fmu" and path.parent == tmp_path / "fmu"
     with zipfile.ZipFile(path) as z:
         assert "modelDescription.xml" in z.namelist()
+
+
+def test_a_broken_plugin_is_one_warning_and_the_other_subcommands_work(tmp_path, monkeypatch, capsys):
+    """Two broken cable_sim.commands entry points, one whose module does not import and one whose
+    add_command raises, beside the real build-fmu one: each gives one warning naming it, and the core's
+    subcommands and build-fmu still parse and run."""
+    from importlib.metadata import EntryPoint
+    from cable_core import cli
+    group = cli.COMMAND_ENTRY_POINTS
+    plugins = [EntryPoint("missing", "no_such_module_of_cable_sim:add_command", group),
+               EntryPoint("raising", "math:sqrt", group),                 # sqrt(subparsers, fmt): TypeError
+               EntryPoint("build-fmu", "fmu.build:add_command", group)]
+    monkeypatch.setattr(cli, "entry_points", lambda group: [p for p in plugins if p.group == group])
+    assert run_main("validate", RELEASE) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 2
+    assert "'missing'" in warnings[0] and "ModuleNotFoundError" in warnings[0]
+    assert "'raising'" in warnings[1] and "TypeError" in warnings[1]
+    assert cli.build_parser().parse_args(["build-fmu", "--out", str(tmp_path)]).command == "build-fmu"
 
 
 def test_plotting_handles_ragged_snapshots(tmp_path):
@@ -604,8 +619,10 @@ def test_anchored_shapes_are_in_world_coordinates_on_equal_axes(figures):
 
 def test_a_sloped_seabed_is_drawn_with_its_slope(figures):
     from cable_core import plotting
+    from cable_core.scenario import Seabed
     shape = [np.c_[np.linspace(0.0, 40.0, 9), np.zeros(9), np.linspace(0.0, -30.0, 9)]]
-    plotting.plot_shapes([0.0], shape, "unused.png", relative_to_top=False, seabed_depth=(30.0, 0.1, 0.0))
+    seabed = Seabed(depth=30.0, slope_x=0.1, stiffness=1.0, damping=0.0, body_stiffness=1.0)
+    plotting.plot_shapes([0.0], shape, "unused.png", relative_to_top=False, seabed_depth=seabed.depth_at)
     bed = [line for line in figures[0].axes[0].lines if line.get_label() == "seabed"]
     assert len(bed) == 1
     x, depth = np.asarray(bed[0].get_xdata(), float), np.asarray(bed[0].get_ydata(), float)
