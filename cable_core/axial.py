@@ -18,8 +18,8 @@ stiffness, and in statics (no inertia) the matrix would be singular along it. Th
 Newton matrix only, never the forces, so the converged solution is that of the law above.
 
 Written with numpy ufuncs only, so that the same functions serve the numpy reference path on arrays
-and, compiled by kernels.py, the numba kernel on scalars (numba_cache.py keys the kernel's cache on
-this file too: an edit recompiles it).
+and, called from kernels.py's compiled functions (numba's register_jitable), the numba kernel on
+scalars (numba_cache.py keys the kernel's cache on this file too: an edit recompiles it).
 """
 from __future__ import annotations
 
@@ -48,6 +48,7 @@ def axial_tension(strain, EA, width):
     return tension, slope
 
 
+@_jitable
 def axial_force(strain, strain_rate, EA, width, damping):
     """Element tension with Kelvin-Voigt axial damping (N): the law above applied to the viscoelastic
     strain eps + tau d(eps)/dt, tau = damping / EA, so that a taut element carries exactly

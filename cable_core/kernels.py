@@ -39,9 +39,9 @@ ENABLED = numba is not None and os.environ.get("CABLE_CORE_JIT", "1") != "0"
 # The kernels' grouped arguments (records; numba takes named tuples as typed structs). SI units.
 Mesh = namedtuple("Mesh", "C_bands lu_dl lu_d lu_du lu_du2 lu_ipiv L weights phi dphi d2phi dphi_ends bending")
 Material = namedtuple("Material", "EA slack_width damping_ratio EI mass_per_length m_n m_t")
-Hydro = namedtuple("Hydro", "half_rho_d cd_n cd_t speed_eps weight buoyancy diameter current current_z current_u")
+Hydro = namedtuple("Hydro", "half_rho_d cd_n cd_t weight buoyancy diameter current current_z current_u")
 Seabed = namedtuple("Seabed", "present normal point k c mu_axial mu_lateral v_s body_k body_c")
-Body = namedtuple("Body", "present mass weight buoyancy size thrust drag half_rho_cda drag_force fade")
+Body = namedtuple("Body", "present mass weight buoyancy size thrust drag half_rho_cda drag_force")
 Band = namedtuple("Band", "kl ku row_end h_pos d_pos c_pos c_val")
 Records = namedtuple("Records", "mesh material hydro seabed body")
 BODY_DRAG = {"none": 0, "quadratic": 1, "constant": 2}      # TowedBody.model -> Body.drag
@@ -79,9 +79,8 @@ def material_record(props) -> Material:
 
 def hydro_record(props, current) -> Hydro:
     """Drag, weight, buoyancy and the current (hydro.CurrentField) of the cable."""
-    return Hydro(float(props.half_rho_d), float(props.cd_n), float(props.cd_t), SPEED_EPS,
-                 np.asarray(props.weight, dtype=float), float(props.buoyancy), float(props.diameter),
-                 current.uniform, current.z, current.u)
+    return Hydro(float(props.half_rho_d), float(props.cd_n), float(props.cd_t), np.asarray(props.weight, dtype=float),
+                 float(props.buoyancy), float(props.diameter), current.uniform, current.z, current.u)
 
 
 def seabed_record(plane) -> Seabed:
@@ -96,15 +95,18 @@ def seabed_record(plane) -> Seabed:
 def body_record(body) -> Body:
     """The towed body (ends.TowedBody; None: no body) as the compiled step reads it."""
     if body is None:
-        return Body(False, 0.0, np.zeros(3), 0.0, 1.0, np.zeros(3), 0, 0.0, 0.0, CONSTANT_DRAG_FADE)
+        return Body(False, 0.0, np.zeros(3), 0.0, 1.0, np.zeros(3), 0, 0.0, 0.0)
     return Body(True, float(body.mass), body.weight.astype(float), float(body.buoyancy), float(body.size),
                 body.thrust.astype(float), BODY_DRAG[body.model], float(body.half_rho_cda),
-                float(body.drag_force), CONSTANT_DRAG_FADE)
+                float(body.drag_force))
 
 
-_axial_force = _njit(axial_force)         # the axial law of axial.py, compiled for the element loop
-_axial_tension = _njit(axial_tension)
-_element_damping = _njit(element_damping)
+@_njit
+def _wet_fraction(z, diameter):
+    """hydro.wet_fraction at one height z (m) of a cross-section of the given diameter (m): the submerged
+    fraction and its derivative d/dz (1/m)."""
+    wet = min(max(0.5 - z / diameter, 0.0), 1.0)
+    return wet, (-1.0 / diameter if 0.0 < wet < 1.0 else 0.0)
 
 
 @_njit
@@ -118,7 +120,7 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
         delta += (point[i] - r[i]) * normal[i]
         vn += v[i] * normal[i]
         tn += t[i] * normal[i]
-    spring, stiffness = _axial_tension(delta, k, CONTACT_BLEND)         # k delta, C1 at the surface
+    spring, stiffness = axial_tension(delta, k, CONTACT_BLEND)         # k delta, C1 at the surface
     tau = c / k
     factor = 1.0 - tau * vn                                             # Hunt-Crossley damping
     f_n = spring * factor
@@ -238,7 +240,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
     phi, dphi, d2phi, dphi_ends = mesh.phi, mesh.dphi, mesh.d2phi, mesh.dphi_ends
     EA, slack_width, damping_ratio = material.EA, material.slack_width, material.damping_ratio
     EI, mass_per_length, m_n, m_t = material.EI, material.mass_per_length, material.m_n, material.m_t
-    half_rho_d, cd_n, cd_t, speed_eps = hydro.half_rho_d, hydro.cd_n, hydro.cd_t, hydro.speed_eps
+    half_rho_d, cd_n, cd_t = hydro.half_rho_d, hydro.cd_n, hydro.cd_t
     weight, buoyancy, diameter = hydro.weight, hydro.buoyancy, hydro.diameter
     n = q.shape[0]
     ne, ng = phi.shape[0], phi.shape[1]
@@ -269,6 +271,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
     contact = np.zeros(3)
     touching = False
     vectors = np.empty((12, 3))
+    slopes = np.empty((ng, 4))         # r' and |r'| at the Gauss points of one element (both loops)
     r, p, rpp, vel, ac, t = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4], vectors[5]
     u, vrel, v_n, v_t, F, load = vectors[6], vectors[7], vectors[8], vectors[9], vectors[10], vectors[11]
     for e in range(ne):
@@ -290,36 +293,41 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
                     p[c] += dphi[e, g, j] * X[j, c]
                     vel[c] += dphi[e, g, j] * Vd[j, c]
             stretch = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            for c in range(3):
+                slopes[g, c] = p[c]
+            slopes[g, 3] = stretch
             arc += weights[e, g] * stretch
             tv = (p[0] * vel[0] + p[1] * vel[1] + p[2] * vel[2]) / stretch
             for j in range(4):
                 for c in range(3):
                     a[j, c] += weights[e, g] * dphi[e, g, j] * p[c] / stretch
-                    bt[j, c] += weights[e, g] * dphi[e, g, j] * (vel[c] - tv * p[c] / stretch) / stretch
+            if mode == 2:
+                for j in range(4):
+                    for c in range(3):
+                        bt[j, c] += weights[e, g] * dphi[e, g, j] * (vel[c] - tv * p[c] / stretch) / stretch
         strain_rate = 0.0
         for j in range(4):
             for c in range(3):
                 strain_rate += a[j, c] * Vd[j, c]
         if e == 0:                     # the first element grows by payout: no strain rate of its own
             strain_rate -= arc / L[0] * payout_rate
-        T, dT_deps, dT_drate = _axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, slack_width,
-                                            _element_damping(L[e], EA, mass_per_length, damping_ratio))
+        T, dT_deps, dT_drate = axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, slack_width,
+                                           element_damping(L[e], EA, mass_per_length, damping_ratio))
         tension[e] = T
         for g in range(ng):
             w = weights[e, g]
             for c in range(3):
                 r[c] = 0.0
-                p[c] = 0.0
+                p[c] = slopes[g, c]
                 rpp[c] = 0.0
                 vel[c] = 0.0
                 ac[c] = 0.0
                 for j in range(4):
                     r[c] += phi[e, g, j] * X[j, c]
-                    p[c] += dphi[e, g, j] * X[j, c]
                     rpp[c] += d2phi[e, g, j] * X[j, c]
                     vel[c] += phi[e, g, j] * Vd[j, c]
                     ac[c] += phi[e, g, j] * Ad[j, c]
-            stretch = np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+            stretch = slopes[g, 3]
             k2 = rpp[0] * rpp[0] + rpp[1] * rpp[1] + rpp[2] * rpp[2]
             for c in range(3):
                 t[c] = p[c] / stretch
@@ -336,11 +344,10 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
             for c in range(3):
                 v_t[c] = vt_mag * t[c]
                 v_n[c] = vrel[c] - v_t[c]
-            speed_n = np.sqrt(v_n[0] ** 2 + v_n[1] ** 2 + v_n[2] ** 2 + speed_eps ** 2)
-            speed_t = np.sqrt(v_t[0] ** 2 + v_t[1] ** 2 + v_t[2] ** 2 + speed_eps ** 2)
+            speed_n = np.sqrt(v_n[0] ** 2 + v_n[1] ** 2 + v_n[2] ** 2 + SPEED_EPS ** 2)
+            speed_t = np.sqrt(v_t[0] ** 2 + v_t[1] ** 2 + v_t[2] ** 2 + SPEED_EPS ** 2)
             # the free surface: wet fraction of the point (hydro.wet_fraction)
-            wet = min(max(0.5 - r[2] / diameter, 0.0), 1.0)
-            dwet_dz = -1.0 / diameter if 0.0 < wet < 1.0 else 0.0
+            wet, dwet_dz = _wet_fraction(r[2], diameter)
             # consistent mass incl. added mass (eqs. 9, 25) and the distributed load q (eqs. 8-10)
             for i in range(3):
                 for k in range(3):
@@ -425,15 +432,17 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
                     c_pp = w * dphi[e, g, j] * dphi[e, g, m]
                     c_pq = w * dphi[e, g, j] * d2phi[e, g, m]
                     c_qp = w * phi[e, g, j] * dphi[e, g, m]
+                    h_x, h_v = H_X[e, j, m], H_V[e, j, m]
                     for i in range(3):
                         for k in range(3):
-                            H_V[e, j, m, i, k] -= c_v * dh_dv[i, k]
-                            H_X[e, j, m, i, k] += (c_qp * dq_dp[i, k] - c_pp * K_pp[i, k]
-                                                   - c_pq * K_pq[i, k])
-                            if touching:
-                                H_X[e, j, m, i, k] += c_v * dc_dr[i, k]
-                                H_V[e, j, m, i, k] += c_v * dc_dv[i, k]
-                    H_X[e, j, m, 2, 2] += c_v * buoyancy * dwet_dz       # buoyancy through the waterline
+                            h_v[i, k] -= c_v * dh_dv[i, k]
+                            h_x[i, k] += c_qp * dq_dp[i, k] - c_pp * K_pp[i, k] - c_pq * K_pq[i, k]
+                    if touching:
+                        for i in range(3):
+                            for k in range(3):
+                                h_x[i, k] += c_v * dc_dr[i, k]
+                                h_v[i, k] += c_v * dc_dv[i, k]
+                    h_x[2, 2] += c_v * buoyancy * dwet_dz                # buoyancy through the waterline
         if mode == 2:
             k_L = dT_deps / L[e]                                 # ~0 when slack
             c_L = dT_drate / L[e]                                # axial damping
@@ -471,8 +480,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
 def _body_force(v_rel, z, body, force, d_dv):
     """ends.TowedBody.force: the body's external force (N) at relative velocity v_rel (m/s) and height
     z (m) into force (3,), its v_rel derivative into d_dv (3, 3); returns d(force_z)/dz (N/m)."""
-    wet = min(max(0.5 - z / body.size, 0.0), 1.0)                 # hydro.wet_fraction
-    dwet_dz = -1.0 / body.size if 0.0 < wet < 1.0 else 0.0
+    wet, dwet_dz = _wet_fraction(z, body.size)
     w2 = v_rel[0] * v_rel[0] + v_rel[1] * v_rel[1] + v_rel[2] * v_rel[2]
     for i in range(3):
         drag = 0.0
@@ -482,7 +490,7 @@ def _body_force(v_rel, z, body, force, d_dv):
             for k in range(3):
                 d_dv[i, k] = -body.half_rho_cda * ((speed if i == k else 0.0) + v_rel[i] * v_rel[k] / speed)
         elif body.drag == 2:                                       # constant force along v
-            speed = np.sqrt(w2 + body.fade ** 2)
+            speed = np.sqrt(w2 + CONSTANT_DRAG_FADE ** 2)
             drag = body.drag_force * v_rel[i] / speed
             for k in range(3):
                 d_dv[i, k] = -body.drag_force * ((1.0 if i == k else 0.0) / speed
@@ -543,13 +551,15 @@ def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes
 
 
 @_njit
-def _band_factor(ab, kl, ku, ipiv, row_end):
+def _band_factor(ab, kl, ku, ipiv, row_end, lower, top):
     """LU factorization with partial pivoting of a band matrix in place (LAPACK dgbtf2, unblocked, as
     dgbtrf runs it for these bands), skipping the zeros of the sparse band: row_end[i] is the last
     column of row i's structural nonzeros, and each row's last column is tracked through the row
     interchanges and the fill (so only zeros are skipped: the factors are dgbtf2's). Storage is
     dgbtrf's, transposed: entry (i, j) at ab[j, kl + ku + i - j], kl rows of fill-in workspace,
-    zero on entry. Returns 0, or 1 + the first column with a zero pivot."""
+    zero on entry. Fills, for _band_solve, lower[j]: the rows of L's column j below the diagonal up to
+    its last nonzero, and top[j]: the first row of U's column j that may be nonzero (the entries
+    outside are exact zeros). Returns 0, or 1 + the first column with a zero pivot."""
     n = ab.shape[0]
     kv = ku + kl
     last = row_end.copy()
@@ -573,6 +583,7 @@ def _band_factor(ab, kl, ku, ipiv, row_end):
             last[j], last[j + p] = last[j + p], last[j]
         while km > 0 and ab[j, kv + km] == 0.0:   # the column's last nonzero below the diagonal
             km -= 1
+        lower[j] = km
         if km > 0:
             inv = 1.0 / ab[j, kv]
             nonzero = 0                           # the multipliers l_i != 0 (about half of them)
@@ -589,12 +600,18 @@ def _band_factor(ab, kl, ku, ipiv, row_end):
                     row = kv + j - c
                     for k in range(nonzero):
                         ab[c, row + rows[k]] -= multipliers[k] * u
+    r = 0                                         # U's column c: the first row r with last[r] >= c
+    for c in range(n):
+        while last[r] < c:
+            r += 1
+        top[c] = r
     return 0
 
 
 @_njit
-def _band_solve(ab, kl, ku, ipiv, x):
-    """x <- A^-1 x from _band_factor's factors (LAPACK dgbtrs, no transpose)."""
+def _band_solve(ab, kl, ku, ipiv, lower, top, x):
+    """x <- A^-1 x from _band_factor's factors (LAPACK dgbtrs, no transpose), over the columns' extents
+    lower and top of _band_factor (the same operations as over the whole band: the rest are zeros)."""
     n = ab.shape[0]
     kv = kl + ku
     for j in range(n - 1):                        # L y = P x
@@ -603,13 +620,13 @@ def _band_solve(ab, kl, ku, ipiv, x):
             x[p], x[j] = x[j], x[p]
         xj = x[j]
         if xj != 0.0:
-            for i in range(1, min(kl, n - 1 - j) + 1):
+            for i in range(1, lower[j] + 1):
                 x[j + i] -= ab[j, kv + i] * xj
     for j in range(n - 1, -1, -1):                # U x = y
         x[j] /= ab[j, kv]
         xj = x[j]
         if xj != 0.0:
-            for i in range(1, min(kv, j) + 1):
+            for i in range(1, j - top[j] + 1):
                 x[j - i] -= ab[j, kv - i] * xj
 
 
@@ -707,6 +724,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     nodal_dq, nodal_dv, nodal_da = nodal[0], nodal[1], nodal[2]
     ab = np.empty((nb, 2 * band.kl + band.ku + 1))
     ipiv = np.empty(nb, dtype=np.int64)
+    lower, top = np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64)     # the factors' extents
     x = np.empty(nb)
     last_size = 0.0
     size = 0.0
@@ -727,14 +745,14 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
         counters[1] += 1
-        if _band_factor(ab, band.kl, band.ku, ipiv, band.row_end) != 0:
+        if _band_factor(ab, band.kl, band.ku, ipiv, band.row_end, lower, top) != 0:
             return STEP_SINGULAR, _worst_node(f)
         x[:] = 0.0
         for k in range(n):
             if not fixed[k]:
                 for c in range(3):
                     x[9 * k + c] = f[k, c]
-        _band_solve(ab, band.kl, band.ku, ipiv, x)
+        _band_solve(ab, band.kl, band.ku, ipiv, lower, top, x)
         size = 0.0
         for k in range(n):
             for c in range(3):

@@ -56,13 +56,13 @@ def test_an_unwritable_cache_folder_compiles_without_a_cache(tmp_path):
             "from cable_core import kernels, numba_cache\n"
             "assert numba_cache.CACHE_DIR is None\n"
             "assert isinstance(kernels._cable_forces._cache, NullCache)\n"
-            "print(kernels._axial_tension(0.5, 2.0, 0.0)[0])\n"
+            "print(kernels._wet_fraction(-0.5, 2.0)[0])\n"
             "print(numba_cache.STATUS)\n")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
                          env={**os.environ, "CABLE_CORE_CACHE_DIR": str(blocker / "cache")})
     assert run.returncode == 0, run.stderr
     value, status = run.stdout.splitlines()
-    assert float(value) == 1.0                                   # EA eps, elastic law
+    assert float(value) == 0.75                                  # 0.5 - z / d: a quarter above water
     assert status.startswith("no numba cache") and str(blocker) in status
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
 
