@@ -2,7 +2,7 @@
 
 Runs the scenario for --warm s, captures the arguments of the next kernels._alpha_step call and then times,
 each in a compiled loop of its own (no dispatcher in the timing), with the same inputs: the whole step,
-the evaluation with all Jacobians (zeroing of its arrays included), the evaluation without Jacobians,
+the evaluation with all Jacobians (the zeroing of its arrays included), the evaluation without Jacobians,
 the assembly of the banded matrix, its factorization (with the copy of the assembled band it starts from,
 timed separately and subtracted) and the solve. The loops alternate over --rounds rounds (the machine is
 shared): reported are the medians in microseconds per call, with the load average.
@@ -15,6 +15,7 @@ Usage: python bench/kernel_split.py [--scenario scenarios/paper_release_1p543.to
 """
 import argparse
 import importlib
+import inspect
 import os
 import sys
 import time
@@ -66,15 +67,19 @@ def loops(kernels):
                        kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque, payout_rate, q, v,
                        acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info)
 
+    # the step zeroes the element Jacobians before each evaluation, or the evaluation does (newer versions)
+    zero_jacobians = "H_X[:] = 0.0" in inspect.getsource(alpha_step.py_func)
+
     @numba.njit
     def evaluate(reps, mode, q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, f, tension,
                  p_nodes, H_X, H_V, H_A, end_forces, nodal):
         mesh, material, hydro = Mesh(*records[0]), Material(*records[1]), Hydro(*records[2])
         seabed, body = Seabed(*records[3]), Body(*records[4])
         for _ in range(reps):
-            H_X[:] = 0.0
-            H_V[:] = 0.0
-            H_A[:] = 0.0
+            if zero_jacobians:
+                H_X[:] = 0.0
+                H_V[:] = 0.0
+                H_A[:] = 0.0
             nodal[:] = 0.0
             nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
                          payout_rate, mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal[0], nodal[1],

@@ -233,9 +233,9 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode,
                   f, tension, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
-    by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3), which
-    start at zero. mesh, material, hydro, seabed: the records of this module (Mesh, ...); torque Q in
-    N m, payout_rate in m/s."""
+    by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3; any
+    content on entry). mesh, material, hydro, seabed: the records of this module (Mesh, ...); torque Q
+    in N m, payout_rate in m/s."""
     C_bands, L, weights, bending = mesh.C_bands, mesh.L, mesh.weights, mesh.bending
     phi, dphi, d2phi, dphi_ends = mesh.phi, mesh.dphi, mesh.d2phi, mesh.dphi_ends
     EA, slack_width, damping_ratio = material.EA, material.slack_width, material.damping_ratio
@@ -275,6 +275,11 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
     r, p, rpp, vel, ac, t = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4], vectors[5]
     u, vrel, v_n, v_t, F, load = vectors[6], vectors[7], vectors[8], vectors[9], vectors[10], vectors[11]
     for e in range(ne):
+        if mode >= 1:                  # this element's Jacobians, zeroed here while they are in cache
+            H_A[e] = 0.0
+        if mode == 2:
+            H_X[e] = 0.0
+            H_V[e] = 0.0
         for c in range(3):
             X[0, c], X[1, c], X[2, c], X[3, c] = q[e, c], q[e + 1, c], M[e, c], M[e + 1, c]
             Vd[0, c], Vd[1, c], Vd[2, c], Vd[3, c] = v[e, c], v[e + 1, c], Mv[e, c], Mv[e + 1, c]
@@ -730,9 +735,6 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     size = 0.0
     converged = False
     for it in range(1, max_iterations + 1):
-        H_X[:] = 0.0
-        H_V[:] = 0.0
-        H_A[:] = 0.0
         nodal[:] = 0.0
         _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
                       payout_rate, all_jacobians, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
@@ -823,9 +825,9 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
     end_forces = np.empty((2, 3))
     nodal = np.zeros((3, n, 3, 3))
     shape = (ne, 4, 4, 3, 3)
-    H_A = np.zeros(shape if mode >= 1 else (0, 4, 4, 3, 3))
-    H_X = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
-    H_V = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
+    H_A = np.empty(shape if mode >= 1 else (0, 4, 4, 3, 3))
+    H_X = np.empty(shape if mode == 2 else (0, 4, 4, 3, 3))
+    H_V = np.empty(shape if mode == 2 else (0, 4, 4, 3, 3))
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
     _nodal_forces(contiguous(q), contiguous(v), contiguous(acc), b, *records, point_nodes, point_loads,
                   float(torque), float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces,
