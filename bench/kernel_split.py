@@ -8,10 +8,12 @@ timed separately and subtracted) and the solve. The loops alternate over --round
 shared): reported are the medians in microseconds per call, with the load average.
 
 With --against, a second copy of the package (e.g. HEAD's: git archive HEAD cable_core | tar -x -C /tmp/b,
-then mv /tmp/b/cable_core /tmp/b/cable_core_b) is timed in the same process, alternating, with the ratios.
+then mv /tmp/b/cable_core /tmp/b/cable_core_b) is timed in the same process, alternating, with the ratios;
+--simulate T also times the whole Simulation.step of each version over T s of the scenario.
 
 Usage: python bench/kernel_split.py [--scenario scenarios/paper_release_1p543.toml] [--length 120]
                                     [--elements 24] [--warm 10] [--reps 2000] [--rounds 7] [--against DIR]
+                                    [--simulate 20]
 """
 import argparse
 import importlib
@@ -25,10 +27,12 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
 
 import numba  # noqa: E402
 
 import cable_core  # noqa: E402
+import cases  # noqa: E402
 
 
 def capture(core, sc, warm: float) -> tuple:
@@ -160,23 +164,56 @@ def load_package(folder: str):
     return importlib.import_module(os.path.basename(folder))
 
 
+def step_costs(versions: dict, args, overrides: dict) -> None:
+    """Print the whole Simulation.step per step (wall and CPU, us) of each version, from the start of the
+    scenario, in chunks of 1 s simulated run alternately (the same trajectory in each version)."""
+    sims = {}
+    for label, core in versions.items():
+        sc = core.load_scenario(args.scenario, overrides={**overrides, "solver.duration": args.simulate + 1.0})
+        sims[label] = core.Simulation(sc, compiled=True)
+        sims[label].step(sc.solver.dt)                  # compiled or loaded before timing
+    spent = {label: [0.0, 0.0, 0] for label in sims}
+    for _ in range(int(args.simulate)):
+        for label, sim in sims.items():
+            steps, wall, cpu = sim.steps, time.perf_counter(), time.process_time()
+            sim.step(1.0)
+            cost = spent[label]
+            cost[0] += time.perf_counter() - wall
+            cost[1] += time.process_time() - cpu
+            cost[2] += sim.steps - steps
+    for label, (wall, cpu, steps) in spent.items():
+        sim = sims[label]
+        print(f"  {label}: Simulation.step {1e6 * wall / steps:.1f} us wall, {1e6 * cpu / steps:.1f} us CPU per step "
+              f"over {steps} steps ({sim.work['newton_iterations'] / sim.steps:.2f} Newton iterations per step); "
+              f"tension_top {sim.outputs()['tension_top']:.9f} N")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"))
     ap.add_argument("--length", type=float, default=120.0, help="m (0: the scenario's)")
+    ap.add_argument("--deep-tow", action="store_true",
+                    help="bench/scale.py's deep tow (cases.deep_tow at --length, dt 0.05 s) instead of --scenario")
     ap.add_argument("--elements", type=int, default=24)
     ap.add_argument("--warm", type=float, default=10.0, help="s simulated before the captured step")
     ap.add_argument("--reps", type=int, default=2000, help="calls per timed loop")
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--simulate", type=float, default=0.0,
+                    help="s: also time Simulation.step over this long a run of each version, alternately")
     ap.add_argument("--against", default=None,
                     help="a folder holding another copy of cable_core under another name, timed alternately")
     args = ap.parse_args(argv)
+    if args.deep_tow:
+        args.scenario = cases.with_settings(cases.deep_tow(args.length, 1.0), args.elements, 0.05)
     overrides = {"cable.elements": args.elements, "solver.duration": args.warm + 1.0}
     if args.length:
         overrides["cable.length"] = args.length
     versions = {"this": cable_core}
     if args.against:
         versions["against"] = load_package(args.against)
+    if args.simulate:
+        print(f"load average {os.getloadavg()[0]:.2f}; {args.simulate:g} s of the scenario from its start")
+        step_costs(versions, args, overrides)
     runs = {}
     for label, core in versions.items():
         sc = core.load_scenario(args.scenario, overrides=overrides)
