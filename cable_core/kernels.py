@@ -110,9 +110,12 @@ def _wet_fraction(z, diameter):
 
 
 @_njit
-def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force, dF_dr, dF_dv, dF_dt):
+def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force, dF_dr, dF_dv, dF_dt, work,
+                  derivatives):
     """seabed.contact_load at one point (the scalar twin, same law and arguments): fills the force per
-    length (3,) and its r, v and t derivatives (3, 3); returns whether the point touches the seabed."""
+    length (3,) and, if derivatives, its r, v and t derivatives (3, 3; left as they are otherwise at a
+    touching point); returns whether the point touches the seabed. work: scratch (4, 3, 3), so that a
+    touching point allocates nothing."""
     delta = 0.0
     vn = 0.0
     tn = 0.0
@@ -130,14 +133,12 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
         dF_dv[:, :] = 0.0
         dF_dt[:, :] = 0.0
         return False
-    e = np.empty(3)
-    va = np.empty(3)
-    vl = np.empty(3)
-    direction = np.empty(3)
+    e, va, vl = work[0, 0], work[0, 1], work[0, 2]
+    direction, vp = work[1, 0], work[1, 1]
+    A, AB = work[2], work[3]
     for i in range(3):
         e[i] = t[i] - tn * normal[i]
     elen = max(np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]), 1e-12)
-    vp = np.empty(3)
     for i in range(3):
         vp[i] = v[i] - vn * normal[i]
     va_mag = 0.0
@@ -152,6 +153,8 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
     for i in range(3):
         direction[i] = mu_axial * va[i] / sa + mu_lateral * vl[i] / sl
         force[i] = f_n * (normal[i] - direction[i])
+    if not derivatives:
+        return True
     for i in range(3):
         for m in range(3):
             dF_dr[i, m] = -(normal[i] - direction[i]) * stiffness * factor * normal[m]
@@ -166,8 +169,6 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
             dF_dv[i, m] = -(normal[i] - direction[i]) * tau * spring * normal[m] - f_n * (mu_axial * s_a
                                                                                          + mu_lateral * s_l)
     # the split turns with t: dF/dt = -f_n (mu_a G_a - mu_l G_l) (e vp^T + (e.vp) I) (Pi - e e^T) / |t_p|
-    A = np.empty((3, 3))
-    AB = np.empty((3, 3))
     for i in range(3):
         for m in range(3):
             d_im = 1.0 if i == m else 0.0
@@ -269,6 +270,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
     Jn, Jt, B, dh_dt = blocks[5], blocks[6], blocks[7], blocks[8]
     dc_dr, dc_dv, dc_dt = blocks[9], blocks[10], blocks[11]
     contact = np.zeros(3)
+    contact_work = np.empty((4, 3, 3))
     touching = False
     vectors = np.empty((12, 3))
     slopes = np.empty((ng, 4))         # r' and |r'| at the Gauss points of one element (both loops)
@@ -367,7 +369,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
             if seabed.present:                                   # seabed contact (seabed.py)
                 touching = _contact_load(r, vel, t, seabed.normal, seabed.point, seabed.k, seabed.c,
                                          seabed.mu_axial, seabed.mu_lateral, seabed.v_s,
-                                         contact, dc_dr, dc_dv, dc_dt)
+                                         contact, dc_dr, dc_dv, dc_dt, contact_work, mode == 2)
                 if touching:
                     for i in range(3):
                         load[i] += contact[i]
@@ -543,11 +545,11 @@ def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes
         nodal_da[n - 1, i, i] -= body.mass
     nodal_dq[n - 1, 2, 2] += dfb_dz
     if seabed.present:                 # the body as a point on the seabed (SeabedPlane.body_contact, no axis)
-        dc_dr = np.empty((3, 3))
-        dc_dv = np.empty((3, 3))
-        dc_dt = np.empty((3, 3))
+        blocks = np.empty((7, 3, 3))     # dF/dr, dF/dv, dF/dt and the contact law's scratch
+        dc_dr, dc_dv = blocks[0], blocks[1]
         _contact_load(q[n - 1], v[n - 1], np.zeros(3), seabed.normal, seabed.point, seabed.body_k,
-                      seabed.body_c, seabed.mu_axial, seabed.mu_lateral, seabed.v_s, fb, dc_dr, dc_dv, dc_dt)
+                      seabed.body_c, seabed.mu_axial, seabed.mu_lateral, seabed.v_s, fb, dc_dr, dc_dv, blocks[2],
+                      blocks[3:], True)
         for i in range(3):
             f[n - 1, i] += fb[i]
             for k in range(3):
