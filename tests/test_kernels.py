@@ -221,3 +221,31 @@ def test_compiled_step_reports_failures_as_the_numpy_step(node):
     assert "moved 13" in moved and moved_node == node
     assert "non-finite" in nan and nan_node == 0
     assert "did not converge in 1 iterations" in unconverged
+
+
+def test_band_lu_solves_a_sparse_band_with_pivoting_and_fill():
+    """kernels._band_factor / _band_solve against numpy's dense solve on a random band (n 60, kl 5, ku 4)
+    with about half its entries exact zeros and a weak diagonal, so that rows are interchanged and fill
+    grows past the rows' structural ends (the case the factors' column extents must cover: 52
+    interchanges, U's columns reach above their structural rows in 58 of 60). The condition number is
+    1.5e3 (printed on failure): the two solutions agree to 1.8e-15 relative (measured); 1e-10 leaves
+    room, while one row of L or U cut from the extents gives errors of order 1 (measured 0.9 and 1.9)."""
+    rng = np.random.default_rng(7)
+    n, kl, ku = 60, 5, 4
+    dense = np.zeros((n, n))
+    for i in range(n):
+        for j in range(max(0, i - kl), min(n, i + ku + 1)):
+            if i == j or rng.random() < 0.5:
+                dense[i, j] = rng.standard_normal() * (0.1 if i == j else 1.0)
+    row_end = np.array([max(np.flatnonzero(dense[i])) for i in range(n)], dtype=np.int64)
+    ab = np.zeros((n, 2 * kl + ku + 1))                     # entry (i, j) at ab[j, kl + ku + i - j]
+    for i, j in zip(*np.nonzero(dense)):
+        ab[j, kl + ku + i - j] = dense[i, j]
+    ipiv, lower, top = (np.empty(n, dtype=np.int64) for _ in range(3))
+    assert kernels._band_factor(ab, kl, ku, ipiv, row_end, lower, top) == 0
+    assert np.any(ipiv != np.arange(n))                     # rows were interchanged
+    b = rng.standard_normal(n)
+    x = b.copy()
+    kernels._band_solve(ab, kl, ku, ipiv, lower, top, x)
+    reference = np.linalg.solve(dense, b)
+    assert np.max(np.abs(x - reference)) <= 1e-10 * np.max(np.abs(reference)), np.linalg.cond(dense)
