@@ -66,13 +66,14 @@ def write_params(path: Path, params: dict) -> Path:
 
 
 class NodeProcess:
-    """``python -m ros2_node.node`` in namespace ``ns`` with a params file; stdout/stderr to files."""
+    """``python -m ros2_node.node`` in namespace ``ns`` with a params file and the environment variables
+    ``env`` added (e.g. sim_node.STEP_DELAY_ENV); stdout/stderr to files."""
 
     def __init__(self, workdir: Path, domain_id: int, params: dict, ns: str = "/tow",
-                 extra_args: tuple = ()):
+                 extra_args: tuple = (), env: dict | None = None):
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
-        env = isolate_environment(domain_id, self.workdir / "log", dict(os.environ))
+        env = isolate_environment(domain_id, self.workdir / "log", {**os.environ, **(env or {})})
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [env.get("PYTHONPATH"), str(REPO)]))
         env["PYTHONUNBUFFERED"] = "1"
         params_file = write_params(self.workdir / "params.yaml", params)
@@ -237,10 +238,11 @@ def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
 
 
 @contextmanager
-def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/poses", stamped=False):
-    """A node process in namespace ns and a client beside it (TwistStamped commands if ``stamped``);
-    both stopped at the end."""
-    proc = NodeProcess(workdir, domain_id, params, ns=ns)
+def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/poses", stamped=False,
+            env=None):
+    """A node process in namespace ns (with the environment variables ``env`` added) and a client beside
+    it (TwistStamped commands if ``stamped``); both stopped at the end."""
+    proc = NodeProcess(workdir, domain_id, params, ns=ns, env=env)
     client = Client(domain_id, ns=ns, stamped=stamped)
     try:
         client.wait_ready(proc, sim_time=sim_time, first_topic=None if sim_time else first_topic)

@@ -18,7 +18,8 @@ class _Stopped(BaseException):
 
 class _Signals:
     """SIGINT/SIGTERM: during start-up raise _Stopped; while spinning only record the signal (the spin
-    loop wakes at least every 0.1 s and ends); a second signal while stopping is ignored."""
+    loop wakes at least every 0.25 s, on the node's steady graph-check timer, and ends); a second
+    signal while stopping is ignored."""
 
     def __init__(self):
         self.received = None
@@ -65,8 +66,8 @@ def main(args=None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         signals.spinning = True
-        while signals.received is None:
-            executor.spin_once(timeout_sec=0.1)
+        while signals.received is None:   # no time-out: spin_once would make a timer for it every call
+            executor.spin_once()
     except _Stopped:
         pass
     finally:

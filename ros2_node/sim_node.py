@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -24,7 +25,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy, qos_check_compatible
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Header, String
 from std_srvs.srv import Trigger
@@ -38,6 +39,11 @@ from .config import SPECS, ConfigError, validate
 from .kinematics import ShipState
 
 NODE_NAME = "cable_sim"
+# Inputs are best effort and volatile with the default deadline and liveliness: every publisher's QoS is
+# compatible with them. The outputs' subscribers are checked by polling the graph (_check_graph), not
+# by QoS event handlers: each handler is a waitable that rclpy's executor adds to every wait (28 of them
+# cost about a quarter of the node process's CPU at 50 Hz, docs/performance.md).
+NO_EVENTS = {"use_default_callbacks": False}
 SUB_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
 PUB_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
@@ -54,6 +60,8 @@ CMD_VEL_TYPES = {"Twist": Twist, "TwistStamped": TwistStamped}
 TYPE_NAMES = {"Twist": "geometry_msgs/msg/Twist", "TwistStamped": "geometry_msgs/msg/TwistStamped"}
 INPUT_TYPES = {"ship/odom": "nav_msgs/msg/Odometry", "winch/payout_rate": "std_msgs/msg/Float64"}
 START_UP_ONLY = tuple(s.name for s in SPECS) + ("use_sim_time",)
+STEP_DELAY_ENV = "CABLE_SIM_STEP_DELAY"   # test hook: wall-clock seconds slept before every physics step,
+                                         # so that a node falls behind the clock on any machine
 UNITS = {"length": "m", "time": "s", "force": "N", "torque": "N m", "speed": "m/s", "angle": "rad",
          "depth": "m, positive down"}
 
@@ -81,6 +89,18 @@ def build_scenario(cfg, dt: float | None = None):
     return cable_core.load_scenario(cfg.scenario, overrides=overrides)
 
 
+def _step_delay() -> float:
+    """The test hook's delay (s) from the environment; 0 if unset."""
+    text = os.environ.get(STEP_DELAY_ENV, "0")
+    try:
+        delay = float(text)
+    except ValueError:
+        delay = math.nan
+    if not 0.0 <= delay <= 1.0:
+        raise ConfigError(STEP_DELAY_ENV, f"(environment variable, a test hook) must be seconds in [0, 1], got {text!r}")
+    return delay
+
+
 def _seconds(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
@@ -95,11 +115,12 @@ class CableNode(Node):
         self.sim = cable_core.Simulation(self.sc)
         self.dt = float(self.sc.solver.dt)
         self.period = 1.0 / self.cfg.publish_rate
-        self._fine, self._coarse, self._coarse_mode = self.sim, None, False
+        self._fine, self._coarse = self.sim, None     # self.sim is one of them (see _coarse_mode)
         self._h_prev = self.dt          # length of the last catch-up step (s)
         if self.cfg.catchup_step > self.dt * (1 + 1e-9):
             self._coarse = cable_core.Simulation(build_scenario(self.cfg, dt=self.cfg.catchup_step))
         self._initial_state = self.sim.get_state()
+        self._step_delay = _step_delay()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         offset_norm = float(np.linalg.norm(self.cfg.tow_point_offset))
         self._v_cap = self.cfg.max_speed + self.cfg.max_yaw_rate * offset_norm
@@ -130,29 +151,30 @@ class CableNode(Node):
         self._cmd_vel_sub = None
         self._subscribe_cmd_vel(self._cmd_vel_type)
         self.create_subscription(Odometry, "ship/odom", self._on_odom, SUB_QOS,
-                                 event_callbacks=self._sub_events("ship/odom"))
+                                 event_callbacks=SubscriptionEventCallbacks(**NO_EVENTS))
         self.create_subscription(Float64, "winch/payout_rate", self._on_payout, SUB_QOS,
-                                 event_callbacks=self._sub_events("winch/payout_rate"))
+                                 event_callbacks=SubscriptionEventCallbacks(**NO_EVENTS))
         outputs = {"poses": (PoseArray, "cable/poses"), "tension": (WrenchStamped, "cable/tension"),
                    "body_pose": (PoseStamped, "body/pose"), "body_depth": (Float64, "body/depth"),
                    "body_depth_stamped": (Vector3Stamped, "body/depth_stamped"),
                    "body_tension": (WrenchStamped, "body/tension"),
                    "ship_pose": (PoseStamped, "cable/ship_pose"), "markers": (MarkerArray, "cable/markers")}
-        self._pub = {key: self.create_publisher(kind, topic, PUB_QOS, event_callbacks=self._pub_events(topic))
-                     for key, (kind, topic) in outputs.items()}
-        self._description_pub = self.create_publisher(String, "cable/description", LATCHED_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", PUB_QOS)
+        self._pub = {key: self._publisher(kind, topic, PUB_QOS) for key, (kind, topic) in outputs.items()}
+        self._description_pub = self._publisher(String, "cable/description", LATCHED_QOS)
+        self._diag_pub = self._publisher(DiagnosticArray, "/diagnostics", PUB_QOS)
+        self._subscriber_counts = {}    # output topic -> subscriber count at the last graph check
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if self._use_sim_time:
             # ticks follow the /clock messages themselves (a ROS-time timer was seen to stall on a
             # stepped /clock); the node clock follows the same messages
             self._next_tick = -math.inf
-            self.create_subscription(ClockMsg, "/clock", self._on_clock, SUB_QOS)
+            self.create_subscription(ClockMsg, "/clock", self._on_clock, SUB_QOS,
+                                     event_callbacks=SubscriptionEventCallbacks(**NO_EVENTS))
         else:
             self.create_timer(self.period, self._on_tick)
         self.create_timer(1.0, self._on_diagnostics, clock=self._steady)
-        self.create_timer(0.25, self._check_input_publishers, clock=self._steady)
+        self.create_timer(0.25, self._check_graph, clock=self._steady)
         if self.dt > self.period * (1 + 1e-9):
             self.get_logger().warning(f"physics step {self.dt:g} s is longer than the publish period "
                                       f"{self.period:g} s: states are published at most at {1 / self.dt:g} Hz")
@@ -161,6 +183,11 @@ class CableNode(Node):
             f"scenario {self.cfg.scenario}: {self.sim.outputs()['n_nodes']:.0f} nodes, "
             f"cable {self.sim.outputs()['cable_length']:g} m, physics step {self.dt:g} s, "
             f"publish {self.cfg.publish_rate:g} Hz, ship/cmd_vel as {self.cfg.cmd_vel_type}")
+
+    @property
+    def _coarse_mode(self) -> bool:
+        """Catching up: self.sim is the coarse Simulation."""
+        return self.sim is self._coarse
 
     # ---------------------------------------------------------------- set-up helpers
     def _declare(self, spec):
@@ -182,15 +209,9 @@ class CableNode(Node):
             self._warned_once.add(key)
             self.get_logger().warning(text)
 
-    def _sub_events(self, topic: str):
-        return SubscriptionEventCallbacks(incompatible_qos=lambda event: self._warn_once(
-            ("qos", topic), f"a publisher on {topic} has an incompatible QoS (policy "
-                            f"{event.last_policy_kind}): its messages are not received"))
-
-    def _pub_events(self, topic: str):
-        return PublisherEventCallbacks(incompatible_qos=lambda event: self._warn_once(
-            ("qos", topic), f"a subscriber of {topic} asks for an incompatible QoS (policy "
-                            f"{event.last_policy_kind}); the outputs are reliable and volatile"))
+    def _publisher(self, kind, topic: str, qos: QoSProfile):
+        """A publisher without QoS event handlers (its subscribers are checked by _check_outputs)."""
+        return self.create_publisher(kind, topic, qos, event_callbacks=PublisherEventCallbacks(**NO_EVENTS))
 
     def _subscribe_cmd_vel(self, type_name: str):
         if self._cmd_vel_sub is not None:
@@ -198,7 +219,36 @@ class CableNode(Node):
         self._cmd_vel_type = type_name
         self._cmd_vel_sub = self.create_subscription(
             CMD_VEL_TYPES[type_name], "ship/cmd_vel", self._on_cmd_vel, SUB_QOS,
-            event_callbacks=self._sub_events("ship/cmd_vel"))
+            event_callbacks=SubscriptionEventCallbacks(**NO_EVENTS))
+
+    def _check_graph(self):
+        """Every 0.25 s (steady): the input publishers' types and the output subscribers' QoS and types."""
+        self._check_input_publishers()
+        self._check_outputs()
+
+    def _check_outputs(self):
+        """Warn once per output topic on which a subscriber has an incompatible QoS or another type (it
+        receives nothing); an output's endpoints are read only when its subscriber count changed."""
+        for pub in (*self._pub.values(), self._description_pub, self._diag_pub):
+            topic = pub.topic_name
+            count = self.count_subscribers(topic)
+            if count == self._subscriber_counts.get(topic):
+                continue
+            own = next((info for info in self.get_publishers_info_by_topic(topic)
+                        if (info.node_name, info.node_namespace) == (self.get_name(), self.get_namespace())), None)
+            if own is None:     # not in the graph yet: next time
+                continue
+            self._subscriber_counts[topic] = count
+            for info in self.get_subscriptions_info_by_topic(topic):
+                compatibility, reason = qos_check_compatible(own.qos_profile, info.qos_profile)
+                if compatibility == QoSCompatibility.ERROR:
+                    self._warn_once(("qos", topic), f"a subscriber of {topic} ({info.node_namespace.rstrip('/')}/"
+                                                    f"{info.node_name}) asks for an incompatible QoS "
+                                                    f"({reason.rstrip(';')}): it receives nothing")
+                if info.topic_type != own.topic_type:
+                    self._warn_once(("type", topic, info.topic_type),
+                                    f"a subscriber of {topic} has type {info.topic_type}, but the node publishes "
+                                    f"{own.topic_type} there: it receives nothing")
 
     def _check_input_publishers(self):
         """Follow the publishers' type on ship/cmd_vel ('auto'); warn once per publisher type that
@@ -387,7 +437,7 @@ class CableNode(Node):
                                       f"in steps of up to {self.cfg.catchup_step:g} s",
                                       throttle_duration_sec=WARN_THROTTLE)
             self._coarse.rollback(self.sim.checkpoint())
-            self.sim, self._coarse_mode, self._h_prev = self._coarse, True, self.dt
+            self.sim, self._h_prev = self._coarse, self.dt
         steps = 0
         while self._coarse_mode and time.perf_counter() - start <= self.period:
             lag = now - self._sim_ros()
@@ -411,7 +461,7 @@ class CableNode(Node):
         """Back to the fine Simulation with the coarse one's state."""
         if self._coarse_mode:
             self._fine.rollback(self._coarse.checkpoint())
-            self.sim, self._coarse_mode = self._fine, False
+            self.sim = self._fine
 
     def _drop(self, now: float, lag: float):
         """Drop the backlog: the ship still moves as commanded over it, the cable's top end follows at
@@ -443,6 +493,8 @@ class CableNode(Node):
             velocity *= self._v_cap / speed
         if self._reel_in_blocked:
             payout = max(payout, 0.0)
+        if self._step_delay:
+            time.sleep(self._step_delay)
         try:
             sim.set_inputs(ship_velocity=tuple(float(v) for v in velocity), payout_rate=payout)
             try:

@@ -4,6 +4,13 @@ parameters, status in /diagnostics, the latched description, body outputs, start
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a test-specific ROS_DOMAIN_ID and
 ROS_LOG_DIR in a temporary folder (ros2_node.harness). Physics runs on /clock in lock-step, so nothing
 here depends on the machine's speed; waits are on messages, with generous time-outs.
+
+The node's inputs are best effort (the newest command counts), and DDS may drop a sample when a loaded
+machine starves the reader: a lost command in mid-stream changes nothing (Lockstep re-sends it the next
+step), but a lost first or last command of a stream shifts the motion by exactly one step. Those tests
+accept exactly the two outcomes (received, or lost and its neighbour one step away applies), each to
+1e-6 m (the ship's motion is integrated exactly for piecewise-constant commands and a constant
+deceleration on the physics grid), not a band around them.
 """
 
 import json
@@ -18,7 +25,7 @@ import pytest
 pytest.importorskip("rclpy")
 
 import rclpy  # noqa: E402
-from geometry_msgs.msg import Twist  # noqa: E402
+from geometry_msgs.msg import PoseArray, Twist  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -71,8 +78,8 @@ def test_twist_stamped_drives_the_ship(vessel):
     assert x0 == pytest.approx(TOW_X, abs=1e-9)
     lock.run(10.0, surge=2.0)            # stamped from two steps on (Lockstep): 9.9 s at 2 m/s
     tow, body = tow_and_body(client.latest("cable/poses"))
-    # (best effort on a loaded machine may lose the first command: then it starts a step later)
-    assert tow[0] - x0 == pytest.approx(2.0 * (10.0 - 2 * lock.dt), abs=2.0 * lock.dt + 1e-6)
+    moved = tow[0] - x0                  # or 9.85 s if the first command was lost (module docstring)
+    assert min(abs(moved - 2.0 * (10.0 - k * lock.dt)) for k in (2, 3)) < 1e-6, moved
     assert body[0] < tow[0]                                    # trails astern
     values = wait_diagnostics(client, lambda v: True, timeout=10.0)
     assert values["cmd_vel_type"] == "TwistStamped" and values["command_source"] == "cmd_vel"
@@ -86,12 +93,15 @@ def test_timeout_decelerates_instead_of_stopping(vessel):
     t_last = round(lock.t + lock.dt, 9)                        # stamp of the last command
     x_last = ship_x_at(client, lock.t) + 2.0 * lock.dt
     lock.run(8.0, surge=None)                                  # no more commands
-    # 2 m/s for the 1 s time-out, then 0.5 m/s^2 to rest: 2 s of coasting and 4 m more
-    # (to a step of motion, 0.1 m: best effort on a loaded machine may lose the last command; an instant
-    # stop would be 4 m short)
-    for dt_after, expected in ((0.5, 1.0), (TIMEOUT + 1.0, 2.0 + 1.75), (TIMEOUT + 4.0, 6.0), (7.0, 6.0)):
-        stamp = round(t_last + dt_after, 9)
-        assert ship_x_at(client, stamp) - x_last == pytest.approx(expected, abs=2.0 * lock.dt + 1e-6), dt_after
+
+    def travelled(after):       # 2 m/s for the 1 s time-out, then 0.5 m/s^2 to rest: 4 m more in 4 s
+        coast = min(max(after - TIMEOUT, 0.0), 2.0 / DECEL)
+        return 2.0 * min(after, TIMEOUT) + 2.0 * coast - 0.5 * DECEL * coast ** 2
+    moved = {after: ship_x_at(client, round(t_last + after, 9)) - x_last for after in (0.5, 1.5, 2.0, 5.0, 7.0)}
+    # the last command received, or lost (module docstring): then the time-out runs from one step earlier
+    errors = [max(abs(x - (travelled(after + k * lock.dt) - 2.0 * k * lock.dt)) for after, x in moved.items())
+              for k in (0, 1)]
+    assert min(errors) < 1e-6, moved                           # an instant stop would be 4 m short
     tow = tow_and_body(client.latest("cable/poses"))[0]
     assert tow[0] == pytest.approx(ship_x_at(client, lock.t) - 5.0, abs=1e-6)   # the cable follows the ship
     values = wait_diagnostics(client, lambda v: v["command_source"] == "timeout", timeout=10.0,
@@ -238,3 +248,27 @@ def test_ship_pose_is_on_the_stamped_track(vessel):
     assert 2 <= moving <= 3                        # if best effort lost it on a loaded machine)
     np.testing.assert_allclose(speeds[:moving], 0.0, atol=1e-9)
     np.testing.assert_allclose(speeds[moving:], 1.5, atol=1e-6)
+
+
+def test_incompatible_output_subscribers_are_warned_once(vessel):
+    # polled from the graph (no QoS event handlers): a transient-local subscriber of a volatile output
+    # and a subscriber of another type each get one warning naming the topic
+    proc, client, lock = vessel
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    latched = client.node.create_subscription(PoseArray, "cable/poses", lambda m: None, qos)
+    context = rclpy.Context()                   # its own participant: one name, one type per participant
+    rclpy.init(context=context, domain_id=DOMAIN)
+    other = rclpy.create_node("wrong_type", namespace="/v", context=context)
+    try:
+        other.create_subscription(Twist, "cable/tension", lambda m: None, 10)
+        qos_warning = "a subscriber of /v/cable/poses (/v/cable_test_client) asks for an incompatible QoS"
+        type_warning = "a subscriber of /v/cable/tension has type geometry_msgs/msg/Twist"
+        client.spin_until(lambda: qos_warning in proc.output() and type_warning in proc.output(), 10.0,
+                          "the output warnings")
+        assert "Volatile publisher and transient local subscription" in proc.output()
+        lock.run(1.0)                            # more graph checks and states: no repeats
+        assert proc.output().count(qos_warning) == 1 and proc.output().count(type_warning) == 1
+    finally:
+        client.node.destroy_subscription(latched)
+        other.destroy_node()
+        rclpy.try_shutdown(context=context)

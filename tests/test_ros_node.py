@@ -21,6 +21,7 @@ from ros2_node.config import DEFAULT_SCENARIO  # noqa: E402
 from ros2_node.harness import (Client, Lockstep, NodeProcess, diagnostic_values,  # noqa: E402
                                isolated, stamp_seconds, tow_and_body, wait_diagnostics)
 from ros2_node.harness import running as running_in  # noqa: E402
+from ros2_node.sim_node import STEP_DELAY_ENV  # noqa: E402
 
 DOMAIN = 60 + os.getpid() % 40
 # the paper's release scenario, shortened to 30 m in six 5 m elements to be quick
@@ -32,8 +33,13 @@ WET_WEIGHT_PER_M = (MASS_PER_M - RHO * math.pi * DIAMETER ** 2 / 4) * G
 TOW_POINT = np.array([5.0, 0.0, 0.0])   # initial_ship_pose [10, 0, 0] with tow_point_offset [-5, 0, 0]
 
 
-def running(workdir, ns, params, sim_time=False, first_topic="cable/poses"):
-    return running_in(workdir, DOMAIN, ns, params, sim_time=sim_time, first_topic=first_topic)
+# a node that cannot keep up on any machine, fast or busy: 1 ms physics steps, each after a 2 ms sleep
+# (sim_node.STEP_DELAY_ENV), so fine steps advance at most half as fast as the clock
+SLOW_DT, SLOW_ENV = 0.001, {STEP_DELAY_ENV: "0.002"}
+
+
+def running(workdir, ns, params, sim_time=False, first_topic="cable/poses", env=None):
+    return running_in(workdir, DOMAIN, ns, params, sim_time=sim_time, first_topic=first_topic, env=env)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -265,16 +271,16 @@ def drive_stamped(client, speed, seconds, lead, rate=20.0):
 
 
 def test_falling_behind_keeps_the_commanded_track(tmp_path):
-    # 0.05 ms physics steps: 400 sub-steps per 20 ms tick, far more than one core can do in real time
-    # (with the compiled step, 200 came close to keeping up on a fast machine);
-    # the node catches up in coarse steps (up to 0.1 s) and the tow point stays on the commanded track
+    # fine steps at half the clock's pace at most (SLOW_ENV): the node catches up in coarse steps (up to
+    # 0.1 s, each also after the 2 ms sleep, so about 40x faster than real time) and the tow point stays
+    # on the commanded track
     # (max_lag 5 s: no backlog is dropped even if the machine stalls the node for a while; command_timeout
     # 5 s: a test process starved for more than the default 0.5 s between two commands must not make the
     # ship slow down on its own, as it did once under load, 2 cm short of the commanded track)
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.00005, "publish_rate": 50.0, "max_lag": 5.0,
+    params = {"scenario_overrides": COARSE, "physics_dt": SLOW_DT, "publish_rate": 50.0, "max_lag": 5.0,
               "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0],
               "command_timeout": 5.0}
-    proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow")
+    proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow", env=SLOW_ENV)
     client = Client(DOMAIN, ns="/slow", stamped=True)
     try:
         client.wait_ready(proc)
@@ -306,11 +312,11 @@ def test_falling_behind_keeps_the_commanded_track(tmp_path):
 
 
 def test_falling_behind_without_catch_up_drops_the_backlog(tmp_path):
-    # 0.05 ms physics steps, 400 per 20 ms tick: the node cannot keep up (at 0.2 ms, 100 per tick, the
-    # compiled step nearly did: clock tracking 0.9 once)
-    params = {"scenario_overrides": COARSE, "physics_dt": 0.00005, "publish_rate": 50.0, "max_lag": 0.5,
+    # fine steps at half the clock's pace at most (SLOW_ENV), no catch-up: the lag passes max_lag within
+    # about a second and the backlog is dropped
+    params = {"scenario_overrides": COARSE, "physics_dt": SLOW_DT, "publish_rate": 50.0, "max_lag": 0.5,
               "catchup_step": 0.0}
-    with running(tmp_path, "/drop", params) as (proc, client):
+    with running(tmp_path, "/drop", params, env=SLOW_ENV) as (proc, client):
         values = wait_diagnostics(client, lambda v: v["level"] == 1 and float(v["dropped_time_s"]) > 0,
                                   timeout=30.0, what="diagnostics WARN with dropped time")
         assert "keep up" in values["message"] and int(values["overruns"]) > 0
