@@ -531,7 +531,9 @@ class CableNode(Node):
         self._msgs.update(stamp, positions, tangents, force, self.ship.p, self.ship.q, self.cfg.tow_point_offset,
                           out["tension_bottom"])
         for name, msg in self._msgs.all().items():
-            self._pub[name].publish(msg)
+            publisher = self._pub[name]
+            if publisher.get_subscription_count():   # converting and serializing a message costs up to
+                publisher.publish(msg)               # 0.12 ms; with no matched reader nobody would get it
         if self._described is None or int(out["n_nodes"]) != self._described[1]:
             self._describe(out)
 
