@@ -253,6 +253,20 @@ def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/p
             proc.stop()
 
 
+@contextmanager
+def participant(domain_id: int, name: str, ns: str):
+    """An rclpy node in its own context (its own DDS participant: one topic name carries one type per
+    participant), destroyed at the end of the block."""
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node(name, namespace=ns, context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 class Lockstep:
     """Drives a use_sim_time node: publish /clock one physics step at a time, wait for its state."""
 
@@ -284,6 +298,11 @@ class Lockstep:
                 self.client.send_clock(self.t)
                 resent = now
             self.client.executor.spin_once(timeout_sec=0.005)
+
+    def reset(self):
+        """Reset the node (``~/reset``) and run half a second at rest from there."""
+        assert self.client.reset().success
+        self.run(0.5)
 
     def start(self):
         self.client.send_clock(self.t)

@@ -24,15 +24,14 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-import rclpy  # noqa: E402
 from geometry_msgs.msg import PoseArray, Twist  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from ros2_node.harness import (Lockstep, NodeProcess, diagnostic_values, isolated, running,  # noqa: E402
-                               stamp_seconds, tow_and_body, wait_diagnostics)
+from ros2_node.harness import (Lockstep, NodeProcess, diagnostic_values, isolated, participant,  # noqa: E402
+                               running, stamp_seconds, tow_and_body, wait_diagnostics)
 
 DOMAIN = 100 + os.getpid() % 40
 # the paper's release case, 30 m in 5 m elements; no winch drive, so a payout command is the rate at once
@@ -174,8 +173,7 @@ def test_description_is_latched(vessel):
 
 def test_body_tension_and_stamped_depth(vessel):
     proc, client, lock = vessel
-    assert client.reset().success
-    lock.run(0.5)
+    lock.reset()
     poses = client.latest("cable/poses")
     client.spin_until(lambda: all(stamp_seconds(client.latest(t).header) == stamp_seconds(poses.header)
                                   for t in ("body/tension", "body/depth_stamped")), 10.0, "the same state's messages")
@@ -190,10 +188,7 @@ def test_body_tension_and_stamped_depth(vessel):
 
 def test_incompatible_publisher_type_is_warned_once(vessel):
     proc, client, lock = vessel
-    context = rclpy.Context()                   # its own participant: one name, one type per participant
-    rclpy.init(context=context, domain_id=DOMAIN)
-    other = rclpy.create_node("wrong_type", namespace="/v", context=context)
-    try:
+    with participant(DOMAIN, "wrong_type", "/v") as other:
         pub = other.create_publisher(Twist, "ship/cmd_vel", 10)
         client.spin_until(lambda: "has type geometry_msgs/msg/Twist" in proc.output(), 10.0, "the type warning")
         for _ in range(20):
@@ -203,9 +198,6 @@ def test_incompatible_publisher_type_is_warned_once(vessel):
         lock.run(0.5, surge=1.0)                 # the TwistStamped publisher still drives it
         values = wait_diagnostics(client, lambda v: True, timeout=10.0)
         assert values["cmd_vel_type"] == "TwistStamped" and values["command_source"] == "cmd_vel"
-    finally:
-        other.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def test_slack_is_reported(vessel):
@@ -215,8 +207,7 @@ def test_slack_is_reported(vessel):
     if "slack_length" not in cable_core.Simulation(sc).outputs():
         pytest.skip("the core has no slack_length output yet")
     proc, client, lock = vessel
-    assert client.reset().success
-    lock.run(0.5)
+    lock.reset()
     lock.run(3.0, payout=5.0)                    # paid out faster than the body sinks: slack at the top
     values = wait_diagnostics(client, lambda v: float(v["slack_length_m"]) > 0 or int(v["slack_events"]) > 0,
                               timeout=10.0, what="slack in diagnostics")
@@ -237,8 +228,7 @@ def test_signal_during_start_up_exits_cleanly(tmp_path):
 
 def test_ship_pose_is_on_the_stamped_track(vessel):
     proc, client, lock = vessel
-    assert client.reset().success
-    lock.run(0.5)
+    lock.reset()
     first = len(client.received["cable/ship_pose"])
     lock.run(3.0, surge=1.5)
     xs = np.array([m.pose.position.x for _, m in client.received["cable/ship_pose"][first:]])
@@ -256,19 +246,15 @@ def test_incompatible_output_subscribers_are_warned_once(vessel):
     proc, client, lock = vessel
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     latched = client.node.create_subscription(PoseArray, "cable/poses", lambda m: None, qos)
-    context = rclpy.Context()                   # its own participant: one name, one type per participant
-    rclpy.init(context=context, domain_id=DOMAIN)
-    other = rclpy.create_node("wrong_type", namespace="/v", context=context)
     try:
-        other.create_subscription(Twist, "cable/tension", lambda m: None, 10)
-        qos_warning = "a subscriber of /v/cable/poses (/v/cable_test_client) asks for an incompatible QoS"
-        type_warning = "a subscriber of /v/cable/tension has type geometry_msgs/msg/Twist"
-        client.spin_until(lambda: qos_warning in proc.output() and type_warning in proc.output(), 10.0,
-                          "the output warnings")
-        assert "Volatile publisher and transient local subscription" in proc.output()
-        lock.run(1.0)                            # more graph checks and states: no repeats
-        assert proc.output().count(qos_warning) == 1 and proc.output().count(type_warning) == 1
+        with participant(DOMAIN, "wrong_type", "/v") as other:
+            other.create_subscription(Twist, "cable/tension", lambda m: None, 10)
+            qos_warning = "a subscriber of /v/cable/poses (/v/cable_test_client) asks for an incompatible QoS"
+            type_warning = "a subscriber of /v/cable/tension has type geometry_msgs/msg/Twist"
+            client.spin_until(lambda: qos_warning in proc.output() and type_warning in proc.output(), 10.0,
+                              "the output warnings")
+            assert "Volatile publisher and transient local subscription" in proc.output()
+            lock.run(1.0)                        # more graph checks and states: no repeats
+            assert proc.output().count(qos_warning) == 1 and proc.output().count(type_warning) == 1
     finally:
         client.node.destroy_subscription(latched)
-        other.destroy_node()
-        rclpy.try_shutdown(context=context)

@@ -202,8 +202,7 @@ def test_under_way_body_trails_and_rises(simtime):
 
 def test_payout_lengthens_cable_and_adds_poses(simtime):
     proc, client, lock = simtime
-    assert client.reset().success
-    lock.run(0.5)
+    lock.reset()
     n0 = len(client.latest("cable/poses").poses)
     assert polyline_length(client.latest("cable/poses")) == pytest.approx(LENGTH, rel=2e-3)
     lock.run(12.0, payout=1.0)
@@ -328,8 +327,7 @@ def test_falling_behind_without_catch_up_drops_the_backlog(tmp_path):
 
 def test_odometry_overrides_cmd_vel(simtime):
     proc, client, lock = simtime
-    assert client.reset().success
-    lock.run(0.5)
+    lock.reset()
     t_start = lock.t
     # odometry: the ship moves at 1 m/s from its initial pose, while cmd_vel asks for 3 m/s
     lock.run(10.0, surge=3.0, odom=lambda t: ((10.0 + (t - t_start), 0.0, 0.0), 0.0, 1.0))
@@ -340,8 +338,7 @@ def test_odometry_overrides_cmd_vel(simtime):
 
 def test_reel_in_stops_at_the_minimum_length(simtime):
     proc, client, lock = simtime
-    assert client.reset().success
-    lock.run(0.5)
+    lock.reset()
     lock.run(15.0, payout=-3.0)                     # would be 35.75 m of reel-in (the drive): stops at 1.5 m
     values = wait_diagnostics(client, lambda v: v["level"] == 1, what="diagnostics WARN")
     assert "reel-in stopped" in values["message"]
