@@ -212,7 +212,8 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         isolate_environment(domain_id, Path(tmp) / "log")
         in_process(overrides, args.seconds, domain_id)
-        n_poses = as_process(overrides, args.seconds, domain_id, Path(tmp), [t for t in args.subscribe.split(",") if t])
+        subscribe = [t for t in args.subscribe.split(",") if t]
+        n_poses = as_process(overrides, args.seconds, domain_id, Path(tmp), subscribe)
         floor(n_poses, args.seconds, domain_id, Path(tmp))
     print(f"\nload average {os.getloadavg()[0]:.2f} at the end")
 

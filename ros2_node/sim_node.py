@@ -25,7 +25,8 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy, qos_check_compatible
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
+                       qos_check_compatible)
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Header, String
 from std_srvs.srv import Trigger
@@ -97,7 +98,8 @@ def _step_delay() -> float:
     except ValueError:
         delay = math.nan
     if not 0.0 <= delay <= 1.0:
-        raise ConfigError(STEP_DELAY_ENV, f"(environment variable, a test hook) must be seconds in [0, 1], got {text!r}")
+        raise ConfigError(STEP_DELAY_ENV, f"(environment variable, a test hook) must be seconds in [0, 1], "
+                                          f"got {text!r}")
     return delay
 
 
