@@ -66,13 +66,14 @@ def write_params(path: Path, params: dict) -> Path:
 
 
 class NodeProcess:
-    """``python -m ros2_node.node`` in namespace ``ns`` with a params file; stdout/stderr to files."""
+    """``python -m ros2_node.node`` in namespace ``ns`` with a params file and the environment variables
+    ``env`` added (e.g. sim_node.STEP_DELAY_ENV); stdout/stderr to files."""
 
     def __init__(self, workdir: Path, domain_id: int, params: dict, ns: str = "/tow",
-                 extra_args: tuple = ()):
+                 extra_args: tuple = (), env: dict | None = None):
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
-        env = isolate_environment(domain_id, self.workdir / "log", dict(os.environ))
+        env = isolate_environment(domain_id, self.workdir / "log", {**os.environ, **(env or {})})
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [env.get("PYTHONPATH"), str(REPO)]))
         env["PYTHONUNBUFFERED"] = "1"
         params_file = write_params(self.workdir / "params.yaml", params)
@@ -237,10 +238,11 @@ def wait_diagnostics(client, predicate, timeout=5.0, what="diagnostics"):
 
 
 @contextmanager
-def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/poses", stamped=False):
-    """A node process in namespace ns and a client beside it (TwistStamped commands if ``stamped``);
-    both stopped at the end."""
-    proc = NodeProcess(workdir, domain_id, params, ns=ns)
+def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/poses", stamped=False,
+            env=None):
+    """A node process in namespace ns (with the environment variables ``env`` added) and a client beside
+    it (TwistStamped commands if ``stamped``); both stopped at the end."""
+    proc = NodeProcess(workdir, domain_id, params, ns=ns, env=env)
     client = Client(domain_id, ns=ns, stamped=stamped)
     try:
         client.wait_ready(proc, sim_time=sim_time, first_topic=None if sim_time else first_topic)
@@ -249,6 +251,20 @@ def running(workdir, domain_id, ns, params, sim_time=False, first_topic="cable/p
         client.close()
         if proc.proc.poll() is None:
             proc.stop()
+
+
+@contextmanager
+def participant(domain_id: int, name: str, ns: str):
+    """An rclpy node in its own context (its own DDS participant: one topic name carries one type per
+    participant), destroyed at the end of the block."""
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node(name, namespace=ns, context=context)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 class Lockstep:
@@ -282,6 +298,11 @@ class Lockstep:
                 self.client.send_clock(self.t)
                 resent = now
             self.client.executor.spin_once(timeout_sec=0.005)
+
+    def reset(self):
+        """Reset the node (``~/reset``) and run half a second at rest from there."""
+        assert self.client.reset().success
+        self.run(0.5)
 
     def start(self):
         self.client.send_clock(self.t)
