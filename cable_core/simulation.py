@@ -24,7 +24,8 @@ from .validation import decode_state, encode_state
 from .validation import duration as checked_duration
 
 # A failed step is retried with the step halved up to this many times before SolverDivergence; a step
-# in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped).
+# in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped),
+# if the halved steps reach the element's axial period (longer ones cannot follow the snap)
 MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
 # error-controlled steps (solver.tolerance > 0): the step-size controller's safety factor and its bounds on
@@ -269,7 +270,8 @@ class Simulation:
                 raise _Rejected(error)
             if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
                 self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
-            if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension):
+            if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension,
+                                                   h * 0.5 ** halvings_left):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
             self._undo_step(saved)
@@ -308,15 +310,21 @@ class Simulation:
             motion.base, motion.base_time = base, base_time
         self._cache_key = None          # re-evaluated on demand, as after rollback()
 
-    def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
+    def _snapped(self, before: np.ndarray, after: np.ndarray, shortest: float) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
-        one step on the tension-only law: the snap, an impact that lasts about the element's axial
-        half period, is then not resolved, and the implicit step would overshoot it by about
-        EA v h / L. The step is then halved (down to MAX_STEP_HALVINGS)."""
-        width = self.model.props.slack_width
+        one step on the tension-only law, and the halved steps, down to `shortest` (s), reach that
+        element's axial period 2 pi L sqrt(m / EA) (m with the axial added mass). The snap, an impact
+        that lasts about half that period, is then not resolved, and the implicit step would overshoot
+        it by about EA v h / L: the step is halved (down to MAX_STEP_HALVINGS). Steps that stay longer
+        than the period cannot follow the snap either; halving them only changes the step size, which
+        rings the unresolved axial mode (2 elements of the flume at 0.1 s: 22 slack events and 442 N
+        peaks against 1 and 16 N unhalved, a fine reference never going slack at 15.8 N)."""
+        p = self.model.props
+        width = p.slack_width
         if width <= 0.0 or before.size != after.size or before.min() > 0.0:   # compression allowed,
             return False                                    # re-meshed, or no element was slack
-        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * self.model.props.EA)))
+        period = 2.0 * np.pi * self.model.L * np.sqrt((p.mass_per_length + p.ca_t * p.rho_area) / p.EA)
+        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * p.EA) & (period >= shortest)))
 
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:

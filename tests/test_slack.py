@@ -141,8 +141,8 @@ def test_rebound_period_and_height():
 
 def test_snap_peak_converges_with_time_step_and_mesh():
     """The drop's peak converges as the step shrinks: steps of 50, 20, 8 and 1 ms (the snap step
-    halved down to 1/16 of them) give peaks within 3.5 %, 0.3 % and 0.05 % of the 1 ms one (measured
-    2.98 %, 0.26 %, 0.013 %: the errors shrink by 10-20x per 2.5x step). With 5, 10 and 20 elements the
+    halved down to 1/16 of them, where that reaches the elements' 2 ms axial period: not at 50 ms)
+    give peaks within 3.5 %, 0.3 % and 0.05 % of the 1 ms one (measured 1.92 %, 0.26 %, 0.013 %). With 5, 10 and 20 elements the
     peak approaches the energy balance at first order (measured -1.0, -0.50, -0.24 %): the default
     damping is critical for each element, so its share of the bounce's damping halves with the
     element length; each halving must at least divide the error by 1.7."""
@@ -154,6 +154,29 @@ def test_snap_peak_converges_with_time_step_and_mesh():
     meshes = np.array([drop_peak(drop_case(elements=n), h, 0.9)[0] for n in (5, 10, 20)])
     mesh_errors = np.abs(meshes / expected - 1.0)
     assert np.all(mesh_errors[1:] * 1.7 <= mesh_errors[:-1]) and mesh_errors[-1] < 3e-3, mesh_errors
+
+
+def test_a_snap_the_halved_steps_cannot_follow_is_not_halved():
+    """The paper's flume on 2 elements at 0.1 s: the 3 kn current's start rings the unresolved axial
+    mode (the sinker on 1.83 m elements, axial period 2.7 ms) and an element goes slack once. Steps
+    halved to 6.25 ms still cannot follow that snap; halving them only changed the step size and rang
+    the mode on (12 slack events in 3 s, peaks of 442 N). They are accepted unhalved: no rejected
+    step, and the peak top tension within 5 % of a 20-element run at 5 ms, which never goes slack
+    (15.75 N; measured +2.0 %). That snaps the halvings do reach are still halved is the drop's
+    convergence test above (without halving its 8 ms peak is 3 % off)."""
+    path = ROOT / "scenarios" / "paper_flume.toml"
+    peaks = []
+    for elements, dt in ((2, 0.1), (20, 0.005)):
+        sc = cable_core.load_scenario(path, overrides=[f"cable.elements={elements}", f"solver.dt={dt}",
+                                                       "solver.output_interval=0.1"])
+        sim = cable_core.Simulation(sc)
+        sim.run(3.0)
+        peaks.append(sim.extremes["tension_top"]["max"])
+        if elements == 2:
+            assert sim.work["rejected_steps"] == 0 and len(sim.slack_events) <= 1
+        else:
+            assert not sim.slack_events
+    assert peaks[0] == pytest.approx(peaks[1], rel=5e-2)
 
 
 # --------------------------------------------------------------------------- the slack scenarios
