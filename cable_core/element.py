@@ -134,10 +134,13 @@ class ElementState:
 
 
 def element_state(quad: ElementQuadrature, X: np.ndarray, props: "CableProperties",
-                  V: np.ndarray | None = None, payout_rate: float = 0.0) -> ElementState:
+                  V: np.ndarray | None = None, payout_rate: float = 0.0,
+                  springs: np.ndarray | None = None) -> ElementState:
     """Evaluate the spline of element DOFs X (ne, 4, 3) at the Gauss points; V: element velocity DOFs
     (the strain rate of the axial damping; None = at rest); payout_rate (m/s): the first element's
-    unstretched length grows at this rate, which is no strain rate."""
+    unstretched length grows at this rate, which is no strain rate; springs (ne,) bool: elements that
+    push back elastically (T = EA x, x the viscoelastic strain) where the tension-only law leaves them
+    slack (the first Newton iteration of a step, integrators.GeneralizedAlpha)."""
     Y = evaluate_element(X, quad.all_shapes)                  # one matmul for all four derivatives
     ng = quad.xi.size
     r, p, rpp, r3 = Y[:, :ng], Y[:, ng:2 * ng], Y[:, 2 * ng:3 * ng], Y[:, 3 * ng:]
@@ -156,6 +159,11 @@ def element_state(quad: ElementQuadrature, X: np.ndarray, props: "CablePropertie
     damping = element_damping(quad.L, props.EA, props.mass_per_length, props.damping_ratio)
     tension, stiffness, rate_stiffness = axial_force(strain, strain_rate, props.EA, props.slack_width,
                                                      damping)                   # eq. 27 with the axial law
+    if springs is not None:
+        spring = springs & (tension <= 0.0)
+        elastic = axial_force(strain, strain_rate, props.EA, 0.0, damping)
+        tension, stiffness, rate_stiffness = (np.where(spring, e, t) for e, t in
+                                              zip(elastic, (tension, stiffness, rate_stiffness)))
     return ElementState(r, p, rpp, r3, stretch, t, strain, a, b, tension, stiffness, rate_stiffness)
 
 

@@ -131,7 +131,9 @@ class RK4:
             q[node], v[node] = pos, vel
         return v, accelerations(model, q, v, t, payout_rate, self.counters)
 
-    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
+    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0,
+             taut: np.ndarray | None = None) -> DynamicState:
+        """One step of h s from s at t (s); taut is GeneralizedAlpha.step's (not used here)."""
         k1q, k1v = self._derivative(model, s.q, s.v, t, payout_rate)
         k2q, k2v = self._derivative(model, s.q + 0.5 * h * k1q, s.v + 0.5 * h * k1v, t + 0.5 * h, payout_rate)
         k3q, k3v = self._derivative(model, s.q + 0.5 * h * k2q, s.v + 0.5 * h * k2v, t + 0.5 * h, payout_rate)
@@ -152,6 +154,13 @@ class GeneralizedAlpha:
     rho_inf in [0, 1]: spectral radius at infinite step (1 = no numerical damping, trapezoidal rule).
     Newton stops when the position error left after a correction, the correction itself or its
     estimate from the contraction rate of the last two, is below newton_tol * cable length (m).
+    The first iteration lets the elements that were taut at the step's start push back elastically
+    where the predictor compresses them (T = EA x instead of the tension-only law's 0): a nearly
+    inextensible line is stretched by millimetres, the predictor is off by centimetres, and an element
+    it leaves slack has no axial stiffness, so exact Newton threw the nodes metres away from there
+    (mooring, 25 m elements at 1 s: 7.4 iterations a step, 4.5 with the springs). That iteration
+    solves other equations only if a spring is compressed at it; only an iteration that solved the true
+    ones may end the loop, so the converged state is the tension-only law's.
     The unknowns are the accelerations at t_{n+1}; corrections are solved for as position increments
     dq = beta' d(q_tt), with beta' = h^2 beta (1 - alpha_f) / (1 - alpha_m).
 
@@ -175,10 +184,15 @@ class GeneralizedAlpha:
         self._counts = np.zeros(3, dtype=np.int64)     # the compiled step's counts of one call
         self._info = np.zeros(1)
 
-    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
+    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0,
+             taut: np.ndarray | None = None) -> DynamicState:
+        """One step of h s from s at t (s), the first element growing at payout_rate (m/s); taut (ne,)
+        bool: the elements taut at the start (the first iteration's springs; None: none)."""
         self.last_evaluation = None
+        if taut is None or model.props.slack_width <= 0.0 or taut.size != model.L.size:
+            taut = np.zeros(model.L.size, dtype=bool)     # (on the elastic law, springs change nothing)
         if model.evaluation == "numba":
-            return self._compiled_step(model, s, t, h, payout_rate)
+            return self._compiled_step(model, s, t, h, payout_rate, taut)
         am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
         beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
         gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
@@ -201,7 +215,8 @@ class GeneralizedAlpha:
         last_size = 0.0
         work = self.counters
         for it in range(1, self.max_iterations + 1):
-            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate)
+            springs = taut if it == 1 and taut.any() else None
+            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate, springs=springs)
             work.newton_iterations += 1
             work.function_evaluations += 1
             work.jacobian_evaluations += 1
@@ -223,7 +238,8 @@ class GeneralizedAlpha:
             # corrections (Hairer & Wanner, Solving ODEs II, Sec. IV.8)
             size = np.abs(dq).max()
             theta = size / last_size if it > 1 else 1.0
-            if size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol):
+            exact = springs is None or not np.any(ev.tension[springs] < 0.0)   # no spring compressed
+            if exact and (size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol)):
                 break
             last_size = size
         else:
@@ -235,7 +251,8 @@ class GeneralizedAlpha:
         check_step(model, s.q, q, v)
         return DynamicState(q, v, acc, a_new)
 
-    def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float) -> DynamicState:
+    def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float,
+                       taut: np.ndarray) -> DynamicState:
         """The step in one call of kernels._alpha_step; its status code becomes the StepFailure the
         numpy path raises, and the evaluation of the new state is kept as last_evaluation."""
         n = model.n_nodes
@@ -255,7 +272,8 @@ class GeneralizedAlpha:
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
             self.newton_tol * max(float(model.L.sum()), 1.0), self.max_iterations, kin_nodes, kin_q, kin_v,
             model.b, model.plain_records, model.band_pattern(model.prescribed_nodes()).plain_band, model.point_nodes,
-            model._point_forces, Q, payout_rate, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info)
+            model._point_forces, Q, payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts,
+            info)
         work = self.counters
         work.newton_iterations += int(counts[0])
         work.jacobian_evaluations += int(counts[0])

@@ -228,12 +228,13 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 
 
 @_njit
-def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode,
+def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode, springs,
                   f, tension, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
     by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3), which
     start at zero. mesh, material, hydro, seabed: the records of this module (Mesh, ...); torque Q in
-    N m, payout_rate in m/s."""
+    N m, payout_rate in m/s; springs (ne,) bool: elements that push back elastically when compressed
+    (element.element_state's springs)."""
     C_bands, L, weights, bending = mesh.C_bands, mesh.L, mesh.weights, mesh.bending
     phi, dphi, d2phi, dphi_ends = mesh.phi, mesh.dphi, mesh.d2phi, mesh.dphi_ends
     EA, slack_width, damping_ratio = material.EA, material.slack_width, material.damping_ratio
@@ -302,8 +303,10 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
                 strain_rate += a[j, c] * Vd[j, c]
         if e == 0:                     # the first element grows by payout: no strain rate of its own
             strain_rate -= arc / L[0] * payout_rate
-        T, dT_deps, dT_drate = _axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, slack_width,
-                                            _element_damping(L[e], EA, mass_per_length, damping_ratio))
+        damping = _element_damping(L[e], EA, mass_per_length, damping_ratio)
+        T, dT_deps, dT_drate = _axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, slack_width, damping)
+        if springs[e] and T <= 0.0:    # compressed (or at rest) on the tension-only law: the elastic law
+            T, dT_deps, dT_drate = _axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, 0.0, damping)
         tension[e] = T
         for g in range(ng):
             w = weights[e, g]
@@ -499,13 +502,13 @@ def _body_force(v_rel, z, body, force, d_dv):
 
 @_njit
 def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                  payout_rate, mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
+                  payout_rate, mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
                   nodal_da):
     """CableModel.evaluate compiled: the cable's forces (_cable_forces; end_forces (2, 3) gets its
     forces on the end nodes), then the point loads (rows point_nodes, loads (k, 3), N) and the body at
     the bottom node (drag, weight, inertia, seabed contact) with their nodal Jacobians
     nodal_dq, nodal_dv, nodal_da (N+1, 3, 3), which start at zero."""
-    _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode,
+    _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode, springs,
                   f, tension, p_nodes, H_X, H_V, H_A)
     n = q.shape[0]
     for c in range(3):
@@ -657,10 +660,11 @@ def _worst_node(f):
 @_njit
 def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
                 kin_nodes, kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque,
-                payout_rate, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info):
+                payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info):
     """One generalized-alpha step from the state (q_n, v_n, acc_n, a_n) over h (s): the whole of
     integrators.GeneralizedAlpha.step (predictor, Newton on the banded augmented system of model.py,
-    its stopping test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
+    its first iteration with the elements taut at the start (taut, (ne,) bool) as springs, its stopping
+    test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
     their positions and velocities at t + h; records, band_fields: plain(Records) and plain(Band).
     Fills q, v, acc, a_new (N+1, 3) and the forces, tensions, nodal slopes, end forces and nodal
     Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:3] += Newton iterations, LU
@@ -708,6 +712,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     ab = np.empty((nb, 2 * band.kl + band.ku + 1))
     ipiv = np.empty(nb, dtype=np.int64)
     x = np.empty(nb)
+    no_springs = np.zeros(ne, dtype=np.bool_)
     last_size = 0.0
     size = 0.0
     converged = False
@@ -716,13 +721,19 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         H_V[:] = 0.0
         H_A[:] = 0.0
         nodal[:] = 0.0
+        springs = taut if it == 1 else no_springs
         _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                      payout_rate, all_jacobians, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
-                      nodal_da)
+                      payout_rate, all_jacobians, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq,
+                      nodal_dv, nodal_da)
         counters[0] += 1
         counters[2] += 1
         if not np.isfinite(f.sum()):
             return STEP_NONFINITE_RESIDUAL, _worst_node(f)      # its first non-finite row
+        # the iteration solved the true equations unless a spring was compressed
+        exact = True
+        for e in range(ne):
+            if springs[e] and tension[e] < 0.0:
+                exact = False
         # Newton on the equations of motion f(q, q_t, q_tt) = 0 at the free nodes (eq. 32): solve
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
@@ -748,7 +759,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         # estimate theta / (1 - theta) |dq| from the contraction theta of the last two corrections
         # (Hairer & Wanner, Solving ODEs II, Sec. IV.8)
         theta = size / last_size if it > 1 else 1.0
-        if size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol):
+        if exact and (size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol)):
             converged = True
             break
         last_size = size
@@ -784,19 +795,19 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     nodal[:] = 0.0
     no_jacobian = np.zeros((0, 4, 4, 3, 3))
     _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                  payout_rate, no_jacobians, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian, end_forces,
-                  nodal_dq, nodal_dv, nodal_da)
+                  payout_rate, no_jacobians, no_springs, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian,
+                  end_forces, nodal_dq, nodal_dv, nodal_da)
     return STEP_OK, 0
 
 
-def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian):
+def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian, springs=None):
     """CableModel.evaluate's numbers, compiled (_nodal_forces): the generalized nodal forces f (N),
     element tensions (N), nodal unit tangents, the cable's forces on the end nodes (2, 3), the nodal
     Jacobians (dq, dv, dq_tt: each (N+1, 3, 3)) and the element Jacobians (None unless asked for; as
     element.element_forces), from nodal positions q (m), velocities v (m/s) and accelerations acc
     (m/s^2), all (N+1, 3). records: the model's Records (three or more nodes); b the boundary vector
     of eq. 31; point_nodes, point_loads: rows of f and their loads (k, 3) in N; torque Q in N m;
-    payout_rate (m/s) as element.element_state."""
+    payout_rate (m/s) and springs ((ne,) bool or None) as element.element_state."""
     n, ne = q.shape[0], q.shape[0] - 1
     mode = JACOBIAN_MODE[want_jacobian]
     f = np.empty((n, 3))
@@ -809,8 +820,9 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
     H_X = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
     H_V = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
+    springs = np.zeros(ne, dtype=np.bool_) if springs is None else np.asarray(springs, dtype=np.bool_)
     _nodal_forces(contiguous(q), contiguous(v), contiguous(acc), b, *records, point_nodes, point_loads,
-                  float(torque), float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces,
+                  float(torque), float(payout_rate), mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces,
                   nodal[0], nodal[1], nodal[2])
     return (f, tension, unit_rows(p_nodes), end_forces, nodal, H_X if mode == 2 else None,
             H_V if mode == 2 else None, H_A if mode >= 1 else None)

@@ -165,21 +165,24 @@ class CableModel:
 
     # ----------------------------------------------------------------- forces
     def evaluate(self, q: np.ndarray, v: np.ndarray, acc: np.ndarray, t: float,
-                 want_jacobian: bool | str = False, payout_rate: float = 0.0) -> Evaluation:
+                 want_jacobian: bool | str = False, payout_rate: float = 0.0,
+                 springs: np.ndarray | None = None) -> Evaluation:
         """Generalized nodal forces (N) at positions q (m), velocities v (m/s), accelerations acc
         (m/s^2), time t (s), and optionally the Jacobian pieces; payout_rate (m/s): how fast the first
-        element's unstretched length grows (the axial damper acts on the material strain rate)."""
+        element's unstretched length grows (the axial damper acts on the material strain rate);
+        springs: elements that push back when compressed (element.element_state)."""
         p = self.props
         Q = self.torque(t)
         if self.records is not None:          # compiled: cable, point loads and body in one call
             f, tension, tangents, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
                 self.records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,
-                want_jacobian)
+                want_jacobian, springs)
             return Evaluation(f=f, tension=tension, tangents=tangents, torque=Q, end_forces=(ends[0], ends[1]),
                               nodal_dq=nodal[0], nodal_dv=nodal[1], nodal_da=nodal[2], H_X=H_X, H_V=H_V, H_A=H_A)
         contact = self.seabed.parameters() if self.seabed is not None else None
         f, tension, tangents, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
-                                                                 contact, q, v, acc, Q, payout_rate, want_jacobian)
+                                                                 contact, q, v, acc, Q, payout_rate, want_jacobian,
+                                                                 springs)
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dq = np.zeros((self.n_nodes, 3, 3))
         nodal_dv = np.zeros((self.n_nodes, 3, 3))
@@ -202,12 +205,12 @@ class CableModel:
                           nodal_dq=nodal_dq, nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
     @staticmethod
-    def _cable_forces(spline, b, quad, p, current, seabed, q, v, acc, Q, payout_rate, want_jacobian):
+    def _cable_forces(spline, b, quad, p, current, seabed, q, v, acc, Q, payout_rate, want_jacobian, springs):
         """The cable's part of evaluate on numpy (kernels._cable_forces is its compiled twin):
         element.py's vectorised element forces, assembled at the nodes through eq. 31."""
         M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
         X, V = gather_element_dofs(q, M), gather_element_dofs(v, Mv)
-        st = element_state(quad, X, p, V, payout_rate)
+        st = element_state(quad, X, p, V, payout_rate, springs)
         u = current.velocity(st.r[..., 2])
         G, H_X, H_V, H_A = element_forces(quad, st, V, gather_element_dofs(acc, Ma), p, u, Q, want_jacobian,
                                           seabed)

@@ -264,7 +264,7 @@ class Simulation:
                     motion.advance(t, h)
             before = self.state
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
-                self.state = self.integrator.step(self.model, self.state, t, h, rate)
+                self.state = self.integrator.step(self.model, self.state, t, h, rate, tension_before > 0.0)
             error = self._local_error(before, self.state, h) if tolerance > 0.0 else 0.0
             if error > tolerance > 0.0:
                 raise _Rejected(error)

@@ -5,7 +5,7 @@ import pytest
 from scipy.special import j0, jn_zeros
 
 import cable_core
-from cable_core.integrators import GeneralizedAlpha, accelerations
+from cable_core.integrators import GeneralizedAlpha, StepFailure, accelerations
 from cable_core.model import CableModel
 from cable_core.simulation import MAX_STEP_HALVINGS
 from support import G, linear_modes, scenario, wet_weight_per_length
@@ -206,6 +206,58 @@ def test_newton_stop_leaves_less_than_its_tolerance():
     assert worst_tension < 1e-3
 
 
+def test_first_iteration_springs_change_the_path_not_the_answer():
+    """24 steps of 1 s of the mooring case on 4 elements (the benchmark's cheapest setting), each taken
+    from the same state with the first Newton iteration's springs (elements taut at the start push back
+    where the predictor compresses them), without them, and converged to 1e-13: with the springs every
+    step stops within newton_tol x cable length (0.1 mm) of the tight answer, the bound the stop
+    criterion promises (measured 9e-6 m at worst; without them 1.05e-4 m, the criterion's estimate
+    just short once), in fewer iterations (measured 133 against 189: the predictor, centimetres off a
+    line stretched by millimetres, leaves elements slack, and exact Newton throws the nodes metres)."""
+    sc = cable_core.load_scenario("scenarios/mooring_oscillating_fairlead.toml",
+                                  overrides={"cable.elements": 4, "solver.dt": 1.0})
+    sim = cable_core.Simulation(sc)
+    bound = sc.solver.newton_tol * sc.cable.length
+    iterations = {}
+    for _ in range(24):
+        taut = sim._evaluation().tension > 0.0
+        start = sim.checkpoint()
+        for motion in (sim.model.top_motion, sim.model.bottom_motion):
+            if motion is not None:
+                motion.advance(sim.time, 1.0)
+        tight = GeneralizedAlpha(sc.solver.rho_inf, 1e-13, 50).step(sim.model, sim.state, sim.time, 1.0, 0.0, taut)
+        for name, mask in (("springs", taut), ("none", None)):
+            integrator = GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol, sc.solver.max_newton_iterations)
+            state = integrator.step(sim.model, sim.state, sim.time, 1.0, 0.0, mask)
+            iterations[name] = iterations.get(name, 0) + integrator.counters.newton_iterations
+            if mask is not None:
+                assert np.abs(state.q - tight.q).max() < bound
+        sim.rollback(start)
+        sim.step(1.0)
+    assert iterations["springs"] < 0.8 * iterations["none"], iterations
+
+
+def test_an_iteration_with_a_compressed_spring_does_not_end_newton():
+    """Where the springs are compressed the first iteration solves other equations, so it cannot end
+    the loop however small its correction: a mooring step (4 elements, 1 s, after 24 s) allowed one
+    iteration at a tolerance of 1 m is refused although that correction is 6 cm (the predictor slackens
+    an element), and accepted with a second, exact iteration."""
+    sc = cable_core.load_scenario("scenarios/mooring_oscillating_fairlead.toml",
+                                  overrides={"cable.elements": 4, "solver.dt": 1.0})
+    sim = cable_core.Simulation(sc)
+    sim.step(24.0)
+    taut = sim._evaluation().tension > 0.0
+    for motion in (sim.model.top_motion, sim.model.bottom_motion):
+        if motion is not None:
+            motion.advance(sim.time, 1.0)
+    tolerance = 1e-2 * sc.cable.length
+    with pytest.raises(StepFailure, match="did not converge in 1 iterations") as refused:
+        GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 1).step(sim.model, sim.state, sim.time, 1.0, 0.0, taut)
+    correction = float(refused.value.cause.split("last correction ")[1].split(" m")[0])
+    assert correction < 0.1 * tolerance
+    GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 2).step(sim.model, sim.state, sim.time, 1.0, 0.0, taut)
+
+
 # --------------------------------------------------------------------------- error-controlled steps
 def tow_positions(dt, tolerance=0.0, duration=10.0, every=0.5):
     """Node positions (m) of the soft tow every `every` s, and the work counts of the run."""
@@ -359,11 +411,15 @@ def test_state_restore_is_bit_identical(case, t_save):
     continue_run(fresh)
     fresh.rollback(checkpoint)
     fourth, q4 = continue_run(fresh)
-    assert first == second == third == fourth
+    def values(rows):               # (an output may be NaN: touchdown_x while nothing lies on the seabed)
+        return np.array([[row[key] for key in first[0]] for row in rows])
+    for rows in (second, third, fourth):
+        assert [list(row) for row in rows] == [list(row) for row in first]
+        assert np.array_equal(values(rows), values(first), equal_nan=True)
     assert np.array_equal(q1, q2) and np.array_equal(q1, q3) and np.array_equal(q1, q4)
     assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
     if sc.seabed is not None:
-        assert first[0]["grounded_length"] > 0.0 and first[0]["body_altitude"] < 0.0
+        assert max(row["grounded_length"] for row in first) > 0.0 and first[0]["body_altitude"] < 0.0
 
 
 @pytest.mark.parametrize("kwargs, field", [({"ship_velocity": (np.nan, 0, 0)}, "ship_velocity"),

@@ -168,20 +168,24 @@ def test_compiled_step_equals_numpy_step_on_shipped_scenarios(name):
     """Ten implicit steps of every shipped scenario from one state: the compiled step (kernels._alpha_step,
     with its own band LU) and the numpy step (LAPACK dgbsv) give the same states, outputs and work.
     The two differ by round-off only (the element sums' order, FMA in the LU): measured at most
-    1.4e-13 of the scales of _state_gap, for which 1e-10 leaves room for other builds while a wrong term,
+    1e-11 of the scales of _state_gap (slack_rov_loops, whose ill-conditioned slack steps amplify
+    round-off: 1e-13 on the others), for which 1e-10 leaves room for other builds while a wrong term,
     a missed body or seabed force or another Newton path shows at 1e-6 or more. The outputs are
-    compared to 1e-6 of max(|value|, 1 N or 1 m): a tension is EA times a strain, so round-off in the
-    positions reaches it as ~EA * 1e-15 (measured at most 1.3e-8 of that scale)."""
+    compared at one state (the compiled one's, whose evaluation the compiled step hands on) to 1e-6
+    of max(|value|, 1 N or 1 m): a tension is EA times a strain, so round-off in the positions
+    reaches it as ~EA * 1e-15 (measured at most 1.3e-8 of that scale)."""
     compiled, reference = _pair(os.path.join(ROOT, "scenarios", name))
     assert compiled.model.evaluation == "numba" and reference.model.evaluation == "numpy"
     duration = 10 * compiled.scenario.solver.dt
     for sim in (compiled, reference):
         sim.step(duration)
     assert _state_gap(compiled, reference) <= 1e-10
+    work_n = reference.work
+    reference.rollback(compiled.checkpoint())
     out_c, out_n = compiled.outputs(), reference.outputs()
     for key, value in out_n.items():
         assert abs(out_c[key] - value) <= 1e-6 * max(abs(value), 1.0) or np.isnan(value) and np.isnan(out_c[key]), key
-    work_c, work_n = compiled.work, reference.work
+    work_c = compiled.work
     for key in ("steps", "rejected_steps", "newton_iterations", "lu_factorizations", "jacobian_evaluations"):
         assert work_c[key] == work_n[key], key
 
