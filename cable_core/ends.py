@@ -1,7 +1,9 @@
 """End conditions: prescribed motion of fixed / ship (fairlead) ends, and the towed body at the bottom end."""
 from __future__ import annotations
 
+import bisect
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -11,33 +13,33 @@ from .hydro import quadratic, wet_fraction
 CONSTANT_DRAG_FADE = 0.05
 
 
-def interp_rows(rows: np.ndarray, t: float) -> np.ndarray:
-    """Linear interpolation of a schedule table rows[:, 0] = time, rows[:, 1:] = values; held beyond."""
-    if rows.shape[0] == 0:
-        return np.zeros(rows.shape[1] - 1)
-    times = rows[:, 0]
-    if t <= times[0]:
-        return rows[0, 1:].copy()
-    if t >= times[-1]:
-        return rows[-1, 1:].copy()
-    i = int(times.searchsorted(t, side="right")) - 1
-    w = (t - times[i]) / (times[i + 1] - times[i])
-    return rows[i, 1:] + w * (rows[i + 1, 1:] - rows[i, 1:])
-
-
 class Schedule:
-    """A schedule table (interp_rows) that keeps its last look-up: a step asks for the value at its end,
-    and the next step for the same time at its start."""
+    """A schedule table rows[:, 0] = time, rows[:, 1:] = values, interpolated linearly and held beyond
+    its ends; it keeps its last look-up (a step asks for the value at its end, and the next step for the
+    same time at its start)."""
 
     def __init__(self, rows: np.ndarray):
         self.rows = rows
+        self._times = rows[:, 0].tolist()
+        self._slopes = rows[1:, 1:] - rows[:-1, 1:]     # value change over each interval
         self._last = (math.nan, None)       # (time s, value)
 
     def at(self, t: float) -> np.ndarray:
-        """interp_rows(rows, t), a new array."""
+        """The values at time t (s), a new array."""
         if t != self._last[0]:
-            self._last = (t, interp_rows(self.rows, t))
+            self._last = (t, self._interpolate(t))
         return self._last[1].copy()
+
+    def _interpolate(self, t: float) -> np.ndarray:
+        rows, times = self.rows, self._times
+        if not times:
+            return np.zeros(rows.shape[1] - 1)
+        if t <= times[0]:
+            return rows[0, 1:].copy()
+        if t >= times[-1]:
+            return rows[-1, 1:].copy()
+        i = bisect.bisect_right(times, t) - 1
+        return rows[i, 1:] + (t - times[i]) / (times[i + 1] - times[i]) * self._slopes[i]
 
 
 class EndMotion:
@@ -55,6 +57,7 @@ class EndMotion:
                                  else np.zeros((0, 4)))
         self.amplitude = np.array(spec.oscillation_amplitude if self.prescribed else (0.0, 0.0, 0.0), float)
         self.omega = 2.0 * np.pi / spec.oscillation_period if self.prescribed else 0.0
+        self.oscillates = bool(np.any(self.amplitude != 0.0))
         self.commanded: np.ndarray | None = None       # set_inputs override of the schedule (m/s) ...
         self.commanded_slope = np.zeros(3)              # ... changing at this rate (m/s^2) ...
         self.commanded_time = float(t0)                 # ... from this time (s)
@@ -78,19 +81,21 @@ class EndMotion:
     def _travel(self, t: float) -> np.ndarray:
         """Integral of the commanded velocity from base_time to t (trapezoidal: exact for a held
         input and within a linear piece of the schedule)."""
-        if t == self.base_time:         # none, without a schedule look-up (position(t) right after advance)
-            return np.zeros(3)
         return 0.5 * (t - self.base_time) * (self.commanded_velocity(self.base_time) + self.commanded_velocity(t))
 
     def position(self, t: float) -> np.ndarray:
+        """Position at time t (s), m: a new array."""
         if not self.prescribed:
             return self.base.copy()
-        return self.base + self._travel(t) + self.amplitude * math.sin(self.omega * (t - self.t0))
+        p = self.base + self._travel(t) if t != self.base_time else self.base.copy()
+        return p + self.amplitude * math.sin(self.omega * (t - self.t0)) if self.oscillates else p
 
     def velocity(self, t: float) -> np.ndarray:
+        """Velocity at time t (s), m/s: a new array."""
         if not self.prescribed:
             return np.zeros(3)
-        return self.commanded_velocity(t) + self.amplitude * (self.omega * math.cos(self.omega * (t - self.t0)))
+        v = self.commanded_velocity(t)
+        return v + self.amplitude * (self.omega * math.cos(self.omega * (t - self.t0))) if self.oscillates else v
 
     def acceleration(self, t: float) -> np.ndarray:
         """Acceleration at time t (m/s^2): the schedule's or the input's slope plus the oscillation's;
@@ -109,6 +114,66 @@ class EndMotion:
         if self.prescribed:
             self.base = self.base + self._travel(t + h)
             self.base_time = t + h
+
+
+class EndKinematics(NamedTuple):
+    """The prescribed nodes' motion at one time, as the integrators take it: node indices (k,) int64,
+    positions (k, 3) m, velocities (k, 3) m/s and accelerations (k, 3) m/s^2 (None unless asked for)."""
+    nodes: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    acc: np.ndarray | None = None
+
+
+class EndMotions:
+    """The motions of the top and bottom ends of scenario ``sc`` (EndMotion, or None for a free end or a
+    body), owned by the Simulation: it commands and advances them, snapshots them with its state, and
+    hands their kinematics to the integrators as data (``kinematics``)."""
+
+    STATE = ("base", "base_time", "commanded", "commanded_slope", "commanded_time")   # what restore() takes
+
+    def __init__(self, sc):
+        t0 = sc.solver.t_start
+        self.top = EndMotion(sc.top, t0) if sc.top.type in ("fixed", "prescribed") else None
+        self.bottom = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
+        self.named = tuple((name, motion) for name, motion in (("top", self.top), ("bottom", self.bottom))
+                           if motion is not None)
+        self._motions = tuple(motion for _, motion in self.named)
+        self._nodes = {}                    # node count -> the prescribed nodes (int64 array)
+
+    def kinematics(self, t: float, n_nodes: int, acceleration: bool = False) -> EndKinematics:
+        """The prescribed nodes' positions and velocities (and accelerations if asked) at time t (s), for
+        a cable of n_nodes nodes (node 0 the top end, n_nodes - 1 the bottom end)."""
+        nodes = self._nodes.get(n_nodes)
+        if nodes is None:
+            nodes = self._nodes[n_nodes] = np.array(
+                [node for node, motion in ((0, self.top), (n_nodes - 1, self.bottom)) if motion is not None],
+                dtype=np.int64)
+        motions = self._motions
+        if len(motions) == 1:           # (the usual case, without stacking)
+            motion, = motions
+            return EndKinematics(nodes, motion.position(t).reshape(1, 3), motion.velocity(t).reshape(1, 3),
+                                 motion.acceleration(t).reshape(1, 3) if acceleration else None)
+        q = np.array([motion.position(t) for motion in motions]).reshape(-1, 3)
+        v = np.array([motion.velocity(t) for motion in motions]).reshape(-1, 3)
+        acc = np.array([motion.acceleration(t) for motion in motions]).reshape(-1, 3) if acceleration else None
+        return EndKinematics(nodes, q, v, acc)
+
+    def advance(self, t: float, h: float) -> None:
+        """Move the integrated positions from t to t + h (EndMotion.advance)."""
+        for motion in self._motions:
+            motion.advance(t, h)
+
+    def state(self) -> dict:
+        """The motions' state by reference ("top_base", ... for each of STATE; a step replaces these
+        arrays, never writes into them): what restore() takes back."""
+        return {f"{name}_{key}": getattr(motion, key) for name, motion in self.named for key in self.STATE}
+
+    def restore(self, d: dict) -> None:
+        """Take back a state() (its arrays as they are: copy them first if they may change)."""
+        for name, motion in self.named:
+            for key in self.STATE:
+                setattr(motion, key, d[f"{name}_{key}"])
 
 
 class TowedBody:

@@ -9,7 +9,9 @@ includes the consistent cable mass and the body's inertia, see model.py).
   problems, with controllable high-frequency damping rho_inf, so that stiff axial modes
   (EA/m up to 1e8 m^2/s^2) do not force microsecond steps.
 
-Both work on a ``DynamicState`` and leave prescribed nodes to the end motions.
+Both work on a ``DynamicState``; the prescribed nodes' motion comes in as data (ends.EndKinematics at
+the times the integrator's ``stages`` name, computed by the Simulation, which owns the end motions), in
+the manner of MoorDyn's Step(x, xd, t, dt).
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernels
+from .ends import EndKinematics
 from .model import Evaluation
 
 
@@ -54,15 +57,6 @@ class StepFailure(Exception):
         super().__init__(cause)
 
 
-def prescribed_kinematics(model, t: float):
-    """[(node, position, velocity)] of the prescribed nodes at time t."""
-    out = []
-    for node, motion in ((0, model.top_motion), (model.n_nodes - 1, model.bottom_motion)):
-        if motion is not None:
-            out.append((node, motion.position(t), motion.velocity(t)))
-    return out
-
-
 # the causes of a failed step, by the status code of the compiled step (kernels.STEP_*)
 CAUSES = {kernels.STEP_NONFINITE_RESIDUAL: "non-finite residual in Newton iteration",
           kernels.STEP_SINGULAR: "singular Newton matrix",
@@ -94,15 +88,14 @@ def check_step(model, old_q: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
         raise StepFailure(moved_too_far(np.sqrt(moved2[node]), longest), node)
 
 
-def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, payout_rate: float = 0.0,
+def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, ends: EndKinematics, payout_rate: float = 0.0,
                   counters: WorkCounters | None = None) -> np.ndarray:
     """Nodal accelerations (m/s^2) solving the equations of motion f(q, v, q_tt) = 0, which are linear
-    in q_tt (banded mass system); prescribed nodes get their kinematic acceleration. payout_rate (m/s)
-    as for CableModel.evaluate; counters, if given, counts the evaluation and the factorization."""
+    in q_tt (banded mass system); prescribed nodes get their kinematic acceleration ends.acc (ends: their
+    kinematics at t, with accelerations). payout_rate (m/s) as for CableModel.evaluate; counters, if
+    given, counts the evaluation and the factorization."""
     acc = np.zeros_like(q)
-    for node, motion in ((0, model.top_motion), (model.n_nodes - 1, model.bottom_motion)):
-        if motion is not None:
-            acc[node] = motion.acceleration(t)
+    acc[ends.nodes] = ends.acc
     ev = model.evaluate(q, v, acc, t, want_jacobian="mass", payout_rate=payout_rate)
     fixed = model.prescribed_nodes()
     f = ev.f
@@ -117,32 +110,35 @@ def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, payout_rate: fl
 
 
 class RK4:
-    """Classical explicit Runge-Kutta, the paper's integrator."""
+    """Classical explicit Runge-Kutta, the paper's integrator. Its step takes the end kinematics, with
+    accelerations, at t, t + h/2 and t + h (``stages``, in steps)."""
 
     name = "rk4"
+    stages = (0.0, 0.5, 1.0)
+    end_accelerations = True
 
     def __init__(self):
         self.counters = WorkCounters()
         self.last_evaluation = None      # (only the compiled implicit step hands its last one on)
 
-    def _derivative(self, model, q, v, t, payout_rate):
+    def _derivative(self, model, q, v, t, payout_rate, ends: EndKinematics):
         q, v = q.copy(), v.copy()
-        for node, pos, vel in prescribed_kinematics(model, t):
-            q[node], v[node] = pos, vel
-        return v, accelerations(model, q, v, t, payout_rate, self.counters)
+        q[ends.nodes], v[ends.nodes] = ends.q, ends.v
+        return v, accelerations(model, q, v, t, ends, payout_rate, self.counters)
 
-    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
-        k1q, k1v = self._derivative(model, s.q, s.v, t, payout_rate)
-        k2q, k2v = self._derivative(model, s.q + 0.5 * h * k1q, s.v + 0.5 * h * k1v, t + 0.5 * h, payout_rate)
-        k3q, k3v = self._derivative(model, s.q + 0.5 * h * k2q, s.v + 0.5 * h * k2v, t + 0.5 * h, payout_rate)
-        k4q, k4v = self._derivative(model, s.q + h * k3q, s.v + h * k3v, t + h, payout_rate)
+    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float, ends: tuple) -> DynamicState:
+        """The state at t + h (s) from s at t; ends: the EndKinematics at t + c h for c in stages."""
+        start, middle, end = ends
+        k1q, k1v = self._derivative(model, s.q, s.v, t, payout_rate, start)
+        k2q, k2v = self._derivative(model, s.q + 0.5 * h * k1q, s.v + 0.5 * h * k1v, t + 0.5 * h, payout_rate, middle)
+        k3q, k3v = self._derivative(model, s.q + 0.5 * h * k2q, s.v + 0.5 * h * k2v, t + 0.5 * h, payout_rate, middle)
+        k4q, k4v = self._derivative(model, s.q + h * k3q, s.v + h * k3v, t + h, payout_rate, end)
         q = s.q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
         v = s.v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
-        for node, pos, vel in prescribed_kinematics(model, t + h):
-            q[node], v[node] = pos, vel
+        q[end.nodes], v[end.nodes] = end.q, end.v
         check_step(model, s.q, q, v)
         # at the new state: the end reactions need it
-        acc = accelerations(model, q, v, t + h, payout_rate, self.counters)
+        acc = accelerations(model, q, v, t + h, end, payout_rate, self.counters)
         return DynamicState(q, v, acc, acc.copy())
 
 
@@ -157,10 +153,13 @@ class GeneralizedAlpha:
 
     On the compiled path (model.evaluation == "numba") the whole step is one call of
     kernels._alpha_step (the same predictor, Newton loop, stopping test and checks, with a band LU of
-    its own); otherwise it runs here on numpy and LAPACK, the reference.
+    its own); otherwise it runs here on numpy and LAPACK, the reference. Its step takes the end
+    kinematics at t + h (``stages``, in steps), without accelerations.
     """
 
     name = "implicit"
+    stages = (1.0,)
+    end_accelerations = False
 
     def __init__(self, rho_inf: float, newton_tol: float, max_iterations: int):
         self.alpha_m = (2.0 * rho_inf - 1.0) / (rho_inf + 1.0)
@@ -175,10 +174,12 @@ class GeneralizedAlpha:
         self._counts = np.zeros(3, dtype=np.int64)     # the compiled step's counts of one call
         self._info = np.zeros(1)
 
-    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float = 0.0) -> DynamicState:
+    def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float, ends: tuple) -> DynamicState:
+        """The state at t + h (s) from s at t; ends: (the EndKinematics at t + h,)."""
         self.last_evaluation = None
+        kin, = ends
         if model.evaluation == "numba":
-            return self._compiled_step(model, s, t, h, payout_rate)
+            return self._compiled_step(model, s, t, h, payout_rate, kin)
         am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
         beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
         gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
@@ -189,15 +190,13 @@ class GeneralizedAlpha:
         q0 = s.q + h * s.v + h * h * ((0.5 - beta) * s.a + beta * a_known)
         v0 = s.v + h * ((1.0 - gamma) * s.a + gamma * a_known)
         fixed = model.prescribed_nodes()
-        kin = prescribed_kinematics(model, t + h)
+        nodes = kin.nodes
         acc = s.acc.copy()                                    # predictor: constant acceleration
-        for node, pos, vel in kin:
-            acc[node] = (vel - s.v[node]) / h
+        acc[nodes] = (kin.v - s.v[nodes]) / h
         q = q0 + beta_p * acc
         v = v0 + gamma_p * acc
-        for node, pos, vel in kin:
-            q[node], v[node] = pos, vel
-        tol = self.newton_tol * max(float(model.L.sum()), 1.0)
+        q[nodes], v[nodes] = kin.q, kin.v
+        tol = self.newton_tol * max(model.length, 1.0)
         last_size = 0.0
         work = self.counters
         for it in range(1, self.max_iterations + 1):
@@ -230,21 +229,16 @@ class GeneralizedAlpha:
             raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), int(np.argmax(np.abs(f).max(1))))
         self.last_iterations = it
         a_new = ((1.0 - af) / (1.0 - am)) * acc + a_known
-        for node, pos, vel in kin:
-            a_new[node] = acc[node]
+        a_new[nodes] = acc[nodes]
         check_step(model, s.q, q, v)
         return DynamicState(q, v, acc, a_new)
 
-    def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float) -> DynamicState:
+    def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float,
+                       kin: EndKinematics) -> DynamicState:
         """The step in one call of kernels._alpha_step; its status code becomes the StepFailure the
         numpy path raises, and the evaluation of the new state is kept as last_evaluation."""
         n = model.n_nodes
-        kin = prescribed_kinematics(model, t + h)
-        k = len(kin)
-        kin_nodes, kin_q, kin_v = np.empty(k, dtype=np.int64), np.empty((k, 3)), np.empty((k, 3))
-        for row, (node, pos, vel) in enumerate(kin):
-            kin_nodes[row], kin_q[row], kin_v[row] = node, pos, vel
-        q, v, acc, a_new, f, p_nodes = (np.empty((n, 3)) for _ in range(6))
+        q, v, acc, a_new, f, p_nodes = np.empty((6, n, 3))
         tension = np.empty(n - 1)
         ends = np.empty((2, 3))
         nodal = np.empty((3, n, 3, 3))
@@ -253,22 +247,21 @@ class GeneralizedAlpha:
         counts[:] = 0
         status, node = kernels._alpha_step(
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
-            self.newton_tol * max(float(model.L.sum()), 1.0), self.max_iterations, kin_nodes, kin_q, kin_v,
-            model.b, model.plain_records, model.band_pattern(model.prescribed_nodes()).plain_band, model.point_nodes,
+            self.newton_tol * max(model.length, 1.0), self.max_iterations, kin.nodes, kin.q, kin.v,
+            model.b, model.plain_records, model.plain_band(), model.point_nodes,
             model._point_forces, Q, payout_rate, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info)
         work = self.counters
-        work.newton_iterations += int(counts[0])
-        work.jacobian_evaluations += int(counts[0])
+        iterations = int(counts[0])
+        work.newton_iterations += iterations
+        work.jacobian_evaluations += iterations
         work.lu_factorizations += int(counts[1])
         work.function_evaluations += int(counts[2])
-        if status == kernels.STEP_NO_CONVERGENCE:
-            raise StepFailure(unconverged(self.max_iterations, info[0]), int(node))
-        if status == kernels.STEP_MOVED:
-            raise StepFailure(moved_too_far(info[0], model.L.max()), int(node))
         if status != kernels.STEP_OK:
+            if status == kernels.STEP_NO_CONVERGENCE:
+                raise StepFailure(unconverged(self.max_iterations, info[0]), int(node))
+            if status == kernels.STEP_MOVED:
+                raise StepFailure(moved_too_far(info[0], model.L.max()), int(node))
             raise StepFailure(CAUSES[status], int(node))
-        self.last_iterations = int(counts[0])
-        self.last_evaluation = Evaluation(f=f, tension=tension, tangents=kernels.unit_rows(p_nodes), torque=Q,
-                                          end_forces=(ends[0], ends[1]), nodal_dq=nodal[0], nodal_dv=nodal[1],
-                                          nodal_da=nodal[2])
+        self.last_iterations = iterations
+        self.last_evaluation = Evaluation(f, tension, p_nodes, Q, (ends[0], ends[1]), nodal[0], nodal[1], nodal[2])
         return DynamicState(q, v, acc, a_new)

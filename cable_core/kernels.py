@@ -789,12 +789,22 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     return STEP_OK, 0
 
 
+@_njit
+def _evaluate(q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, mode, f, tension, p_nodes,
+              H_X, H_V, H_A, end_forces, nodal):
+    """_nodal_forces on plain(Records), named here (as _alpha_step does): the dispatcher types plain
+    tuples in C, named ones in Python."""
+    _nodal_forces(q, v, acc, b, Mesh(*records[0]), Material(*records[1]), Hydro(*records[2]), Seabed(*records[3]),
+                  Body(*records[4]), point_nodes, point_loads, torque, payout_rate, mode, f, tension, p_nodes,
+                  H_X, H_V, H_A, end_forces, nodal[0], nodal[1], nodal[2])
+
+
 def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian):
     """CableModel.evaluate's numbers, compiled (_nodal_forces): the generalized nodal forces f (N),
-    element tensions (N), nodal unit tangents, the cable's forces on the end nodes (2, 3), the nodal
+    element tensions (N), nodal slopes dr/ds, the cable's forces on the end nodes (2, 3), the nodal
     Jacobians (dq, dv, dq_tt: each (N+1, 3, 3)) and the element Jacobians (None unless asked for; as
     element.element_forces), from nodal positions q (m), velocities v (m/s) and accelerations acc
-    (m/s^2), all (N+1, 3). records: the model's Records (three or more nodes); b the boundary vector
+    (m/s^2), all (N+1, 3). records: plain(the model's Records) (three or more nodes); b the boundary vector
     of eq. 31; point_nodes, point_loads: rows of f and their loads (k, 3) in N; torque Q in N m;
     payout_rate (m/s) as element.element_state."""
     n, ne = q.shape[0], q.shape[0] - 1
@@ -809,10 +819,9 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
     H_X = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
     H_V = np.zeros(shape if mode == 2 else (0, 4, 4, 3, 3))
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
-    _nodal_forces(contiguous(q), contiguous(v), contiguous(acc), b, *records, point_nodes, point_loads,
-                  float(torque), float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces,
-                  nodal[0], nodal[1], nodal[2])
-    return (f, tension, unit_rows(p_nodes), end_forces, nodal, H_X if mode == 2 else None,
+    _evaluate(contiguous(q), contiguous(v), contiguous(acc), b, records, point_nodes, point_loads,
+              float(torque), float(payout_rate), mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal)
+    return (f, tension, p_nodes, end_forces, nodal, H_X if mode == 2 else None,
             H_V if mode == 2 else None, H_A if mode >= 1 else None)
 
 

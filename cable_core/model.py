@@ -19,7 +19,9 @@ against 24 in the order (dq, dM, mu); LAPACK's band storage uses the widest for 
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.linalg import lapack
@@ -27,7 +29,7 @@ from scipy.linalg import lapack
 from . import kernels
 from .axial import axial_energy
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
-from .ends import EndMotion, TowedBody
+from .ends import TowedBody
 from .hydro import EYE3, CurrentField, added_mass_blocks
 from .seabed import GROUNDED_BAND, SeabedPlane, contact_load
 from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces,
@@ -40,10 +42,11 @@ DQ, MU, DM = 0, 3, 6     # dq, mu, dM (slot of the first component)
 
 @dataclass
 class Evaluation:
-    """Everything computed from one state (q, v)."""
+    """Everything computed from one state (q, v); ``tangents``, the nodal unit tangents (N+1, 3), are
+    the slopes' directions, computed when first asked for."""
     f: np.ndarray            # generalized nodal forces incl. inertia (N+1, 3), N
     tension: np.ndarray      # element tensions T_i (ne,), N
-    tangents: np.ndarray     # nodal unit tangents (N+1, 3)
+    slopes: np.ndarray       # the centreline's slope dr/ds at the nodes (N+1, 3)
     torque: float            # Q = GJ tau, N m
     end_forces: tuple        # cable-only generalized forces on the end nodes (top, bottom), N
     nodal_dq: np.ndarray     # d f / d q of the forces applied at nodes (body: seabed, waterline) (N+1, 3, 3)
@@ -52,6 +55,11 @@ class Evaluation:
     H_X: np.ndarray | None = None   # dG/dX (ne, 4, 4, 3, 3), element Jacobians
     H_V: np.ndarray | None = None   # dG/dV
     H_A: np.ndarray | None = None   # dG/dA (minus the consistent element mass)
+
+    @cached_property
+    def tangents(self) -> np.ndarray:
+        """Nodal unit tangents (N+1, 3), from top to bottom."""
+        return kernels.unit_rows(self.slopes)
 
 
 class CableModel:
@@ -80,9 +88,9 @@ class CableModel:
         self.bottom_clamped = sc.bottom.bending == "clamped"
         self.top_tangent = np.array(sc.top.tangent, dtype=float)
         self.bottom_tangent = np.array(sc.bottom.tangent, dtype=float)
-        t0 = sc.solver.t_start
-        self.top_motion = EndMotion(sc.top, t0) if sc.top.type in ("fixed", "prescribed") else None
-        self.bottom_motion = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
+        # the ends whose motion is prescribed (ends.EndMotions: the Simulation owns and moves them)
+        self.top_prescribed = sc.top.type in ("fixed", "prescribed")
+        self.bottom_prescribed = sc.bottom.type in ("fixed", "prescribed")
         self.body = TowedBody(sc.body, rho, env.gravity) if sc.bottom.type == "body" else None
         self.seabed = SeabedPlane(sc.seabed) if sc.seabed is not None else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
@@ -95,6 +103,9 @@ class CableModel:
     def set_lengths(self, L: np.ndarray) -> None:
         """Set the unstretched element lengths (m), top element first, and rebuild what depends on them."""
         self.L = np.asarray(L, dtype=float).copy()
+        self.length = float(self.L.sum())          # m, unstretched
+        self._prescribed = tuple(k for k, fixed in ((0, self.top_prescribed), (self.L.size, self.bottom_prescribed))
+                                 if fixed)
         self.quad = ElementQuadrature(self.L, self.n_gauss)
         self.spline = CurvatureSystem(self.L, self.top_clamped, self.bottom_clamped)
         self.b = self.spline.boundary_rhs(self.top_tangent, self.bottom_tangent)
@@ -122,14 +133,17 @@ class CableModel:
 
     @property
     def current(self) -> CurrentField:
-        """The water's velocity field (static.py swaps it for statics without current)."""
+        """The water's velocity field."""
         return self._current
 
-    @current.setter
-    def current(self, field: CurrentField) -> None:
-        self._current = field
+    def with_current(self, field: CurrentField) -> "CableModel":
+        """A copy of this model in current `field` (statics without current); this one is unchanged.
+        The copy shares the mesh: give neither new lengths while the other is in use."""
+        other = copy.copy(self)
+        other._current = field
         if self.records is not None:
-            self.records = self.records._replace(hydro=kernels.hydro_record(self.props, field))
+            other.records = self.records._replace(hydro=kernels.hydro_record(self.props, field))
+        return other
 
     @property
     def evaluation(self) -> str:
@@ -142,12 +156,7 @@ class CableModel:
 
     def prescribed_nodes(self) -> list[int]:
         """Indices of nodes whose motion is prescribed (fixed or moving ends)."""
-        nodes = []
-        if self.top_motion is not None:
-            nodes.append(0)
-        if self.bottom_motion is not None:
-            nodes.append(self.n_nodes - 1)
-        return nodes
+        return list(self._prescribed)
 
     def curvatures(self, q: np.ndarray) -> np.ndarray:
         return self.spline.curvatures(q, self.b)
@@ -172,13 +181,13 @@ class CableModel:
         p = self.props
         Q = self.torque(t)
         if self.records is not None:          # compiled: cable, point loads and body in one call
-            f, tension, tangents, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
-                self.records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,
+            f, tension, slopes, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
+                self.plain_records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,
                 want_jacobian)
-            return Evaluation(f=f, tension=tension, tangents=tangents, torque=Q, end_forces=(ends[0], ends[1]),
+            return Evaluation(f=f, tension=tension, slopes=slopes, torque=Q, end_forces=(ends[0], ends[1]),
                               nodal_dq=nodal[0], nodal_dv=nodal[1], nodal_da=nodal[2], H_X=H_X, H_V=H_V, H_A=H_A)
         contact = self.seabed.parameters() if self.seabed is not None else None
-        f, tension, tangents, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
+        f, tension, slopes, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
                                                                  contact, q, v, acc, Q, payout_rate, want_jacobian)
         end_forces = (f[0].copy(), f[-1].copy())
         nodal_dq = np.zeros((self.n_nodes, 3, 3))
@@ -198,25 +207,25 @@ class CableModel:
                 f[-1] += fc
                 nodal_dq[-1] += dc_dq
                 nodal_dv[-1] += dc_dv
-        return Evaluation(f=f, tension=tension, tangents=tangents, torque=Q, end_forces=end_forces,
+        return Evaluation(f=f, tension=tension, slopes=slopes, torque=Q, end_forces=end_forces,
                           nodal_dq=nodal_dq, nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
     @staticmethod
     def _cable_forces(spline, b, quad, p, current, seabed, q, v, acc, Q, payout_rate, want_jacobian):
         """The cable's part of evaluate on numpy (kernels._cable_forces is its compiled twin):
-        element.py's vectorised element forces, assembled at the nodes through eq. 31."""
+        element.py's vectorised element forces, assembled at the nodes through eq. 31; returns the
+        nodal forces, element tensions, nodal slopes and the element Jacobians."""
         M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
         X, V = gather_element_dofs(q, M), gather_element_dofs(v, Mv)
         st = element_state(quad, X, p, V, payout_rate)
         u = current.velocity(st.r[..., 2])
         G, H_X, H_V, H_A = element_forces(quad, st, V, gather_element_dofs(acc, Ma), p, u, Q, want_jacobian,
                                           seabed)
-        # nodal tangents from the spline's slope at the element ends
+        # nodal slopes: the spline's at the element ends
         p_ends = np.einsum("ekj,ejc->ekc", quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
-        tangents = kernels.unit_rows(p_nodes)
         f = spline.generalized_nodal(*scatter_element_forces(G))
-        return f, st.tension, tangents, H_X, H_V, H_A
+        return f, st.tension, p_nodes, H_X, H_V, H_A
 
     def centreline(self, q: np.ndarray, points_per_element: int = 8) -> np.ndarray:
         """Points (m) along the spline centreline of eq. 16, node 0 first: points_per_element per
@@ -302,6 +311,14 @@ class CableModel:
         elif pattern.spline is not self.spline:          # new lengths, same pattern (payout)
             pattern.set_spline(self.spline)
         return pattern
+
+    def plain_band(self) -> tuple:
+        """kernels.plain of the Newton matrix's Band for this mesh and the prescribed nodes (the
+        compiled step's argument; band_pattern's, without its checks while the mesh stays)."""
+        pattern = self._band_pattern
+        if pattern is None or pattern.spline is not self.spline or pattern.fixed != self._prescribed:
+            pattern = self.band_pattern(self.prescribed_nodes())
+        return pattern.plain_band
 
     def newton_solve(self, H: np.ndarray, D: np.ndarray, rhs: np.ndarray, fixed: list[int]) -> np.ndarray:
         """Solve (D - P^T H P) dq = rhs for dq (N+1, 3), with dq = 0 at the fixed nodes.

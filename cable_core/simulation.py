@@ -10,7 +10,7 @@ import numpy as np
 
 from . import kernels, validation
 from .drive import follow
-from .ends import Schedule
+from .ends import EndMotions, Schedule
 from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
@@ -62,6 +62,7 @@ class Simulation:
     def __init__(self, sc, compiled: bool | None = None):
         self.scenario = sc
         self.model = CableModel(sc, compiled)
+        self.ends = EndMotions(sc)      # the end motions: commanded, advanced and snapshotted here only
         self.integrator = (RK4() if sc.solver.integrator == "rk4" else
                            GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol,
                                             sc.solver.max_newton_iterations))
@@ -86,10 +87,9 @@ class Simulation:
             q = initial_guess(self.model, sc)
             v_free = np.zeros(3)
         v = np.tile(v_free, (self.model.n_nodes, 1))
-        for node, motion in ((0, self.model.top_motion), (-1, self.model.bottom_motion)):
-            if motion is not None:
-                v[node] = motion.velocity(self.time)
-        acc = accelerations(self.model, q, v, self.time, counters=self.integrator.counters)  # consistent start
+        start = self.ends.kinematics(self.time, self.model.n_nodes, acceleration=True)
+        v[start.nodes] = start.v
+        acc = accelerations(self.model, q, v, self.time, start, counters=self.integrator.counters)  # consistent start
         self.state = DynamicState(q, v, acc, acc.copy())
         self.monitor = RunMonitor()
         self.monitor.observe(self.time, self.outputs())
@@ -136,11 +136,11 @@ class Simulation:
                                         ("payout_rate", p, payout_rate_derivative)):
             if derivative is not None and value is None:
                 raise InputError(f"{name}_derivative", f"needs {name} in the same call (the value it changes from)")
-        if v is not None and (self.model.top_motion is None or not self.model.top_motion.prescribed):
+        if v is not None and (self.ends.top is None or not self.ends.top.prescribed):
             raise InputError("ship_velocity", f"the scenario's top end is {self.scenario.top.type!r}, not "
                              "'prescribed': its velocity cannot be set")
         if v is not None:
-            self.model.top_motion.set_velocity(v, self.time, dv)
+            self.ends.top.set_velocity(v, self.time, dv)
         if p is not None:
             self._payout_command, self._payout_slope, self._payout_command_time = p, dp, self.time
 
@@ -161,7 +161,7 @@ class Simulation:
         t = self.time + dt
         if self._payout_command is not None and self._payout_slope != 0.0:
             validation.ramp_end("payout_rate_derivative", self.payout_rate(t), "payout_rate", dt)
-        top = self.model.top_motion
+        top = self.ends.top
         if top is not None and top.commanded is not None and np.any(top.commanded_slope != 0.0):
             validation.ramp_end("ship_velocity_derivative", top.commanded_velocity(t), "ship_velocity", dt)
 
@@ -258,12 +258,12 @@ class Simulation:
                     self._payout_actual = self._length_rate = rate = 0.0
             if rate != 0.0:
                 self.state = change_length(self.model, self.state, rate * h, rate, self.nominal_element)
-            for motion in (self.model.top_motion, self.model.bottom_motion):
-                if motion is not None:
-                    motion.advance(t, h)
+            motions, integrator, n = self.ends, self.integrator, self.model.n_nodes
+            motions.advance(t, h)
+            ends = tuple([motions.kinematics(t + c * h, n, integrator.end_accelerations) for c in integrator.stages])
             before = self.state
             with np.errstate(all="ignore"):     # a blow-up is detected and reported, not warned about
-                self.state = self.integrator.step(self.model, self.state, t, h, rate)
+                self.state = integrator.step(self.model, self.state, t, h, rate, ends)
             error = self._local_error(before, self.state, h) if tolerance > 0.0 else 0.0
             if error > tolerance > 0.0:
                 raise _Rejected(error)
@@ -290,23 +290,38 @@ class Simulation:
         self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
         return error
 
-    def _step_snapshot(self) -> tuple:
-        """What an internal step changes, for _undo_step: the state and the element lengths (a step
-        replaces these arrays, never writes into them), time, step count, winch drive and the end
-        motions' integrated positions (the inputs and the step-size guess stay within a step)."""
-        motions = tuple((motion, motion.base, motion.base_time)
-                        for motion in (self.model.top_motion, self.model.bottom_motion) if motion is not None)
-        return (self.state, self.model.L, self.time, self.steps, self._payout_actual, self._length_rate,
-                motions)
+    def _fields(self) -> dict:
+        """Everything that determines the future, by reference (a step replaces the arrays, never writes
+        into them): the one list of the step's undo (_step_snapshot) and of checkpoint() / rollback()."""
+        s = self.state
+        return {"q": s.q, "v": s.v, "acc": s.acc, "a": s.a, "L": self.model.L, "time": self.time,
+                "steps": self.steps,
+                "next_step": self._h_next,                  # the step-size controller's guess (s)
+                "payout_command": self._payout_command, "payout_slope": self._payout_slope,
+                "payout_command_time": self._payout_command_time,
+                "payout_actual": self._payout_actual,       # the winch drive's state
+                "length_rate": self._length_rate,           # the last step's payout rate: the damper reads it
+                **self.ends.state()}
 
-    def _undo_step(self, saved: tuple) -> None:
+    def _restore(self, d: dict) -> None:
+        """Take back the values of _fields() (as they are: rollback copies them first)."""
+        if d["L"] is not self.model.L and not np.array_equal(d["L"], self.model.L):
+            self.model.set_lengths(d["L"])
+        self.state = DynamicState(d["q"], d["v"], d["acc"], d["a"])
+        self.time, self.steps, self._h_next = d["time"], d["steps"], d["next_step"]
+        self._payout_command, self._payout_slope = d["payout_command"], d["payout_slope"]
+        self._payout_command_time, self._payout_actual = d["payout_command_time"], d["payout_actual"]
+        self._length_rate = d["length_rate"]
+        self.ends.restore(d)
+        self._cache_key = None          # re-evaluated on demand
+
+    def _step_snapshot(self) -> dict:
+        """What _undo_step takes back after a failed internal step: _fields(), by reference."""
+        return self._fields()
+
+    def _undo_step(self, saved: dict) -> None:
         """Return to the state taken by _step_snapshot() before an internal step."""
-        self.state, L, self.time, self.steps, self._payout_actual, self._length_rate, motions = saved
-        if L is not self.model.L:
-            self.model.set_lengths(L)
-        for motion, base, base_time in motions:
-            motion.base, motion.base_time = base, base_time
-        self._cache_key = None          # re-evaluated on demand, as after rollback()
+        self._restore(saved)
 
     def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
@@ -321,7 +336,7 @@ class Simulation:
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:
         """Outputs at the current state (names and units: OUTPUT_UNITS)."""
-        top = self.model.top_motion
+        top = self.ends.top
         ship_v = top.velocity(self.time) if top is not None else self.state.v[0]
         return compute_outputs(self.model, self.state.q, self.state.v, self.state.acc, self.time,
                                ship_v, self.payout_rate(self.time), self._payout_actual, self._evaluation())
@@ -374,53 +389,28 @@ class Simulation:
 
     # ----------------------------------------------------------------- state
     def checkpoint(self) -> dict:
-        """In-memory copy of everything that determines the future (named arrays), cheaper than
-        get_state(); give it to rollback() to return to this state."""
-        m = self.model
-        arrays = {
-            "q": self.state.q.copy(), "v": self.state.v.copy(), "acc": self.state.acc.copy(),
-            "a": self.state.a.copy(), "L": m.L.copy(), "time": np.array(self.time),
-            "steps": np.array(self.steps),
-            "next_step": np.array(self._h_next),     # the step-size controller's guess (s)
-            "payout_command": np.array(np.nan if self._payout_command is None else self._payout_command),
-            "payout_slope": np.array(self._payout_slope),
-            "payout_command_time": np.array(self._payout_command_time),
-            "payout_actual": np.array(self._payout_actual),     # the winch drive's state
-            "length_rate": np.array(self._length_rate),   # the last step's payout rate: the damper reads it
-        }
-        for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
-            if motion is not None:
-                arrays[f"{name}_base"] = motion.base.copy()
-                arrays[f"{name}_base_time"] = np.array(motion.base_time)
-                arrays[f"{name}_commanded"] = (np.full(3, np.nan) if motion.commanded is None
-                                               else motion.commanded.copy())
-                arrays[f"{name}_commanded_slope"] = motion.commanded_slope.copy()
-                arrays[f"{name}_commanded_time"] = np.array(motion.commanded_time)
+        """In-memory copy of everything that determines the future (_fields() as named arrays; an unset
+        input as NaN), cheaper than get_state(); give it to rollback() to return to this state."""
+        arrays = {}
+        for key, value in self._fields().items():
+            if value is None:           # payout_command, *_commanded: no input set
+                value = np.nan if key == "payout_command" else np.full(3, np.nan)
+            arrays[key] = np.array(value)
         return arrays
 
     def rollback(self, d: dict) -> None:
         """Return to a state taken by checkpoint() (or decoded from get_state())."""
-        m = self.model
-        if not np.array_equal(m.L, d["L"]):
-            m.set_lengths(d["L"])
-        self.state = DynamicState(d["q"].copy(), d["v"].copy(), d["acc"].copy(), d["a"].copy())
-        self.time = float(d["time"])
-        self.steps = int(d["steps"])
-        self._h_next = float(d["next_step"])
-        self._length_rate = float(d["length_rate"])
-        pc = float(d["payout_command"])
-        self._payout_command = None if math.isnan(pc) else pc
-        self._payout_slope = float(d["payout_slope"])
-        self._payout_command_time = float(d["payout_command_time"])
-        self._payout_actual = float(d["payout_actual"])
-        for name, motion in (("top", m.top_motion), ("bottom", m.bottom_motion)):
-            if motion is not None:
-                motion.base = d[f"{name}_base"].copy()
-                motion.base_time = float(d[f"{name}_base_time"])
-                cmd = d[f"{name}_commanded"]
-                motion.commanded = None if np.isnan(cmd).any() else cmd.copy()
-                motion.commanded_slope = d[f"{name}_commanded_slope"].copy()
-                motion.commanded_time = float(d[f"{name}_commanded_time"])
+        values = {}
+        for key in self._fields():
+            a = d[key]
+            if a.ndim:
+                value = None if key.endswith("_commanded") and np.isnan(a).any() else a.copy()
+            else:
+                value = int(a) if a.dtype.kind in "iu" else float(a)
+                if key == "payout_command" and math.isnan(value):
+                    value = None
+            values[key] = value
+        self._restore(values)
 
     def get_state(self) -> bytes:
         """Complete simulation state as bytes (numpy .npz, no pickle), tagged with a format, a version

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
+from .ends import EndMotions
 from .errors import ScenarioError, SolverDivergence
 from .hydro import CurrentField
 from .model import CableModel
@@ -105,8 +106,9 @@ def _unconstrained_guess(model: CableModel, sc) -> np.ndarray:
     length = s[-1]
     direction = np.array(sc.initial.direction, dtype=float)
     t0 = sc.solver.t_start
-    top = model.top_motion.position(t0) if model.top_motion else None
-    bottom = model.bottom_motion.position(t0) if model.bottom_motion else None
+    ends = EndMotions(sc)
+    top = ends.top.position(t0) if ends.top else None
+    bottom = ends.bottom.position(t0) if ends.bottom else None
     if top is not None and bottom is not None:
         # both catenaries drawn for the line lengthened by the strain its own weight gives, so that the
         # start is taut (an unstretched element has no axial stiffness under the tension-only law)
@@ -247,17 +249,13 @@ def solve_static(sc, model: CableModel | None = None) -> StaticSolution:
     if sc.top.type == "free" and sc.bottom.type in ("free", "body"):
         raise ScenarioError("top.type", "a static equilibrium needs at least one end fixed or prescribed")
     model = model or CableModel(sc)
-    saved_current = model.current
     if not sc.initial.with_current:
-        model.current = CurrentField((0.0, 0.0, 0.0))
-    try:
-        t0 = sc.solver.t_start
-        v = np.tile(np.array(sc.initial.ship_velocity, dtype=float), (model.n_nodes, 1))
-        q, iterations, residual = equilibrium(model, initial_guess(model, sc), v, t0, sc.solver.newton_tol)
-        acc = np.zeros_like(q)
-        outputs = compute_outputs(model, q, v, acc, t0, v[0], 0.0, 0.0)
-        tension = model.evaluate(q, v, acc, t0).tension
-    finally:
-        model.current = saved_current
+        model = model.with_current(CurrentField((0.0, 0.0, 0.0)))
+    t0 = sc.solver.t_start
+    v = np.tile(np.array(sc.initial.ship_velocity, dtype=float), (model.n_nodes, 1))
+    q, iterations, residual = equilibrium(model, initial_guess(model, sc), v, t0, sc.solver.newton_tol)
+    acc = np.zeros_like(q)
+    outputs = compute_outputs(model, q, v, acc, t0, v[0], 0.0, 0.0)
+    tension = model.evaluate(q, v, acc, t0).tension
     return StaticSolution(positions=q, velocities=v, outputs=outputs, iterations=iterations,
                           residual=residual, tension=tension)

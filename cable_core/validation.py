@@ -212,7 +212,7 @@ def decode_state(blob, sim) -> dict:
     for key in ("payout_slope", "payout_command_time", "payout_actual", "length_rate"):
         out[key] = array(key, ())
     for name in ("top", "bottom"):
-        motion = getattr(sim.model, f"{name}_motion")
+        motion = getattr(sim.ends, name)
         keys = (f"{name}_base", f"{name}_base_time", f"{name}_commanded", f"{name}_commanded_slope",
                 f"{name}_commanded_time")
         if motion is None:

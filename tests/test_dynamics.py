@@ -106,7 +106,8 @@ def test_sinking_cable_added_mass_and_terminal_velocity():
     v_t = np.sqrt(2 * w / (rho * c.diameter * c.cd_normal))
     sim = cable_core.Simulation(sc)
     sim.state.q[:, 2] -= 10.0
-    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time)
+    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time,
+                                     sim.ends.kinematics(sim.time, sim.model.n_nodes, acceleration=True))
     sim.state.a[:] = sim.state.acc
     sim.step(0.02)
     assert -sim.state.v[:, 2].mean() / 0.02 == pytest.approx(a0, rel=1e-2)

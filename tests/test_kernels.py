@@ -213,7 +213,8 @@ def test_compiled_step_reports_failures_as_the_numpy_step(node):
             state = sim.state.copy()
             state.v[node, 1] = speed
             with np.errstate(all="ignore"), pytest.raises(StepFailure) as failure:
-                GeneralizedAlpha(0.8, tol, iterations).step(sim.model, state, sim.time, 0.5)
+                GeneralizedAlpha(0.8, tol, iterations).step(sim.model, state, sim.time, 0.5, 0.0,
+                                                            (sim.ends.kinematics(sim.time + 0.5, sim.model.n_nodes),))
             causes.append((failure.value.cause, failure.value.node))
         failures.append(causes)
     assert failures[0] == failures[1]

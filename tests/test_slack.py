@@ -81,7 +81,8 @@ def dropped(sc, height):
     s = np.concatenate([[0.0], np.cumsum(sim.model.L)])
     q[:, 2] = -(L_LINE - height) / L_LINE * s            # the unstretched line, evenly shortened
     sim.state.v[:] = 0.0
-    sim.state.acc[:] = accelerations(sim.model, q, sim.state.v, sim.time)
+    sim.state.acc[:] = accelerations(sim.model, q, sim.state.v, sim.time,
+                                     sim.ends.kinematics(sim.time, sim.model.n_nodes, acceleration=True))
     sim.state.a[:] = sim.state.acc
     return sim
 
