@@ -240,7 +240,7 @@ class Simulation:
         returns its local error estimate (m), None if it was halved. With tolerance (m) > 0 (an
         error-controlled step), a step whose estimate exceeds it, that fails or in which a slack
         element snaps taut is undone instead and raises _Rejected."""
-        saved = self._step_snapshot()
+        saved = self.snapshot()
         t = self.time
         tension_before = self._evaluation().tension
         try:
@@ -272,7 +272,7 @@ class Simulation:
             if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
-            self._undo_step(saved)
+            self.restore(saved)
             if tolerance > 0.0:             # the controller retries it shorter
                 raise _Rejected(None) from None
             if halvings_left > 0:
@@ -283,16 +283,18 @@ class Simulation:
             element = min(failure.node, self.model.n_nodes - 2)
             raise SolverDivergence(t, max(element, 0), failure.cause) from None
         except (ReelInLimitError, _Rejected):
-            self._undo_step(saved)
+            self.restore(saved)
             raise
         self.time = t + h if t_end is None else t_end
         self.steps += 1
         self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
         return error
 
-    def _fields(self) -> dict:
-        """Everything that determines the future, by reference (a step replaces the arrays, never writes
-        into them): the one list of the step's undo (_step_snapshot) and of checkpoint() / rollback()."""
+    def snapshot(self) -> dict:
+        """Everything that determines the future, by reference, without copies (a step replaces the
+        arrays, never writes into them): give it to restore(). The one field list: an internal step's
+        undo, the FMU's discarded do_step and checkpoint() / rollback() (which copy) all take it. Valid
+        while no caller writes into the simulation's arrays in place; checkpoint() is the safe copy."""
         s = self.state
         return {"q": s.q, "v": s.v, "acc": s.acc, "a": s.a, "L": self.model.L, "time": self.time,
                 "steps": self.steps,
@@ -303,8 +305,8 @@ class Simulation:
                 "length_rate": self._length_rate,           # the last step's payout rate: the damper reads it
                 **self.ends.state()}
 
-    def _restore(self, d: dict) -> None:
-        """Take back the values of _fields() (as they are: rollback copies them first)."""
+    def restore(self, d: dict) -> None:
+        """Return to a snapshot() (its values as they are: rollback copies them first)."""
         if d["L"] is not self.model.L and not np.array_equal(d["L"], self.model.L):
             self.model.set_lengths(d["L"])
         self.state = DynamicState(d["q"], d["v"], d["acc"], d["a"])
@@ -314,14 +316,6 @@ class Simulation:
         self._length_rate = d["length_rate"]
         self.ends.restore(d)
         self._cache_key = None          # re-evaluated on demand
-
-    def _step_snapshot(self) -> dict:
-        """What _undo_step takes back after a failed internal step: _fields(), by reference."""
-        return self._fields()
-
-    def _undo_step(self, saved: dict) -> None:
-        """Return to the state taken by _step_snapshot() before an internal step."""
-        self._restore(saved)
 
     def _snapped(self, before: np.ndarray, after: np.ndarray) -> bool:
         """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
@@ -389,10 +383,10 @@ class Simulation:
 
     # ----------------------------------------------------------------- state
     def checkpoint(self) -> dict:
-        """In-memory copy of everything that determines the future (_fields() as named arrays; an unset
+        """In-memory copy of everything that determines the future (snapshot() as named arrays; an unset
         input as NaN), cheaper than get_state(); give it to rollback() to return to this state."""
         arrays = {}
-        for key, value in self._fields().items():
+        for key, value in self.snapshot().items():
             if value is None:           # payout_command, *_commanded: no input set
                 value = np.nan if key == "payout_command" else np.full(3, np.nan)
             arrays[key] = np.array(value)
@@ -401,7 +395,7 @@ class Simulation:
     def rollback(self, d: dict) -> None:
         """Return to a state taken by checkpoint() (or decoded from get_state())."""
         values = {}
-        for key in self._fields():
+        for key in self.snapshot():
             a = d[key]
             if a.ndim:
                 value = None if key.endswith("_commanded") and np.isnan(a).any() else a.copy()
@@ -410,7 +404,7 @@ class Simulation:
                 if key == "payout_command" and math.isnan(value):
                     value = None
             values[key] = value
-        self._restore(values)
+        self.restore(values)
 
     def get_state(self) -> bytes:
         """Complete simulation state as bytes (numpy .npz, no pickle), tagged with a format, a version

@@ -257,6 +257,17 @@ def _is_start_value(value, start) -> bool:
     return isinstance(start, float) and isinstance(value, float) and value == float(f"{start:.16g}")
 
 
+def _strictly_inside(values: dict, variables) -> bool:
+    """Whether values[var.name] is a float strictly inside each var's range (finite): the usual input,
+    accepted without _range_problem's messages."""
+    for var in variables:
+        value = values[var.name]
+        if type(value) is not float or not (-math.inf if var.min is None else var.min) < value < \
+                (math.inf if var.max is None else var.max):
+            return False
+    return True
+
+
 def range_text(var: Var) -> str:
     """``[lo, hi]`` (``(`` / ``)`` for an open end) with the unit, as the messages print it."""
     unit = f" {var.unit}" if var.unit and var.unit != "1" else ""
@@ -297,6 +308,7 @@ class CableTow(Fmi2Slave):
         self._raw = None              # that scenario file's content (TOML as a dict): states carry it
         self._error = None            # why the parameters were refused (fmi2Error until a reset)
         self._out = {}
+        self._real_outputs = {}       # value reference -> (output key, value when missing) of the Real outputs
         base = cable_core.load_scenario(self._scenario_file(info["default_scenario"]))
         self._fill_unset_from(base)
         # the XML start values (pythonfmu reads them from a fresh instance at build time): a master that
@@ -309,20 +321,37 @@ class CableTow(Fmi2Slave):
         for var in INPUTS:
             self._register(var, Fmi2Causality.input, self._input_getter(var), self._input_setter(var))
         for var in OUTPUTS:
-            self._register(var, Fmi2Causality.output, self._output_getter(var), None)
+            reference = self._register(var, Fmi2Causality.output, self._output_getter(var), None)
+            if var.kind == "real":
+                self._real_outputs[reference] = (var.key, var.missing)
         for var in INPUT_DERIVATIVES:
             self._register(var, Fmi2Causality.local, self._derivative_getter(var), self._derivative_setter(var))
 
     # ---- variable plumbing ---------------------------------------------------------------------
 
-    def _register(self, var: Var, causality, getter, setter):
+    def _register(self, var: Var, causality, getter, setter) -> int:
+        """Register var with pythonfmu; returns its value reference."""
         cls = {"real": Real, "int": Integer, "str": String}[var.kind]
         fixed = causality == Fmi2Causality.parameter
-        self.register_variable(cls(
-            var.name, causality=causality, description=var.description or None,
-            variability=Fmi2Variability.fixed if fixed else Fmi2Variability.continuous
-            if var.kind == "real" else Fmi2Variability.discrete,
-            initial=Fmi2Initial.exact if fixed else None, getter=getter, setter=setter))
+        scalar = cls(var.name, causality=causality, description=var.description or None,
+                     variability=Fmi2Variability.fixed if fixed else Fmi2Variability.continuous
+                     if var.kind == "real" else Fmi2Variability.discrete,
+                     initial=Fmi2Initial.exact if fixed else None, getter=getter, setter=setter)
+        self.register_variable(scalar)
+        return scalar.value_reference
+
+    @_fatal_guard
+    def get_real(self, vrs):
+        """pythonfmu's get_real, with the Real outputs read from the last outputs directly (a master
+        reads them all after every step); during initialisation, and for the other variables, through
+        their getters."""
+        if not self._in_init:
+            out = self._out
+            try:
+                return [float(out.get(key, missing)) for key, missing in map(self._real_outputs.__getitem__, vrs)]
+            except KeyError:                 # not only Real outputs
+                pass
+        return super().get_real(vrs)
 
     def _param_getter(self, var):
         return lambda: self._params[var.name]
@@ -462,7 +491,6 @@ class CableTow(Fmi2Slave):
 
     # ---- FMI life cycle ------------------------------------------------------------------------
 
-    get_real = _fatal_guard(Fmi2Slave.get_real)
     get_integer = _fatal_guard(Fmi2Slave.get_integer)
     get_string = _fatal_guard(Fmi2Slave.get_string)
     set_real = _fatal_guard(Fmi2Slave.set_real)
@@ -512,13 +540,16 @@ class CableTow(Fmi2Slave):
             return self._discard(current_time, step_size,
                                  f"step size must be a finite positive number of seconds, got {step_size!r}")
         derivatives = {f"{name}_derivative": value for name, value in self._derivatives.items()}
-        bad = [f"{name} = {value!r}" for name, value in {**self._inputs, **derivatives}.items() if not _finite(value)]
-        if bad:
-            return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
-        bad = [problem for var in INPUTS if (problem := _range_problem(var, self._inputs[var.name]))]
-        bad += [problem for var in INPUT_DERIVATIVES if (problem := _range_problem(var, self._derivatives[var.key]))]
-        if bad:
-            return self._discard(current_time, step_size, "input " + "; ".join(bad))
+        if not (_strictly_inside(self._inputs, INPUTS) and _strictly_inside(derivatives, INPUT_DERIVATIVES)):
+            bad = [f"{name} = {value!r}" for name, value in {**self._inputs, **derivatives}.items()
+                   if not _finite(value)]
+            if bad:
+                return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
+            bad = [problem for var in INPUTS if (problem := _range_problem(var, self._inputs[var.name]))]
+            bad += [problem for var in INPUT_DERIVATIVES
+                    if (problem := _range_problem(var, self._derivatives[var.key]))]
+            if bad:
+                return self._discard(current_time, step_size, "input " + "; ".join(bad))
         t_own = self._t_ns / NS
         if abs(current_time - t_own) > 1e-6 * max(1.0, abs(t_own)):
             self.log(f"do_step current time {current_time!r} s differs from the FMU time {t_own!r} s; "
@@ -534,19 +565,22 @@ class CableTow(Fmi2Slave):
                                  f"the scenario's top end is {self._sim.scenario.top.type!r}, not 'prescribed': "
                                  f"the ship velocity inputs and their derivatives must stay 0, got {velocity}, "
                                  f"{acceleration}")
-        before = self._sim.checkpoint()
+        before = self._sim.snapshot()         # by reference: a step replaces the arrays, never writes into them
         try:
+            # (a zero derivative as None: the same held input, without checking the zeros)
             self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
-                                 ship_velocity_derivative=acceleration if prescribed_top else None,
+                                 ship_velocity_derivative=acceleration if prescribed_top and any(acceleration)
+                                 else None,
                                  payout_rate=self._inputs["winch.payout_rate"],
-                                 payout_rate_derivative=self._derivatives["winch.payout_rate"])
+                                 payout_rate_derivative=self._derivatives["winch.payout_rate"] or None)
             self._sim.step(step_ns / NS)
             out = self._sim.outputs()
-            bad = [k for k, v in out.items() if not _finite(v) and k not in NAN_ALLOWED]
-            if bad:
-                raise ArithmeticError(f"non-finite outputs {bad}")
+            if not math.isfinite(sum(out.values())):         # (a NaN touchdown: look closer)
+                bad = [k for k, v in out.items() if not _finite(v) and k not in NAN_ALLOWED]
+                if bad:
+                    raise ArithmeticError(f"non-finite outputs {bad}")
         except (CableSimError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            self._sim.rollback(before)
+            self._sim.restore(before)
             return self._discard(current_time, step_size, str(exc))
         self._out = out
         self._t_ns += step_ns

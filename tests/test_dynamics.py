@@ -333,8 +333,9 @@ def at_the_boundaries():
                              "solver.dt": 0.2}), 2.0)], ids=["payout", "seabed_waterline", "error_controlled"])
 def test_state_restore_is_bit_identical(case, t_save):
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
-    saved state loaded into a fresh Simulation continues identically too, and so does a rollback to
-    an in-memory checkpoint. Also with seabed contact (body and cable) and an element through the
+    saved state loaded into a fresh Simulation continues identically too, and so do a rollback to
+    an in-memory checkpoint and a restore of a snapshot (by reference: the steps between must
+    replace the state's arrays, never write into them). Also with seabed contact (body and cable) and an element through the
     waterline, and with error-controlled steps (the controller's next step is part of the state)."""
     sc = case()
     sim = cable_core.Simulation(sc)
@@ -360,8 +361,13 @@ def test_state_restore_is_bit_identical(case, t_save):
     continue_run(fresh)
     fresh.rollback(checkpoint)
     fourth, q4 = continue_run(fresh)
-    assert first == second == third == fourth
-    assert np.array_equal(q1, q2) and np.array_equal(q1, q3) and np.array_equal(q1, q4)
+    fresh.set_state(blob)
+    snapshot = fresh.snapshot()               # by reference: holds only if no step writes into its arrays
+    continue_run(fresh)
+    fresh.restore(snapshot)
+    fifth, q5 = continue_run(fresh)
+    assert first == second == third == fourth == fifth
+    assert all(np.array_equal(q1, q) for q in (q2, q3, q4, q5))
     assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
     if sc.seabed is not None:
         assert first[0]["grounded_length"] > 0.0 and first[0]["body_altitude"] < 0.0
