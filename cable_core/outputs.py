@@ -33,12 +33,13 @@ def monitored_outputs(model: CableModel, q, ev) -> dict:
     # force the cable exerts on an end attachment: the cable's generalized force (inertia included)
     # on the end node, i.e. the end reaction of the weak form (eq. 19)
     force_top, force_bottom = ev.end_forces
-    tension_min = float(ev.tension.min())
+    tension = ev.tension
+    tension_min = float(np.minimum.reduce(tension))     # (ndarray.min's reduction, without its wrapper)
     # the unstretched elements' length (axial.py: T = 0 iff strain <= 0); none if the least tension is positive
-    slack_length = 0.0 if tension_min > 0.0 else float(model.L[ev.tension <= 0.0].sum())
+    slack_length = 0.0 if tension_min > 0.0 else float(model.L[tension <= 0.0].sum())
     return {"tension_top": math.hypot(*force_top.tolist()), "tension_bottom": math.hypot(*force_bottom.tolist()),
-            "tension_min": tension_min, "tension_max": float(ev.tension.max()),
-            "body_depth": float(-q[-1, 2]), "slack_length": slack_length}
+            "tension_min": tension_min, "tension_max": float(np.maximum.reduce(tension)),
+            "body_depth": -float(q[-1, 2]), "slack_length": slack_length}
 
 
 def compute_outputs(model: CableModel, q, v, acc, t, ship_velocity, payout_rate, payout_rate_actual,

@@ -257,15 +257,24 @@ def _is_start_value(value, start) -> bool:
     return isinstance(start, float) and isinstance(value, float) and value == float(f"{start:.16g}")
 
 
-def _strictly_inside(values: dict, variables) -> bool:
-    """Whether values[var.name] is a float strictly inside each var's range (finite): the usual input,
-    accepted without _range_problem's messages."""
-    for var in variables:
-        value = values[var.name]
-        if type(value) is not float or not (-math.inf if var.min is None else var.min) < value < \
-                (math.inf if var.max is None else var.max):
+def _bounds(variables, attribute: str) -> tuple:
+    """(getattr(var, attribute), lower, upper) of each var, an absent bound infinite."""
+    return tuple((getattr(var, attribute), -math.inf if var.min is None else var.min,
+                  math.inf if var.max is None else var.max) for var in variables)
+
+
+def _strictly_inside(values: dict, bounds: tuple) -> bool:
+    """Whether each values[name] is a float strictly inside (lower, upper) of its _bounds (so finite):
+    the usual input, accepted without _range_problem's messages."""
+    for name, lower, upper in bounds:
+        value = values[name]
+        if type(value) is not float or not lower < value < upper:
             return False
     return True
+
+
+INPUT_BOUNDS = _bounds(INPUTS, "name")                       # (keys of CableTow._inputs)
+DERIVATIVE_BOUNDS = _bounds(INPUT_DERIVATIVES, "key")         # (keys of CableTow._derivatives)
 
 
 def range_text(var: Var) -> str:
@@ -539,8 +548,8 @@ class CableTow(Fmi2Slave):
         if not (_finite(step_size) and step_size > 0):
             return self._discard(current_time, step_size,
                                  f"step size must be a finite positive number of seconds, got {step_size!r}")
-        derivatives = {f"{name}_derivative": value for name, value in self._derivatives.items()}
-        if not (_strictly_inside(self._inputs, INPUTS) and _strictly_inside(derivatives, INPUT_DERIVATIVES)):
+        if not (_strictly_inside(self._inputs, INPUT_BOUNDS) and _strictly_inside(self._derivatives, DERIVATIVE_BOUNDS)):
+            derivatives = {f"{name}_derivative": value for name, value in self._derivatives.items()}
             bad = [f"{name} = {value!r}" for name, value in {**self._inputs, **derivatives}.items()
                    if not _finite(value)]
             if bad:
@@ -557,8 +566,9 @@ class CableTow(Fmi2Slave):
         step_ns = round(step_size * NS)
         if step_ns == 0:
             return True                 # below the clock's 1 ns resolution: nothing to integrate
-        velocity = tuple(self._inputs[f"ship.velocity_{c}"] for c in "xyz")
-        acceleration = tuple(self._derivatives[f"ship.velocity_{c}"] for c in "xyz")
+        inputs, slopes = self._inputs, self._derivatives
+        velocity = (inputs["ship.velocity_x"], inputs["ship.velocity_y"], inputs["ship.velocity_z"])
+        acceleration = (slopes["ship.velocity_x"], slopes["ship.velocity_y"], slopes["ship.velocity_z"])
         prescribed_top = self._sim.scenario.top.type == "prescribed"
         if not prescribed_top and (any(velocity) or any(acceleration)):
             return self._discard(current_time, step_size,
