@@ -244,7 +244,7 @@ class GeneralizedAlpha:
         nodal = np.empty((3, n, 3, 3))
         Q = model.torque(t + h)
         counts, info = self._counts, self._info
-        counts[:] = 0
+        counts.fill(0)
         status, node = kernels._alpha_step(
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
             self.newton_tol * max(model.length, 1.0), self.max_iterations, kin.nodes, kin.q, kin.v,

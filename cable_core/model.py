@@ -83,6 +83,8 @@ class CableModel:
             water_density=rho, cd_n=c.cd_normal, cd_t=c.cd_tangential,
             ca_n=c.ca_normal, ca_t=c.ca_tangential, weight=(0.0, 0.0, -wet), buoyancy=rho * A * env.gravity)
         self.n_gauss = sc.solver.gauss_points
+        # torsion.torque is 0 without torsional stiffness or with a free swivel at either end
+        self._no_torque = c.GJ == 0.0 or sc.top.twist != "fixed" or sc.bottom.twist != "fixed"
         self._current = CurrentField(env.current, env.current_profile)
         self.top_clamped = sc.top.bending == "clamped"
         self.bottom_clamped = sc.bottom.bending == "clamped"
@@ -170,6 +172,8 @@ class CableModel:
 
     def torque(self, t: float) -> float:
         """The torsion moment Q = GJ tau (N m) at time t (s), from the ends' twist angles."""
+        if self._no_torque:
+            return 0.0
         return torque(self.props.GJ, self.L, *self.twist_ends(t))
 
     # ----------------------------------------------------------------- forces
