@@ -136,9 +136,10 @@ class EndMotions:
         t0 = sc.solver.t_start
         self.top = EndMotion(sc.top, t0) if sc.top.type in ("fixed", "prescribed") else None
         self.bottom = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
-        self.named = tuple((name, motion) for name, motion in (("top", self.top), ("bottom", self.bottom))
-                           if motion is not None)
-        self._motions = tuple(motion for _, motion in self.named)
+        named = [(name, motion) for name, motion in (("top", self.top), ("bottom", self.bottom)) if motion is not None]
+        self._motions = tuple(motion for _, motion in named)
+        # (motion, ((state key, attribute), ...)) for state() and restore()
+        self._fields = tuple((motion, tuple((f"{name}_{key}", key) for key in self.STATE)) for name, motion in named)
         self._nodes = {}                    # node count -> the prescribed nodes (int64 array)
 
     def kinematics(self, t: float, n_nodes: int, acceleration: bool = False) -> EndKinematics:
@@ -167,13 +168,13 @@ class EndMotions:
     def state(self) -> dict:
         """The motions' state by reference ("top_base", ... for each of STATE; a step replaces these
         arrays, never writes into them): what restore() takes back."""
-        return {f"{name}_{key}": getattr(motion, key) for name, motion in self.named for key in self.STATE}
+        return {field: getattr(motion, key) for motion, fields in self._fields for field, key in fields}
 
     def restore(self, d: dict) -> None:
         """Take back a state() (its arrays as they are: copy them first if they may change)."""
-        for name, motion in self.named:
-            for key in self.STATE:
-                setattr(motion, key, d[f"{name}_{key}"])
+        for motion, fields in self._fields:
+            for field, key in fields:
+                setattr(motion, key, d[field])
 
 
 class TowedBody:

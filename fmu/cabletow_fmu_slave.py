@@ -548,7 +548,8 @@ class CableTow(Fmi2Slave):
         if not (_finite(step_size) and step_size > 0):
             return self._discard(current_time, step_size,
                                  f"step size must be a finite positive number of seconds, got {step_size!r}")
-        if not (_strictly_inside(self._inputs, INPUT_BOUNDS) and _strictly_inside(self._derivatives, DERIVATIVE_BOUNDS)):
+        if not (_strictly_inside(self._inputs, INPUT_BOUNDS)
+                and _strictly_inside(self._derivatives, DERIVATIVE_BOUNDS)):
             derivatives = {f"{name}_derivative": value for name, value in self._derivatives.items()}
             bad = [f"{name} = {value!r}" for name, value in {**self._inputs, **derivatives}.items()
                    if not _finite(value)]
