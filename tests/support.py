@@ -33,7 +33,8 @@ def restart_at_rest(sim, q) -> None:
     state (the implicit integrator starts from them)."""
     sim.state.q[:] = q
     sim.state.v[:] = 0.0
-    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time)
+    sim.state.acc[:] = accelerations(sim.model, sim.state.q, sim.state.v, sim.time,
+                                     sim.ends.kinematics(sim.time, sim.model.n_nodes, acceleration=True))
     sim.state.a[:] = sim.state.acc
 
 

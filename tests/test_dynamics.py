@@ -219,13 +219,13 @@ def test_first_iteration_springs_change_the_path_not_the_answer():
     for _ in range(24):
         taut = sim._evaluation().tension > 0.0
         start = sim.checkpoint()
-        for motion in (sim.model.top_motion, sim.model.bottom_motion):
-            if motion is not None:
-                motion.advance(sim.time, 1.0)
-        tight = GeneralizedAlpha(sc.solver.rho_inf, 1e-13, 50).step(sim.model, sim.state, sim.time, 1.0, 0.0, taut)
+        sim.ends.advance(sim.time, 1.0)
+        ends = (sim.ends.kinematics(sim.time + 1.0, sim.model.n_nodes),)
+        tight = GeneralizedAlpha(sc.solver.rho_inf, 1e-13, 50).step(sim.model, sim.state, sim.time, 1.0, 0.0, ends,
+                                                                    taut)
         for name, mask in (("springs", taut), ("none", None)):
             integrator = GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol, sc.solver.max_newton_iterations)
-            state = integrator.step(sim.model, sim.state, sim.time, 1.0, 0.0, mask)
+            state = integrator.step(sim.model, sim.state, sim.time, 1.0, 0.0, ends, mask)
             iterations[name] = iterations.get(name, 0) + integrator.counters.newton_iterations
             if mask is not None:
                 assert np.abs(state.q - tight.q).max() < bound
@@ -244,15 +244,14 @@ def test_an_iteration_with_a_compressed_spring_does_not_end_newton():
     sim = cable_core.Simulation(sc)
     sim.step(24.0)
     taut = sim._evaluation().tension > 0.0
-    for motion in (sim.model.top_motion, sim.model.bottom_motion):
-        if motion is not None:
-            motion.advance(sim.time, 1.0)
+    sim.ends.advance(sim.time, 1.0)
+    ends = (sim.ends.kinematics(sim.time + 1.0, sim.model.n_nodes),)
     tolerance = 1e-2 * sc.cable.length
     with pytest.raises(StepFailure, match="did not converge in 1 iterations") as refused:
-        GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 1).step(sim.model, sim.state, sim.time, 1.0, 0.0, taut)
+        GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 1).step(sim.model, sim.state, sim.time, 1.0, 0.0, ends, taut)
     correction = float(refused.value.cause.split("last correction ")[1].split(" m")[0])
     assert correction < 0.1 * tolerance
-    GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 2).step(sim.model, sim.state, sim.time, 1.0, 0.0, taut)
+    GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 2).step(sim.model, sim.state, sim.time, 1.0, 0.0, ends, taut)
 
 
 # --------------------------------------------------------------------------- error-controlled steps
@@ -376,8 +375,9 @@ def at_the_boundaries():
                              "solver.dt": 0.2}), 2.0)], ids=["payout", "seabed_waterline", "error_controlled"])
 def test_state_restore_is_bit_identical(case, t_save):
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
-    saved state loaded into a fresh Simulation continues identically too, and so does a rollback to
-    an in-memory checkpoint. Also with seabed contact (body and cable) and an element through the
+    saved state loaded into a fresh Simulation continues identically too, and so do a rollback to
+    an in-memory checkpoint and a restore of a snapshot (by reference: the steps between must
+    replace the state's arrays, never write into them). Also with seabed contact (body and cable) and an element through the
     waterline, and with error-controlled steps (the controller's next step is part of the state)."""
     sc = case()
     sim = cable_core.Simulation(sc)
@@ -403,12 +403,17 @@ def test_state_restore_is_bit_identical(case, t_save):
     continue_run(fresh)
     fresh.rollback(checkpoint)
     fourth, q4 = continue_run(fresh)
+    fresh.set_state(blob)
+    snapshot = fresh.snapshot()               # by reference: holds only if no step writes into its arrays
+    continue_run(fresh)
+    fresh.restore(snapshot)
+    fifth, q5 = continue_run(fresh)
     def values(rows):               # (an output may be NaN: touchdown_x while nothing lies on the seabed)
         return np.array([[row[key] for key in first[0]] for row in rows])
-    for rows in (second, third, fourth):
+    for rows in (second, third, fourth, fifth):
         assert [list(row) for row in rows] == [list(row) for row in first]
         assert np.array_equal(values(rows), values(first), equal_nan=True)
-    assert np.array_equal(q1, q2) and np.array_equal(q1, q3) and np.array_equal(q1, q4)
+    assert all(np.array_equal(q1, q) for q in (q2, q3, q4, q5))
     assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
     if sc.seabed is not None:
         assert max(row["grounded_length"] for row in first) > 0.0 and first[0]["body_altitude"] < 0.0
