@@ -175,7 +175,7 @@ def element_forces(quad: ElementQuadrature, st: ElementState, V: np.ndarray, Acc
 
     V, Acc: element velocity / acceleration DOFs (ne, 4, 3) (nodal values and curvature rates);
     current_velocity: water velocity at the Gauss points (ne, ng, 3); torque: Q = GJ tau (N m);
-    seabed: the contact parameters of seabed.SeabedPlane.parameters(), or None.
+    seabed: the contact parameters of seabed.SeabedPlane.parameters() and contact_load's lagged, or None.
     want_jacobian: False, True (all Jacobians) or "mass" (only dG/dA, for the explicit integrator).
     Jacobians are (ne, 4, 4, 3, 3): [element, weight group j, DOF group m, component, component].
     """

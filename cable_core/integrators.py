@@ -157,6 +157,10 @@ class GeneralizedAlpha:
     (mooring, 25 m elements at 1 s: 7.4 iterations a step, 4.5 with the springs). That iteration
     solves other equations only if a spring is compressed at it; only an iteration that solved the true
     ones may end the loop, so the converged state is the tension-only law's.
+    Where the corrections stop contracting (from iteration kernels.LAG_ITERATION on, by less than
+    kernels.LAG_CONTRACTION), the rest of the step takes the seabed friction's Jacobian at a fixed sliding
+    speed (seabed.contact_load's lagged): exact Newton cycles where friction outweighs the inertia
+    (a line landing on the seabed), the lagged one converges; the equations solved are the same.
     The unknowns are the accelerations at t_{n+1}; corrections are solved for as position increments
     dq = beta' d(q_tt), with beta' = h^2 beta (1 - alpha_f) / (1 - alpha_m).
 
@@ -211,11 +215,13 @@ class GeneralizedAlpha:
         v = v0 + gamma_p * acc
         q[nodes], v[nodes] = kin.q, kin.v
         tol = self.newton_tol * max(model.length, 1.0)
-        last_size = 0.0
+        last_size = last_theta = 0.0
+        lagged = False                                        # the friction's lagged Jacobian (kernels.LAG_*)
         work = self.counters
         for it in range(1, self.max_iterations + 1):
             springs = taut if it == 1 and taut.any() else None
-            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate, springs=springs)
+            ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate, springs=springs,
+                                lagged_friction=lagged)
             work.newton_iterations += 1
             work.function_evaluations += 1
             work.jacobian_evaluations += 1
@@ -234,13 +240,16 @@ class GeneralizedAlpha:
             acc += dq / beta_p
             # stop when the error left after this correction is below tol: the correction itself,
             # or its estimate theta / (1 - theta) |dq| from the contraction theta of the last two
-            # corrections (Hairer & Wanner, Solving ODEs II, Sec. IV.8)
+            # corrections (Hairer & Wanner, Solving ODEs II, Sec. IV.8), if the one before contracted
+            # too (alternating corrections fooled the estimate: steps accepted 3.5 kN off equilibrium)
             size = np.abs(dq).max()
             theta = size / last_size if it > 1 else 1.0
             exact = springs is None or not np.any(ev.tension[springs] < 0.0)   # no spring compressed
-            if exact and (size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol)):
+            contracting = theta < 1.0 and last_theta < 1.0
+            if exact and (size <= tol or (contracting and theta / (1.0 - theta) * size <= tol)):
                 break
-            last_size = size
+            lagged = lagged or (it >= kernels.LAG_ITERATION and theta > kernels.LAG_CONTRACTION)
+            last_size, last_theta = size, (theta if it > 1 else 0.0)
         else:
             raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), int(np.argmax(np.abs(f).max(1))))
         self.last_iterations = it

@@ -53,8 +53,13 @@ def plain(record: tuple) -> tuple:
     return tuple(plain(r) if isinstance(r, tuple) else r for r in record)
 
 
-# want_jacobian of CableModel.evaluate -> the kernel's integer mode
+# want_jacobian of CableModel.evaluate -> the kernel's integer mode (3: all, the friction's lagged)
 JACOBIAN_MODE = {False: 0, "mass": 1, True: 2}
+LAGGED_FRICTION = 3
+# Newton (both paths) takes the seabed friction's lagged Jacobian for the rest of a step from the
+# iteration >= LAG_ITERATION whose correction shrank by less than LAG_CONTRACTION (docs/model.md)
+LAG_ITERATION = 3
+LAG_CONTRACTION = 0.8
 
 
 def _njit(function):
@@ -111,11 +116,11 @@ def _wet_fraction(z, diameter):
 
 @_njit
 def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force, dF_dr, dF_dv, dF_dt, work,
-                  derivatives):
+                  derivatives, lagged):
     """seabed.contact_load at one point (the scalar twin, same law and arguments): fills the force per
     length (3,) and, if derivatives, its r, v and t derivatives (3, 3; left as they are otherwise at a
-    touching point); returns whether the point touches the seabed. work: scratch (4, 3, 3), so that a
-    touching point allocates nothing."""
+    touching point; lagged: friction's at a fixed sliding speed); returns whether the point touches the
+    seabed. work: scratch (4, 3, 3), so that a touching point allocates nothing."""
     delta = 0.0
     vn = 0.0
     tn = 0.0
@@ -155,6 +160,7 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
         force[i] = f_n * (normal[i] - direction[i])
     if not derivatives:
         return True
+    turning = 0.0 if lagged else 1.0           # g's Jacobian (I - turning g g^T) / s
     for i in range(3):
         for m in range(3):
             dF_dr[i, m] = -(normal[i] - direction[i]) * stiffness * factor * normal[m]
@@ -164,16 +170,16 @@ def _contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, force
                 d_il = 1.0 if i == l else 0.0
                 p_a = e[l] * e[m]
                 p_l = (1.0 if l == m else 0.0) - normal[l] * normal[m] - p_a
-                s_a += (d_il - va[i] * va[l] / (sa * sa)) / sa * p_a
-                s_l += (d_il - vl[i] * vl[l] / (sl * sl)) / sl * p_l
+                s_a += (d_il - turning * va[i] * va[l] / (sa * sa)) / sa * p_a
+                s_l += (d_il - turning * vl[i] * vl[l] / (sl * sl)) / sl * p_l
             dF_dv[i, m] = -(normal[i] - direction[i]) * tau * spring * normal[m] - f_n * (mu_axial * s_a
                                                                                          + mu_lateral * s_l)
     # the split turns with t: dF/dt = -f_n (mu_a G_a - mu_l G_l) (e vp^T + (e.vp) I) (Pi - e e^T) / |t_p|
     for i in range(3):
         for m in range(3):
             d_im = 1.0 if i == m else 0.0
-            A[i, m] = (mu_axial * (d_im - va[i] * va[m] / (sa * sa)) / sa
-                       - mu_lateral * (d_im - vl[i] * vl[m] / (sl * sl)) / sl)
+            A[i, m] = (mu_axial * (d_im - turning * va[i] * va[m] / (sa * sa)) / sa
+                       - mu_lateral * (d_im - turning * vl[i] * vl[m] / (sl * sl)) / sl)
     for i in range(3):
         for m in range(3):
             AB[i, m] = 0.0
@@ -234,10 +240,10 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode, springs,
                   f, tension, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
-    by mode (0 none, 1 mass only, 2 all), the element Jacobians H_X, H_V, H_A (ne, 4, 4, 3, 3; any
-    content on entry). mesh, material, hydro, seabed: the records of this module (Mesh, ...); torque Q
-    in N m, payout_rate in m/s; springs (ne,) bool: elements that push back elastically when compressed
-    (element.element_state's springs)."""
+    by mode (0 none, 1 mass only, 2 all, 3 all with the friction's lagged), the element Jacobians
+    H_X, H_V, H_A (ne, 4, 4, 3, 3; any content on entry). mesh, material, hydro, seabed: the records of
+    this module (Mesh, ...); torque Q in N m, payout_rate in m/s; springs (ne,) bool: elements that push
+    back elastically when compressed (element.element_state's springs)."""
     C_bands, L, weights, bending = mesh.C_bands, mesh.L, mesh.weights, mesh.bending
     phi, dphi, d2phi, dphi_ends = mesh.phi, mesh.dphi, mesh.d2phi, mesh.dphi_ends
     EA, slack_width, damping_ratio = material.EA, material.slack_width, material.damping_ratio
@@ -280,7 +286,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
     for e in range(ne):
         if mode >= 1:                  # this element's Jacobians, zeroed here while they are in cache
             H_A[e] = 0.0
-        if mode == 2:
+        if mode >= 2:
             H_X[e] = 0.0
             H_V[e] = 0.0
         for c in range(3):
@@ -309,7 +315,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
             for j in range(4):
                 for c in range(3):
                     a[j, c] += weights[e, g] * dphi[e, g, j] * p[c] / stretch
-            if mode == 2:
+            if mode >= 2:
                 for j in range(4):
                     for c in range(3):
                         bt[j, c] += weights[e, g] * dphi[e, g, j] * (vel[c] - tv * p[c] / stretch) / stretch
@@ -372,7 +378,8 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
             if seabed.present:                                   # seabed contact (seabed.py)
                 touching = _contact_load(r, vel, t, seabed.normal, seabed.point, seabed.k, seabed.c,
                                          seabed.mu_axial, seabed.mu_lateral, seabed.v_s,
-                                         contact, dc_dr, dc_dv, dc_dt, contact_work, mode == 2)
+                                         contact, dc_dr, dc_dv, dc_dt, contact_work, mode >= 2,
+                                         mode == LAGGED_FRICTION)
                 if touching:
                     for i in range(3):
                         load[i] += contact[i]
@@ -453,7 +460,7 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
                                 h_x[i, k] += c_v * dc_dr[i, k]
                                 h_v[i, k] += c_v * dc_dv[i, k]
                     h_x[2, 2] += c_v * buoyancy * dwet_dz                # buoyancy through the waterline
-        if mode == 2:
+        if mode >= 2:
             k_L = dT_deps / L[e]                                 # ~0 when slack
             c_L = dT_drate / L[e]                                # axial damping
             for j in range(4):
@@ -552,7 +559,7 @@ def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes
         dc_dr, dc_dv = blocks[0], blocks[1]
         _contact_load(q[n - 1], v[n - 1], np.zeros(3), seabed.normal, seabed.point, seabed.body_k,
                       seabed.body_c, seabed.mu_axial, seabed.mu_lateral, seabed.v_s, fb, dc_dr, dc_dv, blocks[2],
-                      blocks[3:], True)
+                      blocks[3:], True, mode == LAGGED_FRICTION)
         for i in range(3):
             f[n - 1, i] += fb[i]
             for k in range(3):
@@ -701,6 +708,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     # the evaluation's modes as int64 values, not literals: numba would compile _nodal_forces once per
     # literal, besides the int64 version evaluate calls (three compilations of the element loop)
     all_jacobians, no_jacobians = np.int64(2), np.int64(0)          # (JACOBIAN_MODE[True], [False])
+    lagged = np.int64(LAGGED_FRICTION)
     n = q_n.shape[0]
     ne = n - 1
     nb = n * 9
@@ -739,13 +747,15 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     x = np.empty(nb)
     no_springs = np.zeros(ne, dtype=np.bool_)
     last_size = 0.0
+    last_theta = 0.0
     size = 0.0
     converged = False
+    mode = all_jacobians                # lagged: the friction's lagged Jacobian (LAG_ITERATION, ...)
     for it in range(1, max_iterations + 1):
         nodal[:] = 0.0
         springs = taut if it == 1 else no_springs
         _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                      payout_rate, all_jacobians, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq,
+                      payout_rate, mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq,
                       nodal_dv, nodal_da)
         counters[0] += 1
         counters[2] += 1
@@ -779,12 +789,16 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
                     size = abs(dq)
         # stop when the error left after this correction is below tol: the correction itself, or its
         # estimate theta / (1 - theta) |dq| from the contraction theta of the last two corrections
-        # (Hairer & Wanner, Solving ODEs II, Sec. IV.8)
+        # (Hairer & Wanner, Solving ODEs II, Sec. IV.8), if the one before contracted too
         theta = size / last_size if it > 1 else 1.0
-        if exact and (size <= tol or (theta < 1.0 and theta / (1.0 - theta) * size <= tol)):
+        contracting = theta < 1.0 and last_theta < 1.0
+        if exact and (size <= tol or (contracting and theta / (1.0 - theta) * size <= tol)):
             converged = True
             break
+        if it >= LAG_ITERATION and theta > LAG_CONTRACTION:
+            mode = lagged
         last_size = size
+        last_theta = theta if it > 1 else 0.0
     if not converged:
         info[0] = size
         return STEP_NO_CONVERGENCE, _worst_node(f)
@@ -832,16 +846,18 @@ def _evaluate(q, v, acc, b, records, point_nodes, point_loads, torque, payout_ra
                   p_nodes, H_X, H_V, H_A, end_forces, nodal[0], nodal[1], nodal[2])
 
 
-def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian, springs=None):
+def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian, springs=None,
+                 lagged_friction=False):
     """CableModel.evaluate's numbers, compiled (_nodal_forces): the generalized nodal forces f (N),
     element tensions (N), nodal slopes dr/ds, the cable's forces on the end nodes (2, 3), the nodal
     Jacobians (dq, dv, dq_tt: each (N+1, 3, 3)) and the element Jacobians (None unless asked for; as
     element.element_forces), from nodal positions q (m), velocities v (m/s) and accelerations acc
     (m/s^2), all (N+1, 3). records: plain(the model's Records) (three or more nodes); b the boundary vector
     of eq. 31; point_nodes, point_loads: rows of f and their loads (k, 3) in N; torque Q in N m;
-    payout_rate (m/s) and springs ((ne,) bool or None) as element.element_state."""
+    payout_rate (m/s) and springs ((ne,) bool or None) as element.element_state; lagged_friction as
+    seabed.contact_load's lagged."""
     n, ne = q.shape[0], q.shape[0] - 1
-    mode = JACOBIAN_MODE[want_jacobian]
+    mode = LAGGED_FRICTION if lagged_friction and want_jacobian is True else JACOBIAN_MODE[want_jacobian]
     f = np.empty((n, 3))
     tension = np.empty(ne)
     p_nodes = np.empty((n, 3))
@@ -849,14 +865,14 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
     nodal = np.zeros((3, n, 3, 3))
     shape = (ne, 4, 4, 3, 3)
     H_A = np.empty(shape if mode >= 1 else (0, 4, 4, 3, 3))
-    H_X = np.empty(shape if mode == 2 else (0, 4, 4, 3, 3))
-    H_V = np.empty(shape if mode == 2 else (0, 4, 4, 3, 3))
+    H_X = np.empty(shape if mode >= 2 else (0, 4, 4, 3, 3))
+    H_V = np.empty(shape if mode >= 2 else (0, 4, 4, 3, 3))
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
     springs = np.zeros(ne, dtype=np.bool_) if springs is None else np.asarray(springs, dtype=np.bool_)
     _evaluate(contiguous(q), contiguous(v), contiguous(acc), b, records, point_nodes, point_loads,
               float(torque), float(payout_rate), mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal)
-    return (f, tension, p_nodes, end_forces, nodal, H_X if mode == 2 else None,
-            H_V if mode == 2 else None, H_A if mode >= 1 else None)
+    return (f, tension, p_nodes, end_forces, nodal, H_X if mode >= 2 else None,
+            H_V if mode >= 2 else None, H_A if mode >= 1 else None)
 
 
 def unit_rows(p: np.ndarray) -> np.ndarray:

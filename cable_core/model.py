@@ -179,20 +179,21 @@ class CableModel:
     # ----------------------------------------------------------------- forces
     def evaluate(self, q: np.ndarray, v: np.ndarray, acc: np.ndarray, t: float,
                  want_jacobian: bool | str = False, payout_rate: float = 0.0,
-                 springs: np.ndarray | None = None) -> Evaluation:
+                 springs: np.ndarray | None = None, lagged_friction: bool = False) -> Evaluation:
         """Generalized nodal forces (N) at positions q (m), velocities v (m/s), accelerations acc
         (m/s^2), time t (s), and optionally the Jacobian pieces; payout_rate (m/s): how fast the first
         element's unstretched length grows (the axial damper acts on the material strain rate);
-        springs: elements that push back when compressed (element.element_state)."""
+        springs: elements that push back when compressed (element.element_state); lagged_friction: the
+        seabed friction's Jacobians at a fixed sliding speed (seabed.contact_load's lagged)."""
         p = self.props
         Q = self.torque(t)
         if self.records is not None:          # compiled: cable, point loads and body in one call
             f, tension, slopes, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
                 self.plain_records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,
-                want_jacobian, springs)
+                want_jacobian, springs, lagged_friction)
             return Evaluation(f=f, tension=tension, slopes=slopes, torque=Q, end_forces=(ends[0], ends[1]),
                               nodal_dq=nodal[0], nodal_dv=nodal[1], nodal_da=nodal[2], H_X=H_X, H_V=H_V, H_A=H_A)
-        contact = self.seabed.parameters() if self.seabed is not None else None
+        contact = (*self.seabed.parameters(), lagged_friction) if self.seabed is not None else None
         f, tension, slopes, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
                                                                  contact, q, v, acc, Q, payout_rate, want_jacobian,
                                                                  springs)
@@ -210,7 +211,7 @@ class CableModel:
             nodal_dq[-1, 2, 2] += dfb_dz
             nodal_da[-1] -= self.body.mass * EYE3
             if self.seabed is not None:          # the body as a point on the seabed (seabed.py)
-                fc, dc_dq, dc_dv = self.seabed.body_contact(q[-1], v[-1])
+                fc, dc_dq, dc_dv = self.seabed.body_contact(q[-1], v[-1], lagged_friction)
                 f[-1] += fc
                 nodal_dq[-1] += dc_dq
                 nodal_dv[-1] += dc_dv

@@ -12,7 +12,11 @@ upward unit normal n, the penetration is delta = (p0 - r) . n. Where delta > 0, 
 with v_a the sliding velocity along the cable (the tangent projected on the seabed) and v_l the rest of
 the in-plane velocity. g is the smoothed direction of sliding: |g| -> 1 above v_s (Coulomb), linear
 below it, so that friction is a smooth function Newton can differentiate. The contact force is
-f_n n + F_f. Its derivatives in r, v and t are exact (the axial / lateral split turns with t).
+f_n n + F_f. Its derivatives in r, v and t are exact (the axial / lateral split turns with t), or, with
+``lagged``, those of the friction at a fixed sliding speed: g's Jacobian (I - g g^T) / s taken as I / s,
+s = sqrt(|u|^2 + v_s^2). Exact Newton cycles where friction outweighs inertia and an iterate slides
+faster than v_s (g's slope ~ v_s^2 / |u|^3 there): the lagged matrix makes each iteration minimise a
+quadratic bound of the friction's potential f_n mu s, which converges from anywhere (docs/model.md).
 
 ``contact_load`` works on arrays (..., 3), the numpy reference; kernels.py holds its scalar twin
 ``_contact_load`` (the same arguments, plus the arrays it writes its results into) for the compiled loop.
@@ -56,26 +60,29 @@ class SeabedPlane:
         return (self.normal, self.point, float(self.stiffness), float(self.damping), float(self.mu_axial),
                 float(self.mu_lateral), float(self.slip_velocity))
 
-    def body_contact(self, r: np.ndarray, v: np.ndarray):
+    def body_contact(self, r: np.ndarray, v: np.ndarray, lagged: bool = False):
         """The seabed's force (N) on the body, a point at r (m) moving at v (m/s), and its r and v
-        derivatives (3, 3). The body has no axis: a zero "tangent" makes all sliding lateral
-        (isotropic friction, friction_lateral), exactly (the normal as tangent left round-off in it)."""
+        derivatives (3, 3; lagged: as contact_load). The body has no axis: a zero "tangent" makes all
+        sliding lateral (isotropic friction, friction_lateral), exactly (the normal as tangent left
+        round-off in it)."""
         force, dF_dr, dF_dv, _ = contact_load(r, v, NO_AXIS, self.normal, self.point, self.body_stiffness,
                                               self.damping * BODY_CONTACT_LENGTH, self.mu_axial,
-                                              self.mu_lateral, self.slip_velocity)
+                                              self.mu_lateral, self.slip_velocity, lagged)
         return force, dF_dr, dF_dv
 
 
-def _smoothed_direction(u: np.ndarray, v_s: float):
-    """g(u) = u / sqrt(|u|^2 + v_s^2) and its Jacobian (..., 3, 3)."""
+def _smoothed_direction(u: np.ndarray, v_s: float, lagged: bool):
+    """g(u) = u / sqrt(|u|^2 + v_s^2) and its Jacobian (..., 3, 3), or with lagged that at a fixed s."""
     s = np.sqrt(np.einsum("...c,...c->...", u, u) + v_s * v_s)[..., None]
     g = u / s
-    return g, (EYE3 - g[..., :, None] * g[..., None, :]) / s[..., None]
+    turning = 0.0 if lagged else 1.0
+    return g, (EYE3 - turning * g[..., :, None] * g[..., None, :]) / s[..., None]
 
 
-def contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s):
+def contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s, lagged=False):
     """Seabed force per unit length (N/m) at points r (..., 3) moving at v with cable tangent t, and its
-    derivatives in r, v and t (..., 3, 3); zero away from the seabed. ``k`` may also be a point stiffness
+    derivatives in r, v and t (..., 3, 3; lagged: friction's at a fixed sliding speed, the module's
+    docstring); zero away from the seabed. ``k`` may also be a point stiffness
     (N/m, the body) and then the force is in N."""
     n = normal
     delta = (point - r) @ n
@@ -92,8 +99,8 @@ def contact_load(r, v, t, normal, point, k, c, mu_axial, mu_lateral, v_s):
     P_a = e_a[..., :, None] * e_a[..., None, :]
     P_l = in_plane - P_a
     v_p = v @ in_plane
-    g_a, G_a = _smoothed_direction(np.einsum("...ab,...b->...a", P_a, v_p), v_s)
-    g_l, G_l = _smoothed_direction(np.einsum("...ab,...b->...a", P_l, v_p), v_s)
+    g_a, G_a = _smoothed_direction(np.einsum("...ab,...b->...a", P_a, v_p), v_s, lagged)
+    g_l, G_l = _smoothed_direction(np.einsum("...ab,...b->...a", P_l, v_p), v_s, lagged)
     direction = mu_axial * g_a + mu_lateral * g_l                            # friction per unit f_n
     force = f_n[..., None] * (n - direction)
     on = touching[..., None]

@@ -76,10 +76,11 @@ def _close(a, b):
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-@pytest.mark.parametrize("want_jacobian", [False, "mass", True])
-def test_kernel_equals_numpy_evaluation(case, want_jacobian):
+@pytest.mark.parametrize("want_jacobian, lagged", [(False, False), ("mass", False), (True, False), (True, True)])
+def test_kernel_equals_numpy_evaluation(case, want_jacobian, lagged):
     """Forces, tensions, tangents, end forces and every Jacobian block, for random states, with non-uniform
-    element lengths (as after payout)."""
+    element lengths (as after payout); lagged: with the seabed friction's lagged Jacobian (Newton's
+    fallback)."""
     sc = scenario(**CASES[case])
     compiled, reference = CableModel(sc, compiled=True), CableModel(sc, compiled=False)
     L = compiled.L * np.linspace(0.7, 1.3, compiled.L.size)
@@ -87,8 +88,8 @@ def test_kernel_equals_numpy_evaluation(case, want_jacobian):
         m.set_lengths(L)
     for seed in range(3):
         q, v, acc = _state(compiled, seed)
-        a = compiled.evaluate(q, v, acc, 2.0, want_jacobian=want_jacobian)
-        b = reference.evaluate(q, v, acc, 2.0, want_jacobian=want_jacobian)
+        a = compiled.evaluate(q, v, acc, 2.0, want_jacobian=want_jacobian, lagged_friction=lagged)
+        b = reference.evaluate(q, v, acc, 2.0, want_jacobian=want_jacobian, lagged_friction=lagged)
         for name in FIELDS:
             x, y = getattr(a, name), getattr(b, name)
             assert (x is None) == (y is None), name

@@ -6,7 +6,7 @@ import pytest
 from scipy.optimize import fsolve
 
 import cable_core
-from cable_core.seabed import GROUNDED_BAND
+from cable_core.seabed import GROUNDED_BAND, contact_load
 from support import G, RHO_W, ROOT, scenario, wet_weight_per_length
 
 # a 40 mm wire (6 kg/m, EA 7.5e7 N), 250 m from a fairlead at the surface to an anchor on the seabed at
@@ -170,22 +170,66 @@ def test_friction_of_a_line_dragged_along_the_bottom(velocity, mu, component):
     assert end_force_sum(dragged_line(velocity, 0.0, 0.0))[0] < 0.02 * expected
 
 
-def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift():
-    """A 30 m line hanging at rest 5 m above a 40 m deep seabed is lowered 14 m at 0.5 m/s while its top
+def test_lagged_friction_jacobian_is_the_derivative_at_a_fixed_sliding_speed():
+    """Newton's fallback matrix (contact_load's lagged) against central differences of the force with the
+    smoothing denominators s = sqrt(|u|^2 + v_s^2) frozen at the point's sliding speeds, on a 20 % slope,
+    in v and t (the normal force's own derivatives stay exact). Sliding at 1.6 v_s along the cable and
+    2.9 v_s across it, where the two matrices differ by O(1): the exact one (-g g^T / s kept) is off by
+    0.84 of the largest entry, the lagged one by 3e-10 in v and 2e-8 in t (central differences;
+    tolerance 1e-6)."""
+    normal = np.array([0.0, -0.2, 1.0]) / np.hypot(1.0, 0.2)
+    point, k, c, mu_a, mu_l, v_s = np.array([0.0, 0.0, -10.0]), 9e4, 9e3, 0.5, 0.9, 0.05
+    r = point - 0.004 * normal
+    v = np.array([0.15, -0.08, 0.02])
+    t = np.array([0.8, 0.5, 0.33]) / np.linalg.norm([0.8, 0.5, 0.33])
+    plane = np.eye(3) - np.outer(normal, normal)
+
+    def split(v, t):                       # axial and lateral sliding velocities
+        e = plane @ t / np.linalg.norm(plane @ t)
+        w_a = (e @ plane @ v) * e
+        return w_a, plane @ v - w_a
+
+    s_a, s_l = (np.sqrt(w @ w + v_s**2) for w in split(v, t))
+
+    def frozen(v, t):
+        f_n = contact_load(r, v, t, normal, point, k, c, mu_a, mu_l, v_s)[0] @ normal   # f_n, as n . F_f = 0
+        w_a, w_l = split(v, t)
+        return f_n * (normal - mu_a * w_a / s_a - mu_l * w_l / s_l)
+
+    _, _, dF_dv, dF_dt = contact_load(r, v, t, normal, point, k, c, mu_a, mu_l, v_s, lagged=True)
+    exact_dv = contact_load(r, v, t, normal, point, k, c, mu_a, mu_l, v_s)[2]
+    eps, eye = 1e-7, np.eye(3)
+    fd_v = np.stack([(frozen(v + eps * d, t) - frozen(v - eps * d, t)) / (2 * eps) for d in eye], 1)
+    fd_t = np.stack([(frozen(v, t + eps * d) - frozen(v, t - eps * d)) / (2 * eps) for d in eye], 1)
+    scale = np.abs(fd_v).max()
+    assert np.abs(dF_dv - fd_v).max() <= 1e-6 * scale
+    assert np.abs(dF_dt - fd_t).max() <= 1e-6 * np.abs(fd_t).max()
+    assert np.abs(exact_dv - fd_v).max() > 0.1 * scale        # (the two matrices do differ here)
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.1], ids=["flat", "10 % slope"])
+def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift(slope):
+    """A 30 m line hanging at rest 5 m above a 40 m deep seabed (flat, or sloping 10 % across the line's
+    plane) is lowered 14 m at 0.5 m/s while its top
     moves 11 m sideways (it is laid on the bottom) and is then held. Over the next 60 s its kinetic
     energy falls below 2 % of its largest value (the hanging part's slow swing is damped by drag, and
     the smoothed friction lets the grounded part creep with it at mm/s: there is no true sticking;
     test_a_line_on_a_transverse_slope_creeps_down_it measures that creep), and the mechanical energy over the
     hold never exceeds its value at the hold's start by more than 0.05 J (five times the contact springs'
     energy w^2 L / (2k) = 0.01 J; between two samples it may rise, as the swing trades energy with the
-    springs, but no energy is gained overall)."""
+    springs, but no energy is gained overall; on the slope the grounded part creeps down it, which only
+    dissipates). On the slope, exact Newton used to cycle where the free end lands (friction outweighing
+    its inertia; SolverDivergence at 13.5 s); the lagged friction Jacobian lets it run through. Newton's
+    stop on the contraction estimate once accepted a step 3.5 kN off equilibrium there (alternating
+    corrections), after which single steps gained up to 17 J: the energy check fails on that."""
     sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
                          "elements": 10},
                   top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
                        "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [2.0, 0.4, 0.0, -0.5], [30.0, 0.4, 0.0, -0.5],
                                              [30.5, 0.0, 0.0, 0.0]]},
                   bottom={"type": "free"},
-                  seabed={"depth": 40.0, "friction_axial": 0.5, "friction_lateral": 0.9}, solver={"dt": 0.05})
+                  seabed={"depth": 40.0, "slope_y": slope, "friction_axial": 0.5, "friction_lateral": 0.9},
+                  solver={"dt": 0.05})
     sim = cable_core.Simulation(sc)
     sim.step(31.0)
     energies, kinetic = [], []
