@@ -10,6 +10,7 @@ the same way: partial results written, status "interrupted". Exit codes: see EXI
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import math
@@ -129,6 +130,19 @@ class SignalGuard:
 
     def disarm(self) -> None:
         self.armed = False
+
+    @contextlib.contextmanager
+    def held(self):
+        """A stretch of the computation a signal must not cut (recording a row into memory and its
+        file): a signal within is remembered and raised as Interrupted when the stretch ends."""
+        was_armed, self.armed = self.armed, False
+        try:
+            yield
+        finally:
+            self.armed = was_armed
+        if was_armed and self.pending is not None:
+            self.armed = False
+            raise Interrupted(self.pending)
 
     def __enter__(self) -> "SignalGuard":
         try:
@@ -352,7 +366,7 @@ def cmd_run(args) -> int:
             guard.arm()
             sim = cable_core.Simulation(sc)
             record_run(sim, duration, sc.solver.output_interval, recorder,
-                       on_row=lambda k, n: progress.update(sim.time))
+                       on_row=lambda k, n: progress.update(sim.time), whole=guard.held)
         except (CableSimError, Interrupted, KeyboardInterrupt) as exc:
             status, reason, code = outcome(exc)
         finally:

@@ -15,6 +15,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -111,20 +112,25 @@ class Recorder:
         return {k: self.array(k) for k in self.columns()}
 
 
-def record_run(sim, duration: float, output_interval: float, recorder: Recorder, on_row=None) -> None:
+def record_run(sim, duration: float, output_interval: float, recorder: Recorder, on_row=None,
+               whole=contextlib.nullcontext) -> None:
     """Step ``sim`` for ``duration`` s, recording at t0 and every ``output_interval`` s after it (the
     last row at t0 + duration, snapshot forced there). ``on_row(k, n)`` is called after row k of n.
+    Each row is recorded within ``whole()``, a context manager that keeps an interruption out of it
+    (the CLI's SignalGuard.held: a row is then in memory and in its sink, or in neither).
     Exceptions from the core propagate; everything recorded before them stays in ``recorder``."""
     t0 = sim.time
     t_end = t0 + duration
     n_out = max(1, int(math.ceil(duration / output_interval - 1e-9)))
-    recorder.record(sim, force_snapshot=True)
+    with whole():
+        recorder.record(sim, force_snapshot=True)
     if on_row is not None:
         on_row(0, n_out)
     for k in range(1, n_out + 1):
         target = t_end if k == n_out else t0 + k * output_interval
         sim.step(target - sim.time)
-        recorder.record(sim, force_snapshot=(k == n_out))
+        with whole():
+            recorder.record(sim, force_snapshot=(k == n_out))
         if on_row is not None:
             on_row(k, n_out)
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cable_core import kernels
+from cable_core import cli, kernels
 from support import RELEASE, RELEASE_WET_WEIGHT, ROOT
 
 TOP_TENSION_AT_REST = 1200.0 + 60.0 * RELEASE_WET_WEIGHT        # N, about 1599 N
@@ -361,6 +361,23 @@ def wait_for_rows(proc: subprocess.Popen, csv_path: Path, n: int) -> None:
 
 def read_summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
+
+
+def test_a_signal_while_a_row_is_recorded_waits_until_it_is_in_memory_and_in_the_file():
+    """`cable-sim run` records each row into memory and timeseries.csv within SignalGuard.held(): a
+    SIGTERM arriving between the two is raised as Interrupted only after both. (Raised between them,
+    as before, it left the CSV one row short of the summary's n_output_steps: seen once under load in
+    the test below.) Fails if held() lets the signal through at once (`written` stays empty)."""
+    in_memory, written = [], []
+    with cli.SignalGuard() as guard:
+        guard.arm()
+        with pytest.raises(cli.Interrupted):
+            with guard.held():
+                in_memory.append("row")
+                os.kill(os.getpid(), signal.SIGTERM)     # the handler runs before the next line
+                written.append("row")
+        guard.disarm()
+    assert in_memory == written == ["row"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
