@@ -238,18 +238,13 @@ class GeneralizedAlpha:
             q += dq
             v += (gamma_p / beta_p) * dq
             acc += dq / beta_p
-            # stop when the error left after this correction is below tol: the correction itself,
-            # or its estimate theta / (1 - theta) |dq| from the contraction theta of the last two
-            # corrections (Hairer & Wanner, Solving ODEs II, Sec. IV.8), if the one before contracted
-            # too (alternating corrections fooled the estimate: steps accepted 3.5 kN off equilibrium)
-            size = np.abs(dq).max()
-            theta = size / last_size if it > 1 else 1.0
+            size = float(np.abs(dq).max())
             exact = springs is None or not np.any(ev.tension[springs] < 0.0)   # no spring compressed
-            contracting = theta < 1.0 and last_theta < 1.0
-            if exact and (size <= tol or (contracting and theta / (1.0 - theta) * size <= tol)):
+            small, theta, lag = kernels._newton_test(it, size, last_size, last_theta, tol)
+            if exact and small:
                 break
-            lagged = lagged or (it >= kernels.LAG_ITERATION and theta > kernels.LAG_CONTRACTION)
-            last_size, last_theta = size, (theta if it > 1 else 0.0)
+            lagged = lagged or lag
+            last_size, last_theta = size, theta
         else:
             raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), int(np.argmax(np.abs(f).max(1))))
         self.last_iterations = it

@@ -689,6 +689,25 @@ def _worst_node(f):
 
 
 @_njit
+def _newton_test(it, size, last_size, last_theta, tol):
+    """Newton's per-iteration decisions, the same on both paths (this kernel's _alpha_step and
+    integrators.GeneralizedAlpha.step), from the iteration number, this correction's and the last one's
+    size (m), the last contraction (0 before one is measured) and the tolerance (m). Returns (small,
+    theta, lag): small, the error left after this correction is below tol: the correction itself, or its
+    estimate theta / (1 - theta) |dq| from the contraction theta of the last two corrections (Hairer &
+    Wanner, Solving ODEs II, Sec. IV.8), if the one before contracted too (alternating corrections
+    fooled the estimate: steps accepted 3.5 kN off equilibrium; the caller ends the loop only if the
+    iteration also solved the true equations); theta, the contraction to pass as last_theta next (0 at
+    the first iteration); lag, switch the rest of the step to the friction's lagged Jacobian (from
+    iteration LAG_ITERATION on, a correction that shrank by less than LAG_CONTRACTION)."""
+    theta = size / last_size if it > 1 else 1.0
+    contracting = theta < 1.0 and last_theta < 1.0
+    small = size <= tol or (contracting and theta / (1.0 - theta) * size <= tol)
+    lag = it >= LAG_ITERATION and theta > LAG_CONTRACTION
+    return small, (theta if it > 1 else 0.0), lag
+
+
+@_njit
 def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
                 kin_nodes, kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque,
                 payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info):
@@ -787,18 +806,14 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
                 acc[k, c] += dq / beta_p
                 if abs(dq) > size or dq != dq:         # the largest |dq|, NaN if any is
                     size = abs(dq)
-        # stop when the error left after this correction is below tol: the correction itself, or its
-        # estimate theta / (1 - theta) |dq| from the contraction theta of the last two corrections
-        # (Hairer & Wanner, Solving ODEs II, Sec. IV.8), if the one before contracted too
-        theta = size / last_size if it > 1 else 1.0
-        contracting = theta < 1.0 and last_theta < 1.0
-        if exact and (size <= tol or (contracting and theta / (1.0 - theta) * size <= tol)):
+        small, theta, lag = _newton_test(it, size, last_size, last_theta, tol)
+        if exact and small:
             converged = True
             break
-        if it >= LAG_ITERATION and theta > LAG_CONTRACTION:
+        if lag:
             mode = lagged
         last_size = size
-        last_theta = theta if it > 1 else 0.0
+        last_theta = theta
     if not converged:
         info[0] = size
         return STEP_NO_CONVERGENCE, _worst_node(f)
