@@ -208,7 +208,7 @@ def test_lagged_friction_jacobian_is_the_derivative_at_a_fixed_sliding_speed():
 
 
 @pytest.mark.parametrize("slope", [0.0, 0.1], ids=["flat", "10 % slope"])
-def test_a_line_lowered_onto_the_bottom_comes_to_rest_without_drift(slope):
+def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope):
     """A 30 m line hanging at rest 5 m above a 40 m deep seabed (flat, or sloping 10 % across the line's
     plane) is lowered 14 m at 0.5 m/s while its top
     moves 11 m sideways (it is laid on the bottom) and is then held. Over the next 60 s its kinetic
