@@ -239,7 +239,7 @@ class GeneralizedAlpha:
             v += (gamma_p / beta_p) * dq
             acc += dq / beta_p
             size = float(np.abs(dq).max())
-            exact = springs is None or not np.any(ev.tension[springs] < 0.0)   # no spring compressed
+            exact = springs is None or kernels._no_spring_compressed(springs, ev.tension)
             small, theta, lag = kernels._newton_test(it, size, last_size, last_theta, tol)
             if exact and small:
                 break

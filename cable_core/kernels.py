@@ -689,6 +689,16 @@ def _worst_node(f):
 
 
 @_njit
+def _no_spring_compressed(springs, tension):
+    """Whether an iteration solved the true (tension-only) equations: no element of springs ((ne,) bool,
+    the first iteration's, element.element_state) carries a compressive tension (N). Both paths."""
+    for e in range(springs.size):
+        if springs[e] and tension[e] < 0.0:
+            return False
+    return True
+
+
+@_njit
 def _newton_test(it, size, last_size, last_theta, tol):
     """Newton's per-iteration decisions, the same on both paths (this kernel's _alpha_step and
     integrators.GeneralizedAlpha.step), from the iteration number, this correction's and the last one's
@@ -780,11 +790,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         counters[2] += 1
         if not np.isfinite(f.sum()):
             return STEP_NONFINITE_RESIDUAL, _worst_node(f)      # its first non-finite row
-        # the iteration solved the true equations unless a spring was compressed
-        exact = True
-        for e in range(ne):
-            if springs[e] and tension[e] < 0.0:
-                exact = False
+        exact = _no_spring_compressed(springs, tension)
         # Newton on the equations of motion f(q, q_t, q_tt) = 0 at the free nodes (eq. 32): solve
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
