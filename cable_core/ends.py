@@ -30,6 +30,15 @@ class Schedule:
             self._last = (t, self._interpolate(t))
         return self._last[1].copy()
 
+    def rate(self, t: float) -> np.ndarray:
+        """The values' rate of change at time t (s; per second): right-sided at the breakpoints, zero
+        before the first and from the last."""
+        times = self._times
+        if len(times) < 2 or not times[0] <= t < times[-1]:
+            return np.zeros(self.rows.shape[1] - 1)
+        i = bisect.bisect_right(times, t) - 1
+        return self._slopes[i] / (times[i + 1] - times[i])
+
     def _interpolate(self, t: float) -> np.ndarray:
         rows, times = self.rows, self._times
         if not times:
@@ -103,11 +112,7 @@ class EndMotion:
         acc = -self.amplitude * self.omega**2 * np.sin(self.omega * (t - self.t0))
         if self.commanded is not None:
             return acc + self.commanded_slope
-        rows = self.schedule.rows
-        if rows.shape[0] > 1 and rows[0, 0] <= t < rows[-1, 0]:
-            i = int(np.searchsorted(rows[:, 0], t, side="right")) - 1
-            acc = acc + (rows[i + 1, 1:] - rows[i, 1:]) / (rows[i + 1, 0] - rows[i, 0])
-        return acc
+        return acc + self.schedule.rate(t)
 
     def advance(self, t: float, h: float) -> None:
         """Move the integrated position from t (= base_time) to t + h."""
