@@ -294,7 +294,6 @@ def test_a_broken_plugin_is_one_warning_and_the_other_subcommands_work(tmp_path,
     add_command raises, beside the real build-fmu one: each gives one warning naming it, and the core's
     subcommands and build-fmu still parse and run."""
     from importlib.metadata import EntryPoint
-    from cable_core import cli
     group = cli.COMMAND_ENTRY_POINTS
     plugins = [EntryPoint("missing", "no_such_module_of_cable_sim:add_command", group),
                EntryPoint("raising", "math:sqrt", group),                 # sqrt(subparsers, fmt): TypeError
@@ -478,7 +477,6 @@ def test_duration_option_is_recorded_as_run(tmp_path):
 # ----------------------------------------------------------------------------------------------
 
 def run_main(*args) -> int:
-    from cable_core import cli
     return cli.main([str(a) for a in args])
 
 
@@ -514,7 +512,6 @@ def test_full_disk_on_the_final_summary_keeps_the_last_complete_one(tmp_path, mo
         if len(calls) > 2:
             redirect_to_dev_full(monkeypatch, lambda name: name.startswith(".summary.json.tmp"))
         return real(path, data)
-    from cable_core import cli
     monkeypatch.setattr(cli, "write_json", fail_after_first)
     code = run_main("run", RELEASE, "--duration", "0.3", "--no-plots", "--quiet", "--out", out)
     err = capsys.readouterr().err
@@ -589,7 +586,6 @@ def test_summary_extremes_take_the_cores_every_step_values():
     """Simulation.extremes (every solver step) wins over the recorded rows where it is more extreme;
     the rows still count (they are states the solver passed through)."""
     from types import SimpleNamespace
-    from cable_core import cli
     from cable_core.results import Recorder
     rec = Recorder(1.0)
     rec.rows = [{"time": 0.0, "tension_top": 10.0, "body_depth": 5.0},
@@ -702,7 +698,6 @@ def test_a_plotting_failure_is_a_note_not_a_lost_run(tmp_path, monkeypatch, caps
 def test_signals_outside_the_computation_are_deferred_not_lost():
     """A SIGTERM while the folder is being set up is raised when the computation starts; one while
     the results are written is only remembered, so the files are finished."""
-    from cable_core import cli
     before = signal.getsignal(signal.SIGTERM)
     with cli.SignalGuard() as guard:
         os.kill(os.getpid(), signal.SIGTERM)          # not armed: remembered

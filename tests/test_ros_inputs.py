@@ -254,7 +254,8 @@ def test_incompatible_output_subscribers_are_warned_once(vessel):
             client.spin_until(lambda: qos_warning in proc.output() and type_warning in proc.output(), 10.0,
                               "the output warnings")
             assert "Volatile publisher and transient local subscription" in proc.output()
-            lock.run(1.0)                        # more graph checks and states: no repeats
+            lock.run(1.0)                        # more states ...
+            client.spin_for(0.6)                 # ... and at least two more graph checks (0.25 s steady timer): no repeats
             assert proc.output().count(qos_warning) == 1 and proc.output().count(type_warning) == 1
     finally:
         client.node.destroy_subscription(latched)
