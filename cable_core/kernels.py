@@ -668,6 +668,25 @@ def _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, c_v, beta_p, band, ab
         flat[band.c_pos[i]] += band.c_val[i]
 
 
+@_njit
+def _newton_matrix_solve(H, D, x, band_fields):
+    """x <- A^-1 x for the augmented Newton matrix A of element Jacobian H (ne, 4, 4, 3, 3) and nodal
+    blocks D (N+1, 3, 3), as model.BandedPattern.matrix (the same entries, by _assemble), with this
+    kernel's band LU: no BLAS or LAPACK, so the same bits in any host whatever BLAS kernel it picks
+    (OpenBLAS chooses by CPU and OPENBLAS_CORETYPE). Returns False if A is singular."""
+    band = Band(*band_fields)
+    nb = x.size
+    ab = np.empty((nb, 2 * band.kl + band.ku + 1))
+    no_h, no_d = np.zeros_like(H), np.zeros_like(D)
+    _assemble(H, no_h, no_h, -D, no_d, no_d, 0.0, 1.0, band, ab)       # -H and D, exactly
+    ipiv = np.empty(nb, dtype=np.int64)
+    lower, top = np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64)
+    if _band_factor(ab, band.kl, band.ku, ipiv, band.row_end, lower, top) != 0:
+        return False
+    _band_solve(ab, band.kl, band.ku, ipiv, lower, top, x)
+    return True
+
+
 # status codes of _alpha_step -> the StepFailure it stands for (integrators.py)
 STEP_OK, STEP_NONFINITE_RESIDUAL, STEP_SINGULAR, STEP_NO_CONVERGENCE, STEP_NONFINITE_STATE, STEP_MOVED = range(6)
 

@@ -332,14 +332,22 @@ class CableModel:
         """Solve (D - P^T H P) dq = rhs for dq (N+1, 3), with dq = 0 at the fixed nodes.
 
         H: element Jacobian (ne, 4, 4, 3, 3) in (r_a, r_b, M_a, M_b) groups; D: nodal blocks (N+1, 3, 3).
+        On the numba path with the compiled band LU (kernels._newton_matrix_solve: the same matrix, no
+        BLAS, so a result does not depend on the host's BLAS kernel), else with LAPACK's dgbsv.
         """
         pattern = self.band_pattern(fixed)
         b = np.zeros((self.n_nodes, BLOCK))
         b[:, DQ:DQ + 3] = rhs
         b[pattern.fixed_nodes, DQ:DQ + 3] = 0.0
-        _, _, x, info = lapack.dgbsv(pattern.kl, pattern.ku, pattern.matrix(H, D), b.ravel(),
-                                     overwrite_ab=True, overwrite_b=True)
-        if info != 0:
+        if self.evaluation == "numba":
+            x = b.ravel()
+            solved = kernels._newton_matrix_solve(np.ascontiguousarray(H, dtype=float),
+                                                  np.ascontiguousarray(D, dtype=float), x, pattern.plain_band)
+        else:
+            _, _, x, info = lapack.dgbsv(pattern.kl, pattern.ku, pattern.matrix(H, D), b.ravel(),
+                                         overwrite_ab=True, overwrite_b=True)
+            solved = info == 0
+        if not solved:
             raise np.linalg.LinAlgError("singular Newton matrix")
         dq = x.reshape(self.n_nodes, BLOCK)[:, DQ:DQ + 3]
         dq[pattern.fixed_nodes] = 0.0   # exactly: pivoting may leave round-off in the rows dq_k = 0
