@@ -48,34 +48,62 @@ def _catenary_points(a_pos, b_pos, length, s):
     return a_pos + x[:, None] * e_h + z[:, None] * np.array([0.0, 0.0, 1.0])
 
 
-def _grounded_catenary_points(top, bottom, length, s):
+def _grounded_catenary_points(top, bottom, length, s, gradient=(0.0, 0.0)):
     """Inextensible catenary from ``top`` that meets the seabed tangentially and runs straight along it
     to ``bottom`` (an anchor on the seabed), at arc lengths s from the top (m); None if the line is too
-    short to reach the seabed that way. The seabed is taken as horizontal at the anchor's height for the
-    shape (a start for Newton; initial_guess lifts any point left below a sloping seabed)."""
+    short to reach the seabed that way. gradient: the seabed's (slope_x, slope_y); the grounded part lies
+    on the line of that slope through the anchor in the vertical plane of the two ends (the seabed's
+    trace there), so that the start has the line's length on a sloping seabed too (a line drawn on a
+    horizontal bottom and then lifted onto a slope of s along its normal was shortened by ~s^2/2, slack).
+
+    In that plane (x along the ends' horizontal direction, z up) the catenary z = a cosh(x / a) + const
+    leaves the grounded line (slope sigma, c = sqrt(1 + sigma^2)) tangentially, and the touchdown lies
+    x_T = a w from the top, where c (cosh w - 1) - sigma (sinh w - w) = rise / a (rise: the top's height
+    above the grounded line at the top's x); the suspended arc is a (c sinh w - sigma (cosh w - 1)). On a
+    horizontal bottom (sigma = 0) w = arccosh(1 + rise / a), the classic case."""
     d = bottom - top
-    span, h = float(np.hypot(d[0], d[1])), float(-d[2])
-    if span < 1e-9 * length or h <= 0.0 or length >= span + h:
-        return None
-
-    def mismatch(a):          # horizontal extent of suspended + grounded parts minus the span
-        suspended = np.sqrt(h * h + 2.0 * a * h)
-        return a * np.arccosh(1.0 + h / a) + (length - suspended) - span
-
-    lo, hi = 1e-6 * length, 1e6 * length
-    if not (mismatch(lo) < 0.0 < mismatch(hi) and np.sqrt(h * h + 2.0 * lo * h) < length):
-        return None
-    a = brentq(mismatch, lo, hi)
-    suspended = np.sqrt(h * h + 2.0 * a * h)
-    if suspended > length:
+    span = float(np.hypot(d[0], d[1]))
+    if span < 1e-9 * length:
         return None
     e_h = np.array([d[0], d[1], 0.0]) / span
-    touchdown = top + a * np.arccosh(1.0 + h / a) * e_h - np.array([0.0, 0.0, h])
+    sigma = float(gradient[0] * e_h[0] + gradient[1] * e_h[1])     # the seabed's slope along e_h
+    c = float(np.hypot(1.0, sigma))                                 # grounded length per horizontal metre
+    rise = sigma * span - float(d[2])
+    if rise <= 0.0 or length >= rise + c * span:
+        return None
+
+    def shape(a):             # (touchdown distance a w, suspended arc length) for the parameter a (m)
+        if sigma == 0.0:
+            w = np.arccosh(1.0 + rise / a)
+        else:
+            target = rise / a
+            F = lambda w: c * (np.cosh(w) - 1.0) - sigma * (np.sinh(w) - w) - target
+            hi = 1.0
+            while F(hi) < 0.0:
+                hi *= 2.0
+            w = brentq(F, 0.0, hi, xtol=1e-15)
+        drop = (rise + a * sigma * (np.sinh(w) - w)) / c            # a (cosh w - 1)
+        return a * w, c * np.sqrt(drop * drop + 2.0 * a * drop) - sigma * drop
+
+    def mismatch(a):          # horizontal extent of suspended + grounded parts minus the span
+        x_t, suspended = shape(a)
+        return x_t + (length - suspended) / c - span
+
+    lo, hi = 1e-6 * length, 1e6 * length
+    if not (mismatch(lo) < 0.0 < mismatch(hi) and shape(lo)[1] < length):
+        return None
+    a = brentq(mismatch, lo, hi)
+    x_t, suspended = shape(a)
+    if suspended > length:
+        return None
+    e_z = np.array([0.0, 0.0, 1.0])
+    xi_t = np.arcsinh(sigma)
+    touchdown = top + x_t * e_h + (float(d[2]) + sigma * (x_t - span)) * e_z
     u = np.clip(suspended - s, 0.0, None)                       # arc length above the touchdown point
-    xi = a * np.arcsinh(u / a)
-    points = touchdown - xi[:, None] * e_h + (a * (np.cosh(xi / a) - 1.0))[:, None] * np.array([0.0, 0.0, 1.0])
+    xi = a * (np.arcsinh(u / a - sigma) + xi_t)                 # horizontal distance back from it
+    points = touchdown - xi[:, None] * e_h + (a * (np.cosh(xi / a - xi_t) - c))[:, None] * e_z
     grounded = s > suspended
-    points[grounded] = touchdown + (s[grounded] - suspended)[:, None] * e_h
+    points[grounded] = touchdown + ((s[grounded] - suspended) / c)[:, None] * (e_h + sigma * e_z)
     return points
 
 
@@ -115,7 +143,8 @@ def _unconstrained_guess(model: CableModel, sc) -> np.ndarray:
         stretch = 1.0 + float(np.linalg.norm(model.props.weight)) * length / model.props.EA
         cat = _catenary_points(top, bottom, length * stretch, s * stretch)
         if cat is not None and model.seabed is not None and model.seabed.height(cat).min() < 0.0:
-            grounded = _grounded_catenary_points(top, bottom, length * stretch, s * stretch)
+            grounded = _grounded_catenary_points(top, bottom, length * stretch, s * stretch,
+                                                 (model.seabed.spec.slope_x, model.seabed.spec.slope_y))
             cat = cat if grounded is None else grounded
         if cat is not None:
             return cat

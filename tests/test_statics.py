@@ -5,6 +5,8 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 import cable_core
+from cable_core import static
+from cable_core.hydro import CurrentField
 from cable_core.model import CableModel
 from support import scenario, wet_weight_per_length
 
@@ -230,3 +232,53 @@ def test_static_solver_recovers_from_a_slack_start():
     st = cable_core.solve_static(chain)
     w = wet_weight_per_length(chain)
     assert st.outputs["tension_top"] == pytest.approx(w * 10.0, rel=1e-6)
+
+
+# --------------------------------------------------------------------------- start on a sloping seabed
+def _sloped_mooring(slope, elements=20):
+    """250 m of 40 mm wire (tests/test_seabed.py's) from a fairlead at the surface to an anchor on a seabed
+    at 50 m depth under the fairlead sloping by `slope` along x (negative: deeper towards the anchor, the
+    line laid down the slope), 220 m away; about 100 m lie on the bottom."""
+    span, depth = 220.0, 50.0
+    return scenario(cable={"length": 250.0, "diameter": 0.04, "mass_per_length": 6.0, "EA": 7.5e7, "EI": 30.0,
+                           "elements": elements},
+                    top={"type": "fixed", "position": [0.0, 0.0, 0.0]},
+                    bottom={"type": "fixed", "position": [span, 0.0, -depth + slope * span]},
+                    seabed={"depth": depth, "slope_x": slope})
+
+
+@pytest.mark.parametrize("slope", [-0.2, -0.1, 0.1, 0.2])
+def test_a_start_on_a_sloping_seabed_keeps_its_length(slope):
+    """The start of a grounded mooring on a 10-20 % slope: the grounded part is drawn on the seabed (the
+    catenary meets it tangentially), each grounded element keeps its length (the line's pre-stretch,
+    1e-12), and the start is taut but for the element at the touchdown (measured 1 of 20 slack on every
+    slope: the spline's arc there is shorter than the catenary's). The old start, the line drawn on a
+    horizontal bottom at the anchor's height and lifted onto the slope along its normal, was slack in
+    12-16 of 20 elements (shortened by up to 10 %), and statics took 26-40 iterations (Newton, then dynamic
+    relaxation) against 13-20 from the new start. Both reach the same equilibrium: the static Newton stops
+    within STATIC_TOL_FACTOR * newton_tol * L of it, so two solutions lie within twice that (measured 1e-13 m)."""
+    sc = _sloped_mooring(slope)
+    model = CableModel(sc).with_current(CurrentField((0.0, 0.0, 0.0)))
+    s = np.concatenate([[0.0], np.cumsum(model.L)])
+    stretch = 1.0 + float(np.linalg.norm(model.props.weight)) * s[-1] / model.props.EA   # static.py's pre-stretch
+    new = static.initial_guess(model, sc)
+    heights = model.seabed.height(new)
+    on_bed = np.abs(heights) < 1e-9 * s[-1]
+    assert heights.min() > -1e-9 * s[-1] and on_bed.sum() >= 8
+    grounded = on_bed[:-1] & on_bed[1:]
+    chords = np.linalg.norm(np.diff(new, axis=0), axis=1)
+    np.testing.assert_allclose(chords[grounded], stretch * model.L[grounded], rtol=1e-12)
+    # the old start, for comparison
+    top, bottom = np.array(sc.top.position), np.array(sc.bottom.position)
+    old = static._grounded_catenary_points(top, bottom, s[-1] * stretch, s * stretch)     # (a horizontal bottom)
+    if old is None:                 # (the line too long to stay above the anchor's height: the plain catenary)
+        old = static._catenary_points(top, bottom, s[-1] * stretch, s * stretch)
+    old = old - np.minimum(model.seabed.height(old), 0.0)[:, None] * model.seabed.normal
+    zero = np.zeros_like(new)
+    slack = [int((model.evaluate(q, zero, zero, 0.0).tension <= 0.0).sum()) for q in (new, old)]
+    assert slack[0] <= 2 and slack[1] >= 10, slack
+    (q_new, it_new, _), (q_old, it_old, _) = (static.equilibrium(model, q, zero, 0.0, sc.solver.newton_tol)
+                                              for q in (new, old))
+    assert it_new < it_old, (it_new, it_old)
+    bound = 2.0 * static.STATIC_TOL_FACTOR * sc.solver.newton_tol * s[-1]
+    assert np.abs(q_new - q_old).max() <= bound
