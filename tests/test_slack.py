@@ -139,9 +139,14 @@ def test_rebound_period_and_height():
 def test_snap_peak_converges_with_time_step_and_mesh():
     """The drop's peak converges as the step shrinks: steps of 50, 20, 8 and 1 ms (the snap step
     halved down to 1/16 of them, where that reaches the elements' 2 ms axial period: not at 50 ms)
-    give peaks within 3.5 %, 0.6 % and 0.05 % of the 1 ms one (measured 1.92 %, 0.42 %, 0.018 %; at
-    20 ms the peak moves by up to 0.4 % with the Newton tolerance alone, 2765.6-2781.2 N for newton_tol
-    1e-6 to 1e-10, as the snap checks at the ends of the halved steps decide differently). With 5, 10 and 20 elements the
+    give peaks within 3.5 %, 0.6 % and 0.1 % of the 1 ms one (measured -1.92 %, -0.43 %, -0.013 %). The
+    20 and 8 ms peaks come from halved steps, and which steps are halved is a discrete decision (the snap
+    check at each halved step's end) that any perturbation can flip: over 25 values of newton_tol from
+    1e-6 to 1e-14 they scatter by -0.44..+0.40 % and -0.07..+0.05 % (53-94 and 95-128 retried steps),
+    without settling as the tolerance tightens (1e-14: +0.08 %, -0.001 %), while the 50 and 1 ms peaks,
+    never halved, do not move (< 1e-3 %). A tight newton_tol pinned here would not narrow that, so the
+    bounds cover the scatter: 0.6 % and 0.1 % (0.05 % had held only at the default newton_tol).
+    With 5, 10 and 20 elements the
     peak approaches the energy balance at first order (measured -1.0, -0.50, -0.24 %): the default
     damping is critical for each element, so its share of the bounce's damping halves with the
     element length; each halving must at least divide the error by 1.7."""
@@ -149,7 +154,7 @@ def test_snap_peak_converges_with_time_step_and_mesh():
     expected = W_BODY + np.sqrt(W_BODY**2 + 2 * W_BODY * k * h)
     peaks = np.array([drop_peak(drop_case(dt=dt), h, 0.9)[0] for dt in (0.05, 0.02, 0.008, 0.001)])
     errors = np.abs(peaks[:-1] / peaks[-1] - 1.0)
-    assert np.all(errors < [3.5e-2, 6e-3, 5e-4]), errors
+    assert np.all(errors < [3.5e-2, 6e-3, 1e-3]), errors
     meshes = np.array([drop_peak(drop_case(elements=n), h, 0.9)[0] for n in (5, 10, 20)])
     mesh_errors = np.abs(meshes / expected - 1.0)
     assert np.all(mesh_errors[1:] * 1.7 <= mesh_errors[:-1]) and mesh_errors[-1] < 3e-3, mesh_errors
