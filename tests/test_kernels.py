@@ -254,3 +254,29 @@ def test_band_lu_solves_a_sparse_band_with_pivoting_and_fill():
     kernels._band_solve(ab, kl, ku, ipiv, lower, top, x)
     reference = np.linalg.solve(dense, b)
     assert np.max(np.abs(x - reference)) <= 1e-10 * np.max(np.abs(reference)), np.linalg.cond(dense)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_compiled_and_numpy_outputs_agree_along_their_own_runs(name):
+    """Ten implicit steps of every shipped scenario, each path on its own states (no rollback): the
+    outputs after every step agree. The compiled path reads them from the evaluation its step hands on,
+    the numpy path evaluates its own state again, so this checks the hand-on along the run, which the
+    shared-state comparison above cannot. The bound, per step: the shared-state one (1e-6 of max(|value|,
+    1 N or 1 m), round-off in the evaluation) plus what the two states' difference explains, 2 (EA / L_e
+    dq + M da) over the 1 N floor of that scale (a tension is EA times a strain and an end reaction
+    carries the inertia of the total mass M: cable, added mass and body; dq, da the largest gaps of
+    positions and accelerations over the nodes at that step; the 2 covers the two nodes of an element).
+    Measured: at most 1.4e-8 (slack_pendulum_release) on all but slack_rov_loops, 8.1e-7 there (its
+    slack steps amplify round-off, states 6e-11 m apart, bound 1.5e-4): at most 0.9 % of the bound. A
+    handed-on evaluation of a state 1e-7 m off exceeds it 85 to 9e5 times, on every scenario."""
+    compiled, reference = _pair(os.path.join(ROOT, "scenarios", name))
+    p, model = reference.model.props, reference.model
+    mass = (p.mass_per_length + p.ca_n * p.rho_area) * model.length + (model.body.mass if model.body else 0.0)
+    for _ in range(10):
+        for sim in (compiled, reference):
+            sim.step(compiled.scenario.solver.dt)
+        dq = np.abs(compiled.state.q - reference.state.q).max()
+        da = np.abs(compiled.state.acc - reference.state.acc).max()
+        explained = 2.0 * (p.EA / model.L.min() * dq + mass * da) / 1.0
+        gap, key = outputs_gap(compiled.outputs(), reference.outputs())
+        assert gap <= 1e-6 + explained, (key, compiled.time, gap, explained)
