@@ -50,16 +50,23 @@ def test_elastic_catenary_on_a_frictionless_seabed():
     before touching); tensions 0.3 / 0.15 / 0.05 %. The touchdown error must at least halve per mesh
     halving. The penetration w / k = 0.4 mm changes nothing at these tolerances. The seabed carries the
     grounded part's weight, w L_g of the closed form (the fairlead carries w L_s, the anchor nothing
-    vertically), to half an element's weight w L_e: the anchor, put on the seabed's surface rather than
-    at the resting penetration, holds up the cable next to it, and the touchdown is resolved to about
-    half an element (measured 0.41, 0.19, 0.17 w L_e); that error must shrink with the mesh."""
+    vertically), to half an element's weight w L_e. The whole of that error is the anchor's vertical
+    force (checked: the two agree to 0.02 w L_e, measured 0.006; the fairlead's V is within 0.3 %): the
+    anchor sits on the seabed's surface while the grounded cable rests w / k = 0.45 mm into it, so it
+    holds up the cable next to it. Were the penetration linear along the anchor's element (a straight
+    element), the seabed would carry half that element's weight and the anchor the other half: 0.5 w L_e
+    is that share, a bound from the mechanism, not from the figures. The cubic sags below the straight
+    line, so the anchor carries less (measured 0.41, 0.19, 0.17 w L_e at 10, 20, 40 elements; 0.39 and
+    0.18 at 5 and 80: about 0.18 w L_e once the touchdown is more than two elements from the anchor, an
+    error of first order in L_e); the error must shrink with the mesh."""
     sc = mooring(10)
     w = wet_weight_per_length(sc)
     ref = grounded_catenary(w)
     bias = np.sqrt(2.0 * ref["H"] * GROUNDED_BAND * WIRE["diameter"] / w)
     errors, support_errors = [], []
     for n, tol in ((10, 3e-3), (20, 1.5e-3), (40, 5e-4)):
-        o = cable_core.solve_static(mooring(n)).outputs
+        st = cable_core.solve_static(mooring(n))
+        o, q = st.outputs, st.positions
         element = WIRE["length"] / n
         assert abs(o["force_top_x"]) == pytest.approx(ref["H"], rel=tol)
         assert -o["force_top_z"] == pytest.approx(ref["V"], rel=tol)
@@ -69,6 +76,9 @@ def test_elastic_catenary_on_a_frictionless_seabed():
         errors.append(abs(o["touchdown_x"] - ref["touchdown"]))
         support_errors.append(abs(o["seabed_force_total"] - w * ref["L_g"]))
         assert support_errors[-1] <= 0.5 * w * element
+        model = cable_core.model.CableModel(mooring(n))
+        anchor = model.evaluate(q, st.velocities, np.zeros_like(q), 0.0).end_forces[1]    # the cable's pull on it
+        assert abs(o["seabed_force_total"] - w * ref["L_g"] - anchor[2]) <= 0.02 * w * element
     assert errors[1] <= 0.5 * errors[0] and errors[2] <= 0.5 * errors[1], errors
     assert support_errors[2] < support_errors[1] < support_errors[0], support_errors
 
