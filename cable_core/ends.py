@@ -121,6 +121,17 @@ class EndMotion:
             self.base_time = t + h
 
 
+# the end types whose motion is prescribed (a position, fixed or moving); "free" and "body" ends move freely
+PRESCRIBED_TYPES = ("fixed", "prescribed")
+
+
+def prescribed_nodes(top_prescribed: bool, bottom_prescribed: bool, n_nodes: int) -> tuple[int, ...]:
+    """The indices of the prescribed nodes of a cable of n_nodes nodes (node 0 the top end, n_nodes - 1
+    the bottom end), top first: the one rule of the model (CableModel.prescribed_nodes) and the end
+    motions (EndMotions.kinematics)."""
+    return tuple(node for node, fixed in ((0, top_prescribed), (n_nodes - 1, bottom_prescribed)) if fixed)
+
+
 class EndKinematics(NamedTuple):
     """The prescribed nodes' motion at one time, as the integrators take it: node indices (k,) int64,
     positions (k, 3) m, velocities (k, 3) m/s and accelerations (k, 3) m/s^2 (None unless asked for)."""
@@ -135,17 +146,25 @@ class EndMotions:
     body), owned by the Simulation: it commands and advances them, snapshots them with its state, and
     hands their kinematics to the integrators as data (``kinematics``)."""
 
-    STATE = ("base", "base_time", "commanded", "commanded_slope", "commanded_time")   # what restore() takes
+    # what state() gives and restore() takes back of each moving end: attribute -> shape (a float: ());
+    # UNSET: the attributes that are None while no input is set
+    STATE = {"base": (3,), "base_time": (), "commanded": (3,), "commanded_slope": (3,), "commanded_time": ()}
+    UNSET = ("commanded",)
 
     def __init__(self, sc):
         t0 = sc.solver.t_start
-        self.top = EndMotion(sc.top, t0) if sc.top.type in ("fixed", "prescribed") else None
-        self.bottom = EndMotion(sc.bottom, t0) if sc.bottom.type in ("fixed", "prescribed") else None
+        self.top = EndMotion(sc.top, t0) if sc.top.type in PRESCRIBED_TYPES else None
+        self.bottom = EndMotion(sc.bottom, t0) if sc.bottom.type in PRESCRIBED_TYPES else None
         named = [(name, motion) for name, motion in (("top", self.top), ("bottom", self.bottom)) if motion is not None]
         self._motions = tuple(motion for _, motion in named)
         # (motion, ((state key, attribute), ...)) for state() and restore()
-        self._fields = tuple((motion, tuple((f"{name}_{key}", key) for key in self.STATE)) for name, motion in named)
+        self._fields = tuple((motion, self.state_keys(name)) for name, motion in named)
         self._nodes = {}                    # node count -> the prescribed nodes (int64 array)
+
+    @classmethod
+    def state_keys(cls, name: str) -> tuple[tuple[str, str], ...]:
+        """((state key, attribute), ...) of end `name` ("top" or "bottom") in state(): "top_base", ..."""
+        return tuple((f"{name}_{key}", key) for key in cls.STATE)
 
     def kinematics(self, t: float, n_nodes: int, acceleration: bool = False) -> EndKinematics:
         """The prescribed nodes' positions and velocities (and accelerations if asked) at time t (s), for
@@ -153,8 +172,7 @@ class EndMotions:
         nodes = self._nodes.get(n_nodes)
         if nodes is None:
             nodes = self._nodes[n_nodes] = np.array(
-                [node for node, motion in ((0, self.top), (n_nodes - 1, self.bottom)) if motion is not None],
-                dtype=np.int64)
+                prescribed_nodes(self.top is not None, self.bottom is not None, n_nodes), dtype=np.int64)
         motions = self._motions
         if len(motions) == 1:           # (the usual case, without stacking)
             motion, = motions

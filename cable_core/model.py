@@ -29,7 +29,7 @@ from scipy.linalg import lapack
 from . import kernels
 from .axial import axial_energy
 from .element import CableProperties, ElementQuadrature, element_forces, element_state
-from .ends import TowedBody
+from .ends import PRESCRIBED_TYPES, TowedBody, prescribed_nodes
 from .hydro import EYE3, CurrentField, added_mass_blocks
 from .seabed import GROUNDED_BAND, SeabedPlane, contact_load
 from .spline import (CurvatureSystem, evaluate_element, gather_element_dofs, scatter_element_forces,
@@ -91,8 +91,8 @@ class CableModel:
         self.top_tangent = np.array(sc.top.tangent, dtype=float)
         self.bottom_tangent = np.array(sc.bottom.tangent, dtype=float)
         # the ends whose motion is prescribed (ends.EndMotions: the Simulation owns and moves them)
-        self.top_prescribed = sc.top.type in ("fixed", "prescribed")
-        self.bottom_prescribed = sc.bottom.type in ("fixed", "prescribed")
+        self.top_prescribed = sc.top.type in PRESCRIBED_TYPES
+        self.bottom_prescribed = sc.bottom.type in PRESCRIBED_TYPES
         self.body = TowedBody(sc.body, rho, env.gravity) if sc.bottom.type == "body" else None
         self.seabed = SeabedPlane(sc.seabed) if sc.seabed is not None else None
         self.point_loads = [(int(row[0]), np.array(row[1:4], dtype=float)) for row in c.point_loads]
@@ -106,8 +106,7 @@ class CableModel:
         """Set the unstretched element lengths (m), top element first, and rebuild what depends on them."""
         self.L = np.asarray(L, dtype=float).copy()
         self.length = float(self.L.sum())          # m, unstretched
-        self._prescribed = tuple(k for k, fixed in ((0, self.top_prescribed), (self.L.size, self.bottom_prescribed))
-                                 if fixed)
+        self._prescribed = prescribed_nodes(self.top_prescribed, self.bottom_prescribed, self.L.size + 1)
         self.quad = ElementQuadrature(self.L, self.n_gauss)
         self.spline = CurvatureSystem(self.L, self.top_clamped, self.bottom_clamped)
         self.b = self.spline.boundary_rhs(self.top_tangent, self.bottom_tangent)
@@ -174,7 +173,7 @@ class CableModel:
         """The torsion moment Q = GJ tau (N m) at time t (s), from the ends' twist angles."""
         if self._no_torque:
             return 0.0
-        return torque(self.props.GJ, self.L, *self.twist_ends(t))
+        return torque(self.props.GJ, self.length, *self.twist_ends(t))
 
     # ----------------------------------------------------------------- forces
     def evaluate(self, q: np.ndarray, v: np.ndarray, acc: np.ndarray, t: float,

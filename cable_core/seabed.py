@@ -51,9 +51,10 @@ class SeabedPlane:
         self.body_stiffness = spec.body_stiffness                               # N/m
 
     def height(self, points: np.ndarray) -> np.ndarray:
-        """Height (m) of points (..., 3) above the plane, along its normal (scenario.Seabed.height)."""
+        """Height (m) of points (..., 3) above the plane, along its normal: scenario.Seabed.height, with
+        the normal computed once (in __init__) rather than at every call."""
         p = np.asarray(points, dtype=float)
-        return self.spec.height(p[..., 0], p[..., 1], p[..., 2])
+        return (p[..., 2] + self.spec.depth_at(p[..., 0], p[..., 1])) * self.normal[2]
 
     def parameters(self) -> tuple:
         """(normal, point, k, c, mu_axial, mu_lateral, v_s): the contact law's arguments."""

@@ -81,6 +81,7 @@ class Simulation:
         self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
+        self._axial_periods = (None, None)   # (element lengths, their axial periods in s): _snapped's
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
             v_free = np.array(sc.initial.ship_velocity, dtype=float)
@@ -332,7 +333,10 @@ class Simulation:
         width = p.slack_width
         if width <= 0.0 or before.size != after.size or before.min() > 0.0:   # compression allowed,
             return False                                    # re-meshed, or no element was slack
-        period = 2.0 * np.pi * self.model.L * np.sqrt((p.mass_per_length + p.ca_t * p.rho_area) / p.EA)
+        L = self.model.L
+        if self._axial_periods[0] is not L:                 # once per mesh (a new mesh is a new array)
+            self._axial_periods = (L, 2.0 * np.pi * L * np.sqrt((p.mass_per_length + p.ca_t * p.rho_area) / p.EA))
+        period = self._axial_periods[1]
         return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * p.EA) & (period >= shortest)))
 
     # ----------------------------------------------------------------- outputs

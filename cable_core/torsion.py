@@ -14,11 +14,10 @@ writhe, which is exact for straight and planar cables and first-order correct ne
 """
 from __future__ import annotations
 
-import numpy as np
 
-
-def torque(GJ: float, L: np.ndarray, alpha_top: float | None, alpha_bottom: float | None) -> float:
-    """Uniform torque Q = GJ tau (N m); alpha_* is a prescribed end rotation (rad) or None (swivel)."""
+def torque(GJ: float, length: float, alpha_top: float | None, alpha_bottom: float | None) -> float:
+    """Uniform torque Q = GJ tau (N m) of a cable of unstretched length `length` (m, the sum of the
+    element lengths); alpha_* is a prescribed end rotation (rad) or None (swivel)."""
     if GJ == 0.0 or alpha_top is None or alpha_bottom is None:
         return 0.0
-    return GJ * (alpha_bottom - alpha_top) / float(np.sum(L))
+    return GJ * (alpha_bottom - alpha_top) / length

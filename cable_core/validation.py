@@ -211,19 +211,19 @@ def decode_state(blob, sim) -> dict:
         raise _bad("entry 'payout_command' missing or not a number")
     for key in ("payout_slope", "payout_command_time", "payout_actual", "length_rate"):
         out[key] = array(key, ())
+    ends = sim.ends                     # the end motions' state keys and shapes: ends.EndMotions.STATE
     for name in ("top", "bottom"):
-        motion = getattr(sim.ends, name)
-        keys = (f"{name}_base", f"{name}_base_time", f"{name}_commanded", f"{name}_commanded_slope",
-                f"{name}_commanded_time")
-        if motion is None:
-            if any(k in d for k in keys):
+        keys = ends.state_keys(name)
+        if getattr(ends, name) is None:
+            if any(key in d for key, _ in keys):
                 raise _bad(f"has a moving {name} end, this simulation's {name} end does not move")
             continue
-        out[keys[0]] = array(keys[0], (3,))
-        out[keys[1]] = array(keys[1], ())
-        out[keys[3]] = array(keys[3], (3,))
-        out[keys[4]] = array(keys[4], ())
-        cmd = d.get(keys[2])
-        if cmd is None or cmd.shape != (3,) or cmd.dtype.kind != "f":
-            raise _bad(f"entry {keys[2]!r} missing or not 3 numbers")
+        for key, attribute in keys:
+            shape = ends.STATE[attribute]
+            if attribute in ends.UNSET:     # NaN while no input is set: kept as it is
+                a = d.get(key)
+                if a is None or a.shape != shape or a.dtype.kind != "f":
+                    raise _bad(f"entry {key!r} missing or not {shape[0]} numbers")
+            else:
+                out[key] = array(key, shape)
     return out
