@@ -74,6 +74,14 @@ def moved_too_far(distance: float, longest: float) -> str:
             "the step is unstable")
 
 
+def _worst_node(f: np.ndarray, fixed: list[int]) -> int:
+    """The node a failed Newton iteration names, by the compiled step's rule (kernels._worst_node: the
+    first non-finite row of f, else the free row with the largest residual); fixed: the prescribed nodes."""
+    mask = np.zeros(f.shape[0], dtype=np.bool_)
+    mask[fixed] = True
+    return int(kernels._worst_node(f, mask))
+
+
 def check_step(model, old_q: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
     """Reject a step whose result is not a cable state: non-finite values, or a node that moved
     farther than the longest element in one step (an explicit blow-up that is still finite)."""
@@ -228,13 +236,13 @@ class GeneralizedAlpha:
             work.lu_factorizations += 1
             f = ev.f                                          # (newton_solve ignores the fixed rows)
             if not np.isfinite(f.sum()):
-                raise StepFailure(CAUSES[kernels.STEP_NONFINITE_RESIDUAL], int(np.argmax(~np.isfinite(f).all(1))))
+                raise StepFailure(CAUSES[kernels.STEP_NONFINITE_RESIDUAL], _worst_node(f, fixed))
             H = ev.H_X + (gamma_p / beta_p) * ev.H_V + ev.H_A / beta_p
             D = -ev.nodal_dq - (gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
             try:
                 dq = model.newton_solve(H, D, f, fixed)
             except np.linalg.LinAlgError:
-                raise StepFailure(CAUSES[kernels.STEP_SINGULAR], int(np.argmax(np.abs(f).max(1)))) from None
+                raise StepFailure(CAUSES[kernels.STEP_SINGULAR], _worst_node(f, fixed)) from None
             q += dq
             v += (gamma_p / beta_p) * dq
             acc += dq / beta_p
@@ -246,7 +254,7 @@ class GeneralizedAlpha:
             lagged = lagged or lag
             last_size, last_theta = size, theta
         else:
-            raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), int(np.argmax(np.abs(f).max(1))))
+            raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), _worst_node(f, fixed))
         self.last_iterations = it
         a_new = ((1.0 - af) / (1.0 - am)) * acc + a_known
         a_new[nodes] = acc[nodes]

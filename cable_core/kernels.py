@@ -673,16 +673,18 @@ STEP_OK, STEP_NONFINITE_RESIDUAL, STEP_SINGULAR, STEP_NO_CONVERGENCE, STEP_NONFI
 
 
 @_njit
-def _worst_node(f):
-    """The node (row of f (N+1, 3)) with the largest |component|, the first non-finite one before any
-    (numpy's argmax of |f|.max(1))."""
+def _worst_node(f, fixed):
+    """The node a failed step names, the same on both paths: the first row of f (N+1, 3) with a
+    non-finite value, else the free row (fixed (N+1,) bool: the prescribed nodes) with the largest
+    |component|. A fixed row holds the end's reaction, not a residual (the top's is the tension there),
+    and named element 0 for a Newton that failed anywhere."""
     node = 0
     worst = -1.0
     for k in range(f.shape[0]):
         for c in range(3):
             if not np.isfinite(f[k, c]):
                 return k
-            if abs(f[k, c]) > worst:
+            if not fixed[k] and abs(f[k, c]) > worst:
                 worst = abs(f[k, c])
                 node = k
     return node
@@ -789,14 +791,14 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         counters[0] += 1
         counters[2] += 1
         if not np.isfinite(f.sum()):
-            return STEP_NONFINITE_RESIDUAL, _worst_node(f)      # its first non-finite row
+            return STEP_NONFINITE_RESIDUAL, _worst_node(f, fixed)      # its first non-finite row
         exact = _no_spring_compressed(springs, tension)
         # Newton on the equations of motion f(q, q_t, q_tt) = 0 at the free nodes (eq. 32): solve
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
         counters[1] += 1
         if _band_factor(ab, band.kl, band.ku, ipiv, band.row_end, lower, top) != 0:
-            return STEP_SINGULAR, _worst_node(f)
+            return STEP_SINGULAR, _worst_node(f, fixed)
         x[:] = 0.0
         for k in range(n):
             if not fixed[k]:
@@ -822,7 +824,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         last_theta = theta
     if not converged:
         info[0] = size
-        return STEP_NO_CONVERGENCE, _worst_node(f)
+        return STEP_NO_CONVERGENCE, _worst_node(f, fixed)
     for k in range(n):
         for c in range(3):
             a_new[k, c] = ((1.0 - alpha_f) / (1.0 - alpha_m)) * acc[k, c] + a_known[k, c]

@@ -280,3 +280,23 @@ def test_compiled_and_numpy_outputs_agree_along_their_own_runs(name):
         explained = 2.0 * (p.EA / model.L.min() * dq + mass * da) / 1.0
         gap, key = outputs_gap(compiled.outputs(), reference.outputs())
         assert gap <= 1e-6 + explained, (key, compiled.time, gap, explained)
+
+
+@pytest.mark.parametrize("node", [2, 4])
+def test_a_failed_newton_names_the_element_where_it_failed(node):
+    """A step whose Newton may take one iteration at a tight tolerance fails wherever the state is; with
+    one node of the towed case thrown sideways at 1 m/s, the SolverDivergence (after the halvings) names
+    the element below that node, on both paths. The rule (kernels._worst_node, both paths) skips the
+    prescribed rows of the residual: they hold the end's reaction (the top tension here), and named
+    element 0 for every failure before."""
+    for compiled in (True, False):
+        sc = cable_core.load_scenario(os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"),
+                                      overrides={"cable.elements": 6, "solver.max_newton_iterations": 1,
+                                                 "solver.newton_tol": 1e-14})
+        sim = cable_core.Simulation(sc, compiled=compiled)
+        sim.state.v[node, 1] = 1.0
+        with pytest.raises(cable_core.SolverDivergence) as failure:
+            sim.step(0.5)
+        assert "did not converge in 1 iterations" in failure.value.cause
+        assert failure.value.element == node, compiled
+
