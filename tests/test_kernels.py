@@ -14,8 +14,9 @@ import pytest
 
 import cable_core
 from cable_core import kernels
-from cable_core.integrators import GeneralizedAlpha, StepFailure
+from cable_core.integrators import GeneralizedAlpha, StepFailure, accelerations
 from cable_core.model import CableModel
+from cable_core.simulation import rk4_stable_step
 from support import outputs_gap, scenario
 
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba not installed")
@@ -297,6 +298,64 @@ def test_a_failed_newton_names_the_element_where_it_failed(node):
         sim.state.v[node, 1] = 1.0
         with pytest.raises(cable_core.SolverDivergence) as failure:
             sim.step(0.5)
-        assert "did not converge in 1 iterations" in failure.value.cause
+        assert "did not converge in 1 iterations" in failure.value.cause and "stable step" not in failure.value.cause
         assert failure.value.element == node, compiled
 
+
+def _rk4_stable_step_of_the_linearised_model(sim) -> float:
+    """The longest step (s) for which RK4 is stable on the model linearised about sim's state: the
+    eigenvalues of d(q, v)/dt from central differences of integrators.accelerations (independent of the
+    closed form of simulation.rk4_stable_step), put into |R(h lambda)| <= 1 by bisection."""
+    model, s, t = sim.model, sim.state, sim.time
+    ends = sim.ends.kinematics(t, model.n_nodes, acceleration=True)
+    rows = [(k, c) for k in range(model.n_nodes) if k not in model.prescribed_nodes() for c in range(3)]
+    n = len(rows)
+    J = np.zeros((2 * n, 2 * n))
+    J[:n, n:] = np.eye(n)
+    for j, (k, c) in enumerate(rows):
+        for block, step in ((0, 1e-7 * model.length), (1, 1e-4 * model.length)):
+            columns = []
+            for sign in (1.0, -1.0):
+                q, v = s.q.copy(), s.v.copy()
+                (q, v)[block][k, c] += sign * step
+                columns.append(accelerations(model, q, v, t, ends))
+            d = (columns[0] - columns[1]) / (2.0 * step)
+            J[n:, block * n + j] = [d[kk, cc] for kk, cc in rows]
+    lam = np.linalg.eigvals(J)
+    lo, hi = 0.0, 4.0 / np.abs(lam).max()
+    for _ in range(50):
+        h = 0.5 * (lo + hi)
+        z = h * lam
+        stable = np.all(np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) <= 1.0 + 1e-12)
+        lo, hi = (h, hi) if stable else (lo, h)
+    return lo
+
+
+@pytest.mark.parametrize("damping", [0.0, 1.0])
+def test_rk4_stable_step_estimate_against_the_linearised_model(damping):
+    """simulation.rk4_stable_step, a closed form for the highest axial mode of the shortest element, against
+    the eigenvalues of the linearised towed case: on 48 elements (the fine-mesh limit the closed form
+    takes) within 3 % below them (measured 0.5 % undamped, 1.0 % with the default damping: 0.99 and 0.176
+    L_e / c), on 12 elements below them (conservative: measured 0.91 and 0.83 of them)."""
+    for elements, low in ((48, 0.97), (12, 0.5)):
+        sc = cable_core.load_scenario(os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"),
+                                      overrides={"cable.elements": elements, "cable.axial_damping_ratio": damping,
+                                                 "solver.integrator": "rk4", "solver.dt": 1e-5})
+        sim = cable_core.Simulation(sc)
+        reference = _rk4_stable_step_of_the_linearised_model(sim)
+        assert low * reference <= rk4_stable_step(sim.model) <= reference, (elements, reference)
+
+
+def test_rk4_divergence_says_the_step_is_above_its_stable_step():
+    """RK4 at 10 ms on the paper's towed case (50 times its stable step with the default axial damping)
+    diverges within 25 ms on both paths, and the SolverDivergence names solver.dt and the estimate; the
+    implicit integrator's failures (above) carry no such note."""
+    sc = cable_core.load_scenario(os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"),
+                                  overrides={"solver.integrator": "rk4", "solver.dt": 0.01})
+    for compiled in (True, False):
+        sim = cable_core.Simulation(sc, compiled=compiled)
+        with np.errstate(all="ignore"), pytest.raises(cable_core.SolverDivergence) as failure:
+            sim.step(1.0)
+        estimate = rk4_stable_step(sim.model)
+        assert f"solver.dt = 0.01 s is above RK4's stable step estimate {estimate:.3g} s" in str(failure.value)
+        assert 1.5e-4 < estimate < 2.5e-4                     # docs/model.md: about 0.2 ms
