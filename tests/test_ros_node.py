@@ -257,53 +257,68 @@ def commanded_x(stamp, x0, t_first, t_stop, speed):
     return x0 + speed * (min(max(stamp, t_first), t_stop) - t_first)
 
 
-def drive_stamped(client, speed, seconds, lead, rate=20.0):
-    """Stream TwistStamped surge commands stamped ``lead`` s after their sending time (so that they
-    arrive before the simulation reaches their stamps whatever the load); returns the first stamp."""
-    first = time.time()
-    for _ in range(3):              # the change of speed three times with one stamp: best effort may lose one
-        client.send_twist(speed, stamp=first + lead)
-    while time.time() - first < seconds:
-        client.spin_for(1.0 / rate)
-        client.send_twist(speed, stamp=time.time() + lead)
-    return first + lead
+def send_schedule(client, speeds, lead):
+    """Send a whole TwistStamped surge schedule at once: [(seconds after the first stamp, speed m/s), ...],
+    the first stamped ``lead`` s from now (each three times: best effort may lose one). The node queues
+    stamped commands and applies them at their stamps (commands.CommandTimeline), so nothing the test
+    process does (or fails to do, starved on a busy machine) after this call changes the commanded
+    track. Returns the first stamp (s)."""
+    first = time.time() + lead
+    for _ in range(3):
+        for offset, speed in speeds:
+            client.send_twist(speed, stamp=first + offset)
+    return first
+
+
+# the catch-up test's schedule: 1 m/s from the first stamp, stopped 3 s later; sent 5 s before the first
+# stamp (the node trusts stamps up to sim_node.STAMP_WINDOW = 10 s from its clock: the last is 8 s ahead)
+CATCH_UP_LEAD, CATCH_UP_RUN = 5.0, 3.0
 
 
 def test_falling_behind_keeps_the_commanded_track(tmp_path):
     # fine steps at half the clock's pace at most (SLOW_ENV): the node catches up in coarse steps (up to
     # 0.1 s, each also after the 2 ms sleep, so about 40x faster than real time) and the tow point stays
-    # on the commanded track
-    # (max_lag 5 s: no backlog is dropped even if the machine stalls the node for a while; command_timeout
-    # 5 s: a test process starved for more than the default 0.5 s between two commands must not make the
-    # ship slow down on its own, as it did once under load, 2 cm short of the commanded track)
-    params = {"scenario_overrides": COARSE, "physics_dt": SLOW_DT, "publish_rate": 50.0, "max_lag": 5.0,
+    # on the commanded track. Deterministic in what the test does: the whole schedule is sent at once,
+    # CATCH_UP_LEAD s before its first stamp (the node applies stamped commands at their stamps however far
+    # behind it is), instead of streamed at 20 Hz for 5 s with each command 1 s ahead (which a test process
+    # starved for over 1 s turned into a late command). What is left to the machine: the six messages
+    # arrive within CATCH_UP_LEAD s, and the node is never starved longer than max_lag (60 s, the
+    # parameter's largest) so that no backlog is dropped. command_timeout 5 s: the 1 m/s command must not go
+    # stale (in ROS time) before the stop 3 s later.
+    # The track is then followed to round-off, not to a period of motion (20 mm, the streamed version's
+    # bound): ROS times near 1.8e9 s carry 2.4e-7 s ulps, and at 1 m/s the tow point and ship pose were
+    # 2.4e-7 to 4.8e-7 m off the commanded track (three runs at load 2.9-3.2); 1e-5 m, while a command
+    # applied one fine step (1 ms) late is 1e-3 m off
+    params = {"scenario_overrides": COARSE, "physics_dt": SLOW_DT, "publish_rate": 50.0, "max_lag": 60.0,
               "initial_ship_pose": [10.0, 0.0, 0.0], "tow_point_offset": [-5.0, 0.0, 0.0],
               "command_timeout": 5.0}
     proc = NodeProcess(tmp_path, DOMAIN, params, ns="/slow", env=SLOW_ENV)
     client = Client(DOMAIN, ns="/slow", stamped=True)
     try:
         client.wait_ready(proc)
-        # commands stamped 1 s ahead of sending: a command that arrives after the simulation has passed its
-        # stamp (transport latency on a loaded machine) can only apply from the next step
-        t_first = drive_stamped(client, 1.0, 3.0, lead=1.0)
-        t_stop = drive_stamped(client, 0.0, 2.0, lead=1.0)
+        # the node follows the publishers' type in its graph check; a command sent before it subscribes as
+        # TwistStamped is lost (streamed commands hid that: later ones got through)
+        wait_diagnostics(client, lambda v: v["cmd_vel_type"] == "TwistStamped", timeout=30.0,
+                         what="the node subscribed to ship/cmd_vel as TwistStamped")
+        client.spin_until(lambda: client.cmd_vel.get_subscription_count() > 0, 30.0, "the TwistStamped subscription")
+        t_first = send_schedule(client, [(0.0, 1.0), (CATCH_UP_RUN, 0.0)], lead=CATCH_UP_LEAD)
+        t_stop = t_first + CATCH_UP_RUN
         values = wait_diagnostics(client, lambda v: int(v["catchup_steps"]) > 0 and v["level"] == 1,
                                   timeout=30.0, what="diagnostics WARN with catch-up steps")
         assert "keep up" in values["message"] and float(values["lag_max_s"]) > 0
-        assert values["cmd_vel_type"] == "TwistStamped"
-        client.spin_until(lambda: stamp_seconds(client.latest("cable/poses").header) > t_stop + 0.5, 30.0,
+        client.spin_until(lambda: stamp_seconds(client.latest("cable/poses").header) > t_stop + 0.5, 60.0,
                           "states after the stop command")
         poses = [m for _, m in client.received["cable/poses"] if stamp_seconds(m.header) >= t_first - 0.5]
         ships = [m for _, m in client.received["cable/ship_pose"] if stamp_seconds(m.header) >= t_first - 0.5]
         assert len(poses) > 20
         x0 = TOW_POINT[0]
-        for msg in poses:                           # within one period of motion (1 m/s x 20 ms)
-            expected = commanded_x(stamp_seconds(msg.header), x0, t_first, t_stop, 1.0)
-            assert tow_and_body(msg)[0][0] == pytest.approx(expected, abs=0.02), stamp_seconds(msg.header)
-        for msg in ships:
-            expected = commanded_x(stamp_seconds(msg.header), 10.0, t_first, t_stop, 1.0)
-            assert msg.pose.position.x == pytest.approx(expected, abs=0.02)
-        assert tow_and_body(poses[-1])[0][0] == pytest.approx(x0 + (t_stop - t_first), abs=0.02)
+        tow_errors = [tow_and_body(m)[0][0] - commanded_x(stamp_seconds(m.header), x0, t_first, t_stop, 1.0)
+                      for m in poses]
+        ship_errors = [m.pose.position.x - commanded_x(stamp_seconds(m.header), 10.0, t_first, t_stop, 1.0)
+                       for m in ships]
+        worst = max(np.abs(tow_errors).max(), np.abs(ship_errors).max())
+        assert worst <= 1e-5, worst
+        assert tow_and_body(poses[-1])[0][0] == pytest.approx(x0 + CATCH_UP_RUN, abs=1e-5)
         assert float(diagnostic_values(client.latest("/diagnostics"))["dropped_time_s"]) == 0.0
     finally:
         client.close()
