@@ -121,12 +121,40 @@ def _prestretched(model: CableModel, s: np.ndarray, direction: np.ndarray) -> np
 
 def initial_guess(model: CableModel, sc) -> np.ndarray:
     """Straight line (free bottom) or catenary (both ends placed) node positions at t_start (m), lifted
-    onto the seabed where they would lie below it."""
+    onto the seabed where they would lie below it (_onto_seabed)."""
     q = _unconstrained_guess(model, sc)
-    if model.seabed is not None:
-        depth_below = np.minimum(model.seabed.height(q), 0.0)
-        q = q - depth_below[:, None] * model.seabed.normal
-    return q
+    return q if model.seabed is None else _onto_seabed(model, q)
+
+
+def _onto_seabed(model: CableModel, q: np.ndarray) -> np.ndarray:
+    """q (m) with the nodes below the seabed put onto it along its normal, and the elements between two
+    such nodes given back their length along the seabed (the projection shortens an element by its
+    angle with the plane: a straight start laid down a slope s by s^2/2, slack): from the placed end
+    (node 0 if none is) outwards, each of them is moved along its projected direction to its length,
+    and the nodes beyond it with it. With both ends placed only the projection is made (the grounded
+    catenary lies on the seabed already); a line projected onto a point (a vertical one onto a flat
+    seabed) stays piled there."""
+    plane = model.seabed
+    height = plane.height(q)
+    below, on_plane = height < 0.0, height <= 0.0          # (on it after the projection)
+    if not below.any():
+        return q
+    lifted = q - np.minimum(height, 0.0)[:, None] * plane.normal
+    if model.top_prescribed and model.bottom_prescribed:
+        return lifted
+    n = q.shape[0]
+    start, order = (n - 1, range(n - 2, -1, -1)) if model.bottom_prescribed else (0, range(1, n))
+    out, shift, prev = lifted.copy(), np.zeros(3), start
+    for k in order:
+        if below[k] and on_plane[prev]:
+            d = lifted[k] - lifted[prev]
+            size, length = float(np.linalg.norm(d)), float(np.linalg.norm(q[k] - q[prev]))
+            if size > 1e-9 * length:
+                shift = shift + d * (length / size - 1.0)
+        if shift.any():
+            out[k] = lifted[k] + shift
+        prev = k
+    return out
 
 
 def _unconstrained_guess(model: CableModel, sc) -> np.ndarray:

@@ -282,3 +282,36 @@ def test_a_start_on_a_sloping_seabed_keeps_its_length(slope):
     assert it_new < it_old, (it_new, it_old)
     bound = 2.0 * static.STATIC_TOL_FACTOR * sc.solver.newton_tol * s[-1]
     assert np.abs(q_new - q_old).max() <= bound
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0, 0.0), (1.0, 0.0, -0.3)], ids=["along the seabed", "into it"])
+def test_a_straight_start_lifted_onto_a_slope_keeps_its_element_lengths(direction):
+    """A 30 m line from a tow point on a seabed rising 15 % along x, its straight start laid along x or
+    into the seabed: the nodes below it are put onto it along its normal, and every element between two
+    nodes on the seabed keeps its length (1e-12; the projection alone shortened each by 1 - cos of its
+    angle with the plane: 1.1 % along x, up to 9.5 % into it); the element that enters the seabed is left
+    as projected. Towed at 0.5 m/s (friction makes the statics unique), both starts reach the same
+    equilibrium (twice the static tolerance; measured 2e-14 m), the new one in 64 iterations against 82
+    along x, 143 against 153 into the seabed (there 1 of 10 elements slack at the start against 7; along
+    x nothing stretches the line, which starts at zero strain, slack by the tension-only law's count)."""
+    sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                         "elements": 10},
+                  top={"type": "prescribed", "position": [0.0, 0.0, -40.0 if direction[2] == 0.0 else -35.0]},
+                  bottom={"type": "free"},
+                  initial={"method": "static", "direction": list(direction), "ship_velocity": [0.5, 0.0, 0.0]},
+                  seabed={"depth": 40.0, "slope_x": 0.15, "friction_axial": 0.5, "friction_lateral": 0.9})
+    model = CableModel(sc).with_current(CurrentField((0.0, 0.0, 0.0)))
+    straight = static._unconstrained_guess(model, sc)
+    new = static.initial_guess(model, sc)
+    old = straight - np.minimum(model.seabed.height(straight), 0.0)[:, None] * model.seabed.normal
+    heights = model.seabed.height(new)
+    assert heights.min() > -1e-12 * model.length
+    on_bed = model.seabed.height(straight) <= 0.0
+    both = on_bed[:-1] & on_bed[1:]
+    assert both.sum() >= 6
+    for q, kept in ((new, True), (old, False)):
+        chords, lengths = (np.linalg.norm(np.diff(p, axis=0), axis=1)[both] for p in (q, straight))
+        assert (np.abs(chords / lengths - 1.0).max() <= 1e-12) == kept
+    v = np.tile([0.5, 0.0, 0.0], (model.n_nodes, 1))
+    q_new, q_old = (static.equilibrium(model, q, v, 0.0, sc.solver.newton_tol)[0] for q in (new, old))
+    assert np.abs(q_new - q_old).max() <= 2.0 * static.STATIC_TOL_FACTOR * sc.solver.newton_tol * model.length
