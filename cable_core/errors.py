@@ -28,7 +28,9 @@ class SolverDivergence(CableSimError, RuntimeError):
     """A solve failed: non-finite state, Newton failure, or a blown-up step.
 
     ``time`` (s) is the simulation time of the failed step, ``element`` the index of the element
-    (0 = at the top end) where the residual or the state was worst, ``cause`` a short reason.
+    (0 = at the top end) below the node where the state or the residual of the free nodes was worst
+    (kernels._worst_node: the prescribed rows hold end reactions), ``cause`` a short reason (with RK4
+    above its stable step, also solver.dt and the estimate).
     The simulation that raised it stays at its last good state.
     """
 
