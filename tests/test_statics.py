@@ -5,6 +5,8 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 import cable_core
+from cable_core import static
+from cable_core.hydro import CurrentField
 from cable_core.model import CableModel
 from support import scenario, wet_weight_per_length
 
@@ -230,3 +232,86 @@ def test_static_solver_recovers_from_a_slack_start():
     st = cable_core.solve_static(chain)
     w = wet_weight_per_length(chain)
     assert st.outputs["tension_top"] == pytest.approx(w * 10.0, rel=1e-6)
+
+
+# --------------------------------------------------------------------------- start on a sloping seabed
+def _sloped_mooring(slope, elements=20):
+    """250 m of 40 mm wire (tests/test_seabed.py's) from a fairlead at the surface to an anchor on a seabed
+    at 50 m depth under the fairlead sloping by `slope` along x (negative: deeper towards the anchor, the
+    line laid down the slope), 220 m away; about 100 m lie on the bottom."""
+    span, depth = 220.0, 50.0
+    return scenario(cable={"length": 250.0, "diameter": 0.04, "mass_per_length": 6.0, "EA": 7.5e7, "EI": 30.0,
+                           "elements": elements},
+                    top={"type": "fixed", "position": [0.0, 0.0, 0.0]},
+                    bottom={"type": "fixed", "position": [span, 0.0, -depth + slope * span]},
+                    seabed={"depth": depth, "slope_x": slope})
+
+
+@pytest.mark.parametrize("slope", [-0.2, -0.1, 0.1, 0.2])
+def test_a_start_on_a_sloping_seabed_keeps_its_length(slope):
+    """The start of a grounded mooring on a 10-20 % slope: the grounded part is drawn on the seabed (the
+    catenary meets it tangentially), each grounded element keeps its length (the line's pre-stretch,
+    1e-12), and the start is taut but for the element at the touchdown (measured 1 of 20 slack on every
+    slope: the spline's arc there is shorter than the catenary's). The old start, the line drawn on a
+    horizontal bottom at the anchor's height and lifted onto the slope along its normal, was slack in
+    12-16 of 20 elements (shortened by up to 10 %), and statics took 26-40 iterations (Newton, then dynamic
+    relaxation) against 13-20 from the new start. Both reach the same equilibrium: the static Newton stops
+    within STATIC_TOL_FACTOR * newton_tol * L of it, so two solutions lie within twice that (measured 1e-13 m)."""
+    sc = _sloped_mooring(slope)
+    model = CableModel(sc).with_current(CurrentField((0.0, 0.0, 0.0)))
+    s = np.concatenate([[0.0], np.cumsum(model.L)])
+    stretch = 1.0 + float(np.linalg.norm(model.props.weight)) * s[-1] / model.props.EA   # static.py's pre-stretch
+    new = static.initial_guess(model, sc)
+    heights = model.seabed.height(new)
+    on_bed = np.abs(heights) < 1e-9 * s[-1]
+    assert heights.min() > -1e-9 * s[-1] and on_bed.sum() >= 8
+    grounded = on_bed[:-1] & on_bed[1:]
+    chords = np.linalg.norm(np.diff(new, axis=0), axis=1)
+    np.testing.assert_allclose(chords[grounded], stretch * model.L[grounded], rtol=1e-12)
+    # the old start, for comparison
+    top, bottom = np.array(sc.top.position), np.array(sc.bottom.position)
+    old = static._grounded_catenary_points(top, bottom, s[-1] * stretch, s * stretch)     # (a horizontal bottom)
+    if old is None:                 # (the line too long to stay above the anchor's height: the plain catenary)
+        old = static._catenary_points(top, bottom, s[-1] * stretch, s * stretch)
+    old = old - np.minimum(model.seabed.height(old), 0.0)[:, None] * model.seabed.normal
+    zero = np.zeros_like(new)
+    slack = [int((model.evaluate(q, zero, zero, 0.0).tension <= 0.0).sum()) for q in (new, old)]
+    assert slack[0] <= 2 and slack[1] >= 10, slack
+    (q_new, it_new, _), (q_old, it_old, _) = (static.equilibrium(model, q, zero, 0.0, sc.solver.newton_tol)
+                                              for q in (new, old))
+    assert it_new < it_old, (it_new, it_old)
+    bound = 2.0 * static.STATIC_TOL_FACTOR * sc.solver.newton_tol * s[-1]
+    assert np.abs(q_new - q_old).max() <= bound
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0, 0.0), (1.0, 0.0, -0.3)], ids=["along the seabed", "into it"])
+def test_a_straight_start_lifted_onto_a_slope_keeps_its_element_lengths(direction):
+    """A 30 m line from a tow point on a seabed rising 15 % along x, its straight start laid along x or
+    into the seabed: the nodes below it are put onto it along its normal, and every element between two
+    nodes on the seabed keeps its length (1e-12; the projection alone shortened each by 1 - cos of its
+    angle with the plane: 1.1 % along x, up to 9.5 % into it); the element that enters the seabed is left
+    as projected. Towed at 0.5 m/s (friction makes the statics unique), both starts reach the same
+    equilibrium (twice the static tolerance; measured 2e-14 m), the new one in 64 iterations against 82
+    along x, 143 against 153 into the seabed (there 1 of 10 elements slack at the start against 7; along
+    x nothing stretches the line, which starts at zero strain, slack by the tension-only law's count)."""
+    sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                         "elements": 10},
+                  top={"type": "prescribed", "position": [0.0, 0.0, -40.0 if direction[2] == 0.0 else -35.0]},
+                  bottom={"type": "free"},
+                  initial={"method": "static", "direction": list(direction), "ship_velocity": [0.5, 0.0, 0.0]},
+                  seabed={"depth": 40.0, "slope_x": 0.15, "friction_axial": 0.5, "friction_lateral": 0.9})
+    model = CableModel(sc).with_current(CurrentField((0.0, 0.0, 0.0)))
+    straight = static._unconstrained_guess(model, sc)
+    new = static.initial_guess(model, sc)
+    old = straight - np.minimum(model.seabed.height(straight), 0.0)[:, None] * model.seabed.normal
+    heights = model.seabed.height(new)
+    assert heights.min() > -1e-12 * model.length
+    on_bed = model.seabed.height(straight) <= 0.0
+    both = on_bed[:-1] & on_bed[1:]
+    assert both.sum() >= 6
+    for q, kept in ((new, True), (old, False)):
+        chords, lengths = (np.linalg.norm(np.diff(p, axis=0), axis=1)[both] for p in (q, straight))
+        assert (np.abs(chords / lengths - 1.0).max() <= 1e-12) == kept
+    v = np.tile([0.5, 0.0, 0.0], (model.n_nodes, 1))
+    q_new, q_old = (static.equilibrium(model, q, v, 0.0, sc.solver.newton_tol)[0] for q in (new, old))
+    assert np.abs(q_new - q_old).max() <= 2.0 * static.STATIC_TOL_FACTOR * sc.solver.newton_tol * model.length
