@@ -303,8 +303,8 @@ class Simulation:
             self.restore(saved)
             if tolerance > 0.0:             # the controller retries it shorter
                 raise _Rejected(None) from None
-            if halvings_left > 0:
-                self.rejected_steps += 1
+            if halvings_left > 0 and not self._rk4_unstable(h):   # (halving cannot undo an RK4
+                self.rejected_steps += 1                        # instability grown over the steps before)
                 self._internal_step(0.5 * h, halvings_left - 1)
                 self._internal_step(0.5 * h, halvings_left - 1, t_end=t_end)
                 return None
@@ -318,11 +318,19 @@ class Simulation:
         self.monitor.observe(self.time, monitored_outputs(self.model, self.state.q, self._evaluation()))
         return error
 
+    def _rk4_unstable(self, h: float) -> float:
+        """RK4's stable step estimate (s, rk4_stable_step) if the integrator is RK4 and a step of h s
+        exceeds it, else 0."""
+        if self.integrator.name != "rk4":
+            return 0.0
+        stable = rk4_stable_step(self.model)
+        return stable if h > stable else 0.0
+
     def _step_note(self) -> str:
         """What a SolverDivergence adds to its cause: with RK4, whether solver.dt is above its stable step
         (rk4_stable_step), which it then names; else nothing."""
         dt = self.scenario.solver.dt
-        if self.integrator.name != "rk4" or dt <= (stable := rk4_stable_step(self.model)):
+        if not (stable := self._rk4_unstable(dt)):
             return ""
         return (f"; solver.dt = {dt:.3g} s is above RK4's stable step estimate {stable:.3g} s (the axial mode "
                 f"of the shortest element, cable.axial_damping_ratio = {self.model.props.damping_ratio:g}): "

@@ -346,16 +346,21 @@ def test_rk4_stable_step_estimate_against_the_linearised_model(damping):
         assert low * reference <= rk4_stable_step(sim.model) <= reference, (elements, reference)
 
 
-def test_rk4_divergence_says_the_step_is_above_its_stable_step():
-    """RK4 at 10 ms on the paper's towed case (50 times its stable step with the default axial damping)
-    diverges within 25 ms on both paths, and the SolverDivergence names solver.dt and the estimate; the
-    implicit integrator's failures (above) carry no such note."""
+@pytest.mark.parametrize("dt", [0.01, 0.002])
+def test_rk4_divergence_says_the_step_is_above_its_stable_step(dt):
+    """RK4 at 10 or 2 ms on the paper's towed case (50 and 10 times its stable step with the default axial
+    damping) diverges within 25 ms on both paths, and the SolverDivergence names solver.dt and the
+    estimate; the implicit integrator's failures (above) carry no such note. A failed RK4 step above the
+    stable step is not halved: at 2 ms the halved steps (down to 0.125 ms, stable) used to carry on from
+    the state the unstable ones had left, and the numpy path ran on for seconds with the cable crumpled
+    to 3 % of its length and the top tension at 6 N instead of 1.6 kN, reporting nothing."""
     sc = cable_core.load_scenario(os.path.join(ROOT, "scenarios", "paper_release_1p543.toml"),
-                                  overrides={"solver.integrator": "rk4", "solver.dt": 0.01})
+                                  overrides={"solver.integrator": "rk4", "solver.dt": dt})
     for compiled in (True, False):
         sim = cable_core.Simulation(sc, compiled=compiled)
         with np.errstate(all="ignore"), pytest.raises(cable_core.SolverDivergence) as failure:
             sim.step(1.0)
+        assert failure.value.time <= 0.025
         estimate = rk4_stable_step(sim.model)
-        assert f"solver.dt = 0.01 s is above RK4's stable step estimate {estimate:.3g} s" in str(failure.value)
+        assert f"solver.dt = {dt:g} s is above RK4's stable step estimate {estimate:.3g} s" in str(failure.value)
         assert 1.5e-4 < estimate < 2.5e-4                     # docs/model.md: about 0.2 ms
