@@ -33,24 +33,17 @@ import numba  # noqa: E402
 
 import cable_core  # noqa: E402
 import cases  # noqa: E402
+from timing import spied, timed_step, warm_simulation  # noqa: E402
 
 
 def capture(core, sc, warm: float) -> tuple:
     """The arguments of the first kernels._alpha_step call after `warm` s of the scenario, in package `core`."""
-    kernels = core.kernels
     sim = core.Simulation(sc, compiled=True)
     sim.step(warm)
     seen = []
-    step = kernels._alpha_step
-
-    def spy(*args):
-        seen.append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args))
-        return step(*args)
-    kernels._alpha_step = spy
-    try:
+    with spied(core.kernels, "_alpha_step",
+               before=lambda args: seen.append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args))):
         sim.step(sc.solver.dt)
-    finally:
-        kernels._alpha_step = step
     return seen[0]
 
 
@@ -64,19 +57,19 @@ def loops(kernels):
     @numba.njit
     def step(reps, args):
         (q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations, kin_nodes, kin_q, kin_v,
-         b, records, band_fields, point_nodes, point_loads, torque, payout_rate, q, v, acc, a_new, f, tension,
-         p_nodes, end_forces, nodal, counters, info) = args
+         b, records, band_fields, point_nodes, point_loads, torque, payout_rate, taut, q, v, acc, a_new, f,
+         tension, p_nodes, end_forces, nodal, counters, info) = args
         for _ in range(reps):
             alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations, kin_nodes,
-                       kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque, payout_rate, q, v,
-                       acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info)
+                       kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque, payout_rate, taut,
+                       q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info)
 
     # the step zeroes the element Jacobians before each evaluation, or the evaluation does (newer versions)
     zero_jacobians = "H_X[:] = 0.0" in inspect.getsource(alpha_step.py_func)
 
     @numba.njit
-    def evaluate(reps, mode, q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, f, tension,
-                 p_nodes, H_X, H_V, H_A, end_forces, nodal):
+    def evaluate(reps, mode, q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, springs, f,
+                 tension, p_nodes, H_X, H_V, H_A, end_forces, nodal):
         mesh, material, hydro = Mesh(*records[0]), Material(*records[1]), Hydro(*records[2])
         seabed, body = Seabed(*records[3]), Body(*records[4])
         for _ in range(reps):
@@ -86,8 +79,8 @@ def loops(kernels):
                 H_A[:] = 0.0
             nodal[:] = 0.0
             nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                         payout_rate, mode, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal[0], nodal[1],
-                         nodal[2])
+                         payout_rate, mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal[0],
+                         nodal[1], nodal[2])
 
     @numba.njit
     def assembly(reps, H_X, H_V, H_A, nodal, c_v, beta_p, band_fields, ab):
@@ -117,7 +110,7 @@ def jobs(core, sc, warm: float) -> tuple:
     a = capture(core, sc, warm)
     step, evaluate, assembly, factor, solve = loops(core.kernels)
     (q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations, kin_nodes, kin_q, kin_v, b,
-     records, band_fields, point_nodes, point_loads, torque, payout_rate, q, v, acc, a_new, f, tension,
+     records, band_fields, point_nodes, point_loads, torque, payout_rate, taut, q, v, acc, a_new, f, tension,
      p_nodes, end_forces, nodal, counters, info) = a
     n = q_n.shape[0]
     band = core.kernels.Band(*band_fields)
@@ -130,7 +123,7 @@ def jobs(core, sc, warm: float) -> tuple:
     H_X, H_V, H_A = np.zeros(shape), np.zeros(shape), np.zeros(shape)
     empty = np.zeros((0, 4, 4, 3, 3))
     ev = (q.copy(), v.copy(), acc.copy(), b, records, point_nodes, point_loads, torque, payout_rate,
-          np.empty((n, 3)), np.empty(n - 1), np.empty((n, 3)))
+          np.zeros(n - 1, dtype=np.bool_), np.empty((n, 3)), np.empty(n - 1), np.empty((n, 3)))   # no springs
     evaluate(1, np.int64(2), *ev, H_X, H_V, H_A, np.empty((2, 3)), nodal)
     ab = np.empty((n * 9, 2 * band.kl + band.ku + 1))
     assembly(1, H_X, H_V, H_A, nodal, ratio, beta_p, band_fields, ab)
@@ -170,17 +163,15 @@ def step_costs(versions: dict, args, overrides: dict) -> None:
     sims = {}
     for label, core in versions.items():
         sc = core.load_scenario(args.scenario, overrides={**overrides, "solver.duration": args.simulate + 1.0})
-        sims[label] = core.Simulation(sc, compiled=True)
-        sims[label].step(sc.solver.dt)                  # compiled or loaded before timing
+        sims[label] = warm_simulation(core, sc, compiled=True)
     spent = {label: [0.0, 0.0, 0] for label in sims}
     for _ in range(int(args.simulate)):
         for label, sim in sims.items():
-            steps, wall, cpu = sim.steps, time.perf_counter(), time.process_time()
-            sim.step(1.0)
+            timed = timed_step(sim, 1.0)
             cost = spent[label]
-            cost[0] += time.perf_counter() - wall
-            cost[1] += time.process_time() - cpu
-            cost[2] += sim.steps - steps
+            cost[0] += timed["wall"]
+            cost[1] += timed["cpu"]
+            cost[2] += timed["steps"]
     for label, (wall, cpu, steps) in spent.items():
         sim = sims[label]
         print(f"  {label}: Simulation.step {1e6 * wall / steps:.1f} us wall, {1e6 * cpu / steps:.1f} us CPU per step "

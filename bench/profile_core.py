@@ -20,6 +20,7 @@ sys.path.insert(0, ROOT)
 
 import cases  # noqa: E402
 from engines import work_line  # noqa: E402
+from timing import replaced, timed_step, warm_simulation  # noqa: E402
 
 
 def step_cost(args):
@@ -33,14 +34,9 @@ def step_cost(args):
           f"{sc.solver.dt:g} s, {args.time:g} s from the start; load average {os.getloadavg()[0]:.2f}")
     rows = {}
     for compiled in (True, False):
-        sim = cable_core.Simulation(sc, compiled=compiled)
-        sim.step(sc.solver.dt)                              # compiled (or loaded from cache) before timing
-        start = sim.work
-        wall, cpu = time.perf_counter(), time.process_time()
-        sim.step(args.time)
-        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-        work = {k: v - start[k] for k, v in sim.work.items()}
-        steps = work["steps"]
+        sim = warm_simulation(cable_core, sc, compiled)
+        timed = timed_step(sim, args.time)
+        wall, cpu, work, steps = timed["wall"], timed["cpu"], timed["work"], timed["steps"]
         rows[compiled] = cpu / steps
         path = "compiled step (numba)" if compiled else "numpy reference"
         print(f"  {path:22s} {1e6 * wall / steps:7.0f} us wall, {1e6 * cpu / steps:7.0f} us CPU per step, "
@@ -66,17 +62,11 @@ def split_compiled_step(sc, duration: float) -> None:
             finally:
                 spent[name] += time.perf_counter() - start
         return wrapper
-    sim = cable_core.Simulation(sc, compiled=True)
-    sim.step(sc.solver.dt)
-    kernel, step = kernels._alpha_step, integrators.GeneralizedAlpha.step
-    kernels._alpha_step = timed("kernel", kernel)
-    integrators.GeneralizedAlpha.step = timed("integrator", step)
-    try:
-        steps, wall = sim.steps, time.perf_counter()
-        sim.step(duration)
-        wall, steps = time.perf_counter() - wall, sim.steps - steps
-    finally:
-        kernels._alpha_step, integrators.GeneralizedAlpha.step = kernel, step
+    sim = warm_simulation(cable_core, sc, compiled=True)
+    with replaced(kernels, "_alpha_step", lambda kernel: timed("kernel", kernel)), \
+            replaced(integrators.GeneralizedAlpha, "step", lambda step: timed("integrator", step)):
+        run = timed_step(sim, duration)
+    wall, steps = run["wall"], run["steps"]
     us = {name: 1e6 * value / steps for name, value in spent.items()}
     print(f"  compiled step split (wall, timed run): {1e6 * wall / steps:.0f} us = compiled call {us['kernel']:.0f} "
           f"+ integrator's Python {us['integrator'] - us['kernel']:.0f} + Simulation's bookkeeping "

@@ -11,6 +11,7 @@ step, each the best of --repeat runs of `Simulation.step(duration)`:
 Usage: python bench/python_cost.py [--elements 24] [--dt 0.05] [--time 20] [--repeat 5]
 """
 import argparse
+import inspect
 import os
 import sys
 import time
@@ -22,27 +23,27 @@ sys.path.insert(0, os.path.dirname(HERE))
 import numpy as np  # noqa: E402
 
 import cases  # noqa: E402
-
-# kernels._alpha_step's positional arguments: the output arrays it fills (q ... counters)
-OUTPUTS = slice(21, 31)
+from timing import replaced, spy, timed_step, warm_simulation  # noqa: E402
 
 
-def per_step(sc, dt, duration, repeat, compiled_call):
-    """Best CPU s per internal step of `repeat` runs of step(duration) after one step of dt, with
-    kernels._alpha_step set to compiled_call() (a fresh callable per run) during the timed part."""
+def outputs_slice(kernels):
+    """kernels._alpha_step's positional arguments that are the output arrays it fills (q ... counters)."""
+    names = inspect.signature(kernels._alpha_step.py_func).parameters
+    names = list(names)
+    return slice(names.index("q"), names.index("counters") + 1)
+
+
+def per_step(sc, duration, repeat, make):
+    """Best CPU s per internal step of `repeat` runs of step(duration) after one step of solver.dt, with
+    kernels._alpha_step set to make(the compiled call) (a fresh callable per run) during the timed part."""
     import cable_core
     from cable_core import kernels
-    real, best = kernels._alpha_step, np.inf
+    best = np.inf
     for _ in range(repeat):
-        sim = cable_core.Simulation(sc)
-        sim.step(dt)                       # compiled (or loaded from the cache) before timing
-        kernels._alpha_step = compiled_call()
-        try:
-            steps, cpu = sim.steps, time.process_time()
-            sim.step(duration)
-            best = min(best, (time.process_time() - cpu) / (sim.steps - steps))
-        finally:
-            kernels._alpha_step = real
+        sim = warm_simulation(cable_core, sc)
+        with replaced(kernels, "_alpha_step", make):
+            timed = timed_step(sim, duration)
+        best = min(best, timed["cpu"] / timed["steps"])
     return best
 
 
@@ -60,27 +61,22 @@ def main(argv=None):
         return
     sc = cable_core.load_scenario(cases.with_settings(cases.towed(1.543, args.time), args.elements, args.dt,
                                                       "implicit"))
-    real = kernels._alpha_step
+    real, outputs = kernels._alpha_step, outputs_slice(kernels)
     calls = []
+    whole = per_step(sc, args.time, args.repeat, lambda compiled: compiled)
+    per_step(sc, args.time, 1, lambda compiled: spy(compiled, after=lambda a, status: calls.append(
+        (a, status, [x.copy() for x in a[outputs]]))))
 
-    def recording(*a):
-        status = real(*a)
-        calls.append((a, status, [x.copy() for x in a[OUTPUTS]]))
-        return status
-
-    whole = per_step(sc, args.dt, args.time, args.repeat, lambda: real)
-    per_step(sc, args.dt, args.time, 1, lambda: recording)
-
-    def replaying():
+    def replaying(compiled):
         recorded = iter(calls)
 
         def fake(*a):
-            _, status, outputs = next(recorded)
-            for target, values in zip(a[OUTPUTS], outputs):
+            _, status, results = next(recorded)
+            for target, values in zip(a[outputs], results):
                 np.copyto(target, values)
             return status
         return fake
-    with_copies = per_step(sc, args.dt, args.time, args.repeat, replaying)
+    with_copies = per_step(sc, args.time, args.repeat, replaying)
     copies = kernel = np.inf
     targets = [np.empty_like(x) for x in calls[0][2]]
     for _ in range(args.repeat):
