@@ -29,8 +29,9 @@ from .validation import duration as checked_duration
 MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
 # error-controlled steps (solver.tolerance > 0): the step-size controller's safety factor and its bounds on
-# the ratio of successive steps (the generalized-alpha scheme degrades on abrupt ratio changes); the
-# shortest step, as a fraction of solver.dt, below which a step over the tolerance is accepted
+# the ratio of successive guesses (the generalized-alpha scheme degrades on abrupt ratio changes; no
+# accepted step is more than 1 / STEP_RATIO_MIN times the one before); the shortest step, as a fraction
+# of solver.dt, below which a step over the tolerance is accepted
 STEP_SAFETY = 0.9
 STEP_RATIO_MIN, STEP_RATIO_MAX = 0.5, 1.5
 MIN_STEP_FRACTION = 2.0 ** -10
@@ -195,18 +196,20 @@ class Simulation:
     def _controlled_steps(self, t_end: float) -> None:
         """Advance to t_end (s) in error-controlled internal steps: each step's local position error
         estimate e (m, _local_error) must be at most solver.tolerance, else the step is undone and
-        retried shorter (at half the step if it failed or a slack element snapped taut in it); the
-        next step is h * clip(STEP_SAFETY (tol / e)^(1/3), STEP_RATIO_MIN, STEP_RATIO_MAX), at most
-        solver.dt. The steps left to t_end are shortened to equal ones
-        where the next would overshoot it (the guess is kept, but no step is more than STEP_RATIO_MAX
-        times the one before), and the last ends on t_end exactly. Steps at or below
-        MIN_STEP_FRACTION * solver.dt are accepted unchecked (and halved on failure or snap as fixed
-        steps are)."""
+        retried shorter (at half the step if it failed or a slack element snapped taut in it). After
+        a step of h with the guess g (h < g where it was shortened to land on t_end) the next guess is
+        h * STEP_SAFETY (tol / e)^(1/3), at least STEP_RATIO_MIN h; where that is not below h, it is
+        at least g and at most STEP_RATIO_MAX g, h / STEP_RATIO_MIN and solver.dt (so a step shortened
+        to land does not hold the guess down: with calls of step(solver.dt) the steps return to
+        solver.dt, which a bound of STEP_RATIO_MAX h never allowed from h = solver.dt / 2). The steps
+        left to t_end are shortened to equal ones where the next would overshoot it, and the last ends
+        on t_end exactly. Steps at or below MIN_STEP_FRACTION * solver.dt are accepted unchecked (and
+        halved on failure or snap as fixed steps are)."""
         sv = self.scenario.solver
         tol, h_min = sv.tolerance, MIN_STEP_FRACTION * sv.dt
         while self.time < t_end:
-            remaining = t_end - self.time
-            n = max(1, math.ceil(remaining / min(self._h_next, sv.dt) - 1e-9))
+            remaining, guess = t_end - self.time, min(self._h_next, sv.dt)
+            n = max(1, math.ceil(remaining / guess - 1e-9))
             h = remaining / n
             try:
                 error = self._internal_step(h, MAX_STEP_HALVINGS, tol if h > h_min else 0.0,
@@ -219,11 +222,11 @@ class Simulation:
             if error is None:               # (unchecked) resolved by halving: go on at half the step
                 factor = STEP_RATIO_MIN
             elif error == 0.0:
-                factor = STEP_RATIO_MAX
+                factor = math.inf
             else:
-                factor = min(STEP_RATIO_MAX, max(STEP_RATIO_MIN, STEP_SAFETY * (tol / error) ** (1.0 / 3.0)))
-            if factor >= 1.0:               # a step shortened to land on t_end keeps the guess, within the ratio
-                self._h_next = min(sv.dt, STEP_RATIO_MAX * h, max(self._h_next, h * factor))
+                factor = max(STEP_RATIO_MIN, STEP_SAFETY * (tol / error) ** (1.0 / 3.0))
+            if factor >= 1.0:               # grow from the guess (kept by a step shortened to land on t_end)
+                self._h_next = min(sv.dt, STEP_RATIO_MAX * guess, h / STEP_RATIO_MIN, max(guess, h * factor))
             else:
                 self._h_next = max(h_min, h * factor)
 

@@ -291,7 +291,7 @@ def test_error_controlled_steps_converge_in_the_tolerance():
 def test_error_controlled_steps_land_on_every_step_end():
     """Calls of step(dt) of several lengths (an FMU's or a node's own dt, shorter and longer than the
     controller's steps) end exactly on their end times; no internal step is longer than solver.dt or
-    more than 1.5 times the accepted one before it (the controller's ratio bound)."""
+    more than 2 times (1 / STEP_RATIO_MIN) the accepted one before it (the controller's ratio bound)."""
     sim = cable_core.Simulation(soft_tow("implicit", 0.3).with_overrides({"solver.tolerance": 1e-5}))
     accepted = []
     observe = sim.monitor.observe
@@ -303,8 +303,25 @@ def test_error_controlled_steps_land_on_every_step_end():
         assert sim.time == end and accepted[-1] == end
     h = np.diff([0.0] + accepted)
     assert h.max() <= 0.3 * (1 + 1e-12)
-    assert np.all(h[1:] <= 1.5 * h[:-1] * (1 + 1e-9))
+    assert np.all(h[1:] <= 2.0 * h[:-1] * (1 + 1e-9))
     assert sim.work["steps"] == len(accepted)
+
+
+def test_error_controlled_steps_return_to_the_longest_step():
+    """Calls of step(solver.dt), an FMU's usual use: after the ship's acceleration (0-5 s) shortened
+    the steps, the steps of a loose tolerance (1e-2 m) return to solver.dt (0.5 s) by t = 10 s. A step
+    shortened to land on a call's end must not hold the next guess down: with the guess bounded by 1.5
+    times the step just taken, the steps stayed at 0.25 s for the whole run (120 steps instead of 63)."""
+    sim = cable_core.Simulation(soft_tow("implicit", 0.5).with_overrides({"solver.tolerance": 1e-2}))
+    accepted = []
+    observe = sim.monitor.observe
+    sim.monitor.observe = lambda t, out: (accepted.append(t), observe(t, out))
+    for _ in range(60):
+        sim.step(0.5)
+    t = np.array(accepted)
+    h = np.diff([0.0] + accepted)
+    assert h.min() < 0.5                    # the controller did shorten them
+    assert np.all(np.abs(h[t > 10.0] - 0.5) < 1e-12)
 
 
 @pytest.mark.parametrize("over, message", [({"solver.tolerance": -1e-3}, r"solver\.tolerance.*\[0, 1\]"),
