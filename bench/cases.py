@@ -185,6 +185,15 @@ def with_settings(scenario, elements, dt, integrator=None):
     return sc
 
 
+def shipped_settings(path, length):
+    """(elements, dt s, integrator) of the scenario file `path` for its cable at `length` m: the element
+    count its element length gives (winch.element_length, the length of the elements payout inserts;
+    by default cable.length / cable.elements), its solver.dt and solver.integrator."""
+    import cable_core
+    sc = cable_core.load_scenario(path)
+    return round(length / sc.winch.element_length), sc.solver.dt, sc.solver.integrator
+
+
 def measure(t, tension_top, body_depth, window):
     """Figures of merit over the time window (t0, t1): means of top tension (N) and body depth (m), and
     the extremes of the top tension (N)."""

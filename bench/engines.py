@@ -2,10 +2,12 @@
 
 Engines: "moordyn" (MoorDyn-C RK2, lumped mass), "cabledyn" (CableDyn, Fortran finite elements,
 implicit generalized-alpha), "ours-implicit" and "ours-rk4" (cable_core with solver.integrator
-"implicit" / "rk4"). Every result dict has time (s), tension_top (N), body_depth (m or
-None), wall and cpu (s of wall clock and of process time, time stepping only), init_wall (s, set-up
-incl. the static initial condition) and diverged (False or a short reason); ours also work (Simulation.work,
-printed by work_line). Also the step-size ladders each engine is searched over.
+"implicit" / "rk4") and "ours-adaptive" (the implicit integrator with error-controlled steps: its setting
+`dt` is a pair (longest step s, solver.tolerance m), see ADAPTIVE_TOLERANCES). Every result dict has time
+(s), tension_top (N), body_depth (m or None), wall and cpu (s of wall clock and of process time, time
+stepping only), init_wall (s, set-up incl. the static initial condition) and diverged (False or a short
+reason); ours also work (Simulation.work, printed by work_line). Also the step-size ladders each engine
+is searched over.
 """
 import math
 import os
@@ -21,8 +23,11 @@ if ROOT not in sys.path:
 
 from cases import with_settings  # noqa: E402
 
-ENGINES = ("moordyn", "cabledyn", "ours-implicit", "ours-rk4")
+ENGINES = ("moordyn", "cabledyn", "ours-implicit", "ours-rk4", "ours-adaptive")
 IMPLICIT = ("ours-implicit", "cabledyn")    # searched over fixed steps, not fractions of the wave time
+IMPLICIT_STEPS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01)     # s, the implicit codes' ladder
+# ours-adaptive: solver.tolerance (m, loosest first) with the implicit ladder's longest step as solver.dt
+ADAPTIVE_TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6)
 
 
 def not_modelled(engine, scenario):
@@ -42,13 +47,28 @@ def axial_wave_time(scenario, n):
 
 def dt_ladder(engine, scenario, n):
     """Candidate step sizes (s), largest first. Explicit codes: fractions of the axial wave crossing time
-    of one segment (their stability limit); the implicit integrator: fixed steps."""
+    of one segment (their stability limit); the implicit integrator: fixed steps; ours-adaptive:
+    (longest step s, tolerance m) pairs, loosest tolerance first."""
     if engine in IMPLICIT:
-        return [1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01]
+        return list(IMPLICIT_STEPS)
+    if engine == "ours-adaptive":
+        return [(IMPLICIT_STEPS[0], tol) for tol in ADAPTIVE_TOLERANCES]
     tau = axial_wave_time(scenario, n)
     fractions = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12) if engine == "moordyn" else \
         (2.0, 1.4, 1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08)
     return [f * tau for f in fractions]
+
+
+def longest_step(dt) -> float:
+    """The longest step (s) of a step setting of dt_ladder: the step, or an ours-adaptive pair's first."""
+    return float(dt[0]) if isinstance(dt, (tuple, list)) else float(dt)
+
+
+def setting_label(dt) -> str:
+    """A step setting of dt_ladder for the logs and tables: "0.05" (s), or "tol 0.0001 m, dt <= 1" (s)."""
+    if isinstance(dt, (tuple, list)):
+        return f"tol {dt[1]:g} m, dt <= {dt[0]:g}"
+    return f"{dt:.3g}"
 
 
 def work_line(work: dict) -> str:
@@ -59,9 +79,11 @@ def work_line(work: dict) -> str:
             f"LU factorizations, {work['function_evaluations'] / steps:.2f} force evaluations")
 
 
-def _run_ours(scenario, n, dt, integrator, duration):
+def _run_ours(scenario, n, dt, integrator, duration, tolerance=0.0):
     import cable_core
     sc_dict = with_settings(scenario, n, dt, integrator)
+    if tolerance:
+        sc_dict["solver"]["tolerance"] = float(tolerance)
     if duration is not None:
         sc_dict["solver"]["duration"] = float(duration)
     t0 = time.perf_counter()
@@ -93,7 +115,8 @@ def _run_ours(scenario, n, dt, integrator, duration):
 
 
 def run(engine, scenario, n, dt, duration=None):
-    """Run `scenario` with n elements/segments and step dt (s) in `engine`; see the module docstring."""
+    """Run `scenario` with n elements/segments and step dt (s; ours-adaptive: (longest step s, tolerance m))
+    in `engine`; see the module docstring."""
     if engine == "moordyn":
         import moordyn_model
         r = moordyn_model.run(scenario, n, dt, duration=duration)
@@ -109,4 +132,6 @@ def run(engine, scenario, n, dt, duration=None):
         return _run_ours(scenario, n, dt, "implicit", duration)
     if engine == "ours-rk4":
         return _run_ours(scenario, n, dt, "rk4", duration)
+    if engine == "ours-adaptive":
+        return _run_ours(scenario, n, dt[0], "implicit", duration, tolerance=dt[1])
     raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")

@@ -10,9 +10,14 @@ For every case (bench/cases.py) and code:
      within 1 % of its peak value, bench/cases.py);
   3. wall-clock seconds per simulated second of that setting (time stepping only), the ratio
      ours / MoorDyn, and the accuracy reached.
-Then the cost vs element count (10, 20, 40, 80) on the towed case, and the difference between the
-codes' converged answers (an independent check of the physics). A case CableDyn cannot model (the
-flume's current switched on after a still-water start) is listed as such (bench/cabledyn_model.py).
+Our error-controlled steps (engine ours-adaptive, solver.tolerance) are searched the same way over a
+ladder of tolerances with the implicit ladder's longest step (1 s) as solver.dt (bench/engines.py).
+On the towed 1.543 m/s case also issue 10's shipped-settings figure (shipped_row): our core at the
+settings of scenarios/paper_release_1p543.toml (24 elements at 120 m, 0.05 s) against MoorDyn at 20
+segments, each at 0.1 % of its own reference. Then the cost vs element count (10, 20, 40, 80) on the
+towed case, and the difference between the codes' converged answers (an independent check of the
+physics). A case CableDyn cannot model (the flume's current switched on after a still-water start) is
+listed as such (bench/cabledyn_model.py).
 
 Prints tables and writes results/bench/benchmark.json. Nothing is asserted.
 Usage: python bench/run_benchmark.py [--quick] [--cases towed,flume,mooring] [--engines ...] [--out F]
@@ -42,6 +47,11 @@ ELEMENTS = (2, 3, 4, 5, 7, 10, 14, 20, 28, 40, 56, 80)
 SCALING_ELEMENTS = (10, 20, 40, 80)
 RETIME_RUNS, RETIME_BUDGET = 5, 3.0   # re-runs of each winning setting, and their CPU budget (s)
 PEERS = ("moordyn", "cabledyn")       # the other codes our core is compared with
+# issue 10's shipped-settings figure (shipped_row): the towed 1.543 m/s case at this scenario's settings,
+# within SHIPPED_TOL (relative) of each code's reference, against MoorDyn at SHIPPED_PEER_N segments
+SHIPPED_SCENARIO = os.path.join(engines.ROOT, "scenarios", "paper_release_1p543.toml")
+# (and, where that cannot reach it, at the first of SHIPPED_PEER_MORE that does)
+SHIPPED_CASE, SHIPPED_TOL, SHIPPED_PEER_N, SHIPPED_PEER_MORE = "towed 1.543 m/s", 1e-3, 20, (28, 40, 56)
 
 
 def reference_settings(engine, case, quick):
@@ -61,7 +71,7 @@ def run_checked(engine, scenario, n, dt, screen, budget):
     """Run after a short screening run (`screen` s, at most 300 steps); returns (result or None, note).
     Skips runs whose estimated full cost exceeds `budget` seconds."""
     duration = float(scenario["solver"]["duration"])
-    screen = min(screen, 300 * dt)
+    screen = min(screen, 300 * engines.longest_step(dt))
     if screen < duration:
         s = engines.run(engine, scenario, n, dt, duration=screen)
         if s["diverged"]:
@@ -105,7 +115,7 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                 cache[(n, dt)] = run_checked(engine, sc, n, dt, screen, budget)
             r, note = cache[(n, dt)]
             if r is None:
-                log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={dt:.3g}: {note}")
+                log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={engines.setting_label(dt)}: {note}")
                 if note.startswith("skipped"):   # finer meshes and smaller steps only cost more
                     rows.append({"n": n, "dt": dt, "skipped": note})
                     return None, rows
@@ -117,13 +127,15 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                    "work": r.get("work")}
             rows.append(row)
             work = f", {engines.work_line(r['work'])}" if r.get("work") else ""
-            log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={dt:.3g}: err {100 * err['max']:.3f} % "
-                f"{row['cpu_per_s']:.4f} CPU s/s{work}")
+            log(f"    {engine:14s} {criterion:8s} n={n:3d} dt={engines.setting_label(dt)}: err "
+                f"{100 * err['max']:.3f} % {row['cpu_per_s']:.4f} CPU s/s{work}")
             if err["max"] <= TOL:
                 passed = row
                 break
-            # smaller steps only while the step still moves the answer
-            if previous is not None and errors(case, criterion, fig, previous)["max"] < 0.2 * TOL:
+            # smaller steps only while the step still moves the answer (a tolerance that did not bind,
+            # the same run to the last digit, moves nothing yet: go on tightening it)
+            moved = None if previous is None else errors(case, criterion, fig, previous)["max"]
+            if moved is not None and 0.0 < moved < 0.2 * TOL:
                 break
             previous = fig
         if passed:
@@ -142,6 +154,87 @@ def search(engine, case, ref, criterion, cache, screen, budget, log):
                     break
             return passed, rows
     return None, rows
+
+
+def shipped_peer_step(case, n, peer_ref, log):
+    """MoorDyn's step at n segments for shipped_row: the largest of its ladder that stays finite and puts
+    the settled figures within SHIPPED_TOL of `peer_ref`; where a smaller step no longer moves them (by
+    0.2 SHIPPED_TOL) before that, the larger of the two (the error left is the mesh's). Returns (dt s,
+    result, settled errors, met) or None if every step diverged."""
+    sc, previous = case["scenario"], None
+    for dt in engines.dt_ladder("moordyn", sc, n):
+        r = engines.run("moordyn", sc, n, dt)
+        if r["diverged"]:
+            log(f"    moordyn n={n} dt={dt:.3g}: diverged")
+            continue
+        fig = figures(case, r)
+        err = cases_mod.rel_errors(fig["settled"], peer_ref["settled"], case["metrics"])
+        log(f"    moordyn n={n} dt={dt:.3g}: settled error {100 * err['max']:.3f} %, "
+            f"{r['cpu'] / float(sc['solver']['duration']):.5f} CPU s/s")
+        if err["max"] <= SHIPPED_TOL:
+            return dt, r, err, True
+        if previous is not None and cases_mod.rel_errors(fig["settled"], previous[3]["settled"],
+                                                         case["metrics"])["max"] < 0.2 * SHIPPED_TOL:
+            return previous[0], previous[1], previous[2], False
+        previous = (dt, r, err, fig)
+    return None if previous is None else (*previous[:3], False)
+
+
+def shipped_row(case, ours_ref, peer_ref, log):
+    """Issue 10's shipped-settings figure on the towed case (a transient from the static start at rest):
+    our core at the settings of SHIPPED_SCENARIO (cases.shipped_settings) against MoorDyn at SHIPPED_PEER_N
+    segments at its cheapest step that reaches the same criterion (shipped_peer_step): the settled top
+    tension and body depth (means over the case's last 10 s) each within SHIPPED_TOL of the code's own
+    converged reference (`ours_ref`, `peer_ref`: figures()). Where MoorDyn at SHIPPED_PEER_N cannot reach
+    it at any step, also its first segment count of SHIPPED_PEER_MORE that does. Timings alternate the
+    codes, at least two rounds and up to RETIME_RUNS while they take under 2 RETIME_BUDGET s of CPU; the
+    fastest of each kept. Returns the row (JSON) or None."""
+    sc = case["scenario"]
+    duration = float(sc["solver"]["duration"])
+    n_ours, dt_ours, integrator = cases_mod.shipped_settings(SHIPPED_SCENARIO, float(sc["cable"]["length"]))
+    engine = f"ours-{integrator}"
+    ours = engines.run(engine, sc, n_ours, dt_ours)
+    if ours["diverged"]:
+        log(f"  shipped settings {engine} n={n_ours} dt={dt_ours:g}: diverged: {ours['diverged']}")
+        return None
+    err = cases_mod.rel_errors(figures(case, ours)["settled"], ours_ref["settled"], case["metrics"])
+    rows = {"ours": {"engine": engine, "n": n_ours, "dt": dt_ours, "err": err, "met": err["max"] <= SHIPPED_TOL,
+                     "work": ours["work"], "cpu": ours["cpu"], "wall": ours["wall"]}}
+    for n in (SHIPPED_PEER_N, *SHIPPED_PEER_MORE):
+        found = shipped_peer_step(case, n, peer_ref, log)
+        if found is None:
+            break
+        dt, r, err, met = found
+        rows["moordyn" if n == SHIPPED_PEER_N else "moordyn_met"] = {
+            "engine": "moordyn", "n": n, "dt": dt, "err": err, "met": met, "cpu": r["cpu"], "wall": r["wall"]}
+        if met:
+            break
+    if "moordyn" not in rows:
+        return None
+    spent = 0.0
+    for i in range(RETIME_RUNS):
+        for v in rows.values():
+            r = engines.run(v["engine"], sc, v["n"], v["dt"])
+            v["cpu"], v["wall"] = min(v["cpu"], r["cpu"]), min(v["wall"], r["wall"])
+            spent += r["cpu"]
+        if i >= 1 and spent > 2 * RETIME_BUDGET:
+            break
+    for v in rows.values():
+        v["cpu_per_s"], v["s_per_s"] = v.pop("cpu") / duration, v.pop("wall") / duration
+    ours = rows["ours"]
+    row = {"scenario": os.path.relpath(SHIPPED_SCENARIO, engines.ROOT), "case": SHIPPED_CASE, "duration": duration,
+           "criterion": f"settled {', '.join(case['metrics'])} each within {100 * SHIPPED_TOL:g} % of the code's "
+                        f"own reference (means over t = {case['window'][0]:g}-{case['window'][1]:g} s)",
+           "tolerance": SHIPPED_TOL, **rows, "cpu_ratio": ours["cpu_per_s"] / rows["moordyn"]["cpu_per_s"],
+           "real_time_cpu": 1.0 / ours["cpu_per_s"], "real_time_wall": 1.0 / ours["s_per_s"],
+           "load_average": os.getloadavg()}
+    if "moordyn_met" in rows:
+        row["cpu_ratio_met"] = ours["cpu_per_s"] / rows["moordyn_met"]["cpu_per_s"]
+    log(f"  shipped settings: {engine} n={n_ours} dt={dt_ours:g} {ours['cpu_per_s']:.5f} CPU s/s (error "
+        f"{100 * ours['err']['max']:.3f} %), {row['real_time_cpu']:.0f}x real time (CPU); ours / MoorDyn at "
+        f"n={SHIPPED_PEER_N} {row['cpu_ratio']:.3f}"
+        + (f", at n={rows['moordyn_met']['n']} {row['cpu_ratio_met']:.3f}" if "moordyn_met" in rows else ""))
+    return row
 
 
 def scaling(engine, scenario, sim_time, log):
@@ -207,6 +300,7 @@ def main(argv=None):
                 rep = json.load(f)
             merged["cases"].update(rep["cases"])
             merged["scaling"] = rep.get("scaling") or merged.get("scaling")
+            merged["shipped"] = rep.get("shipped") or merged.get("shipped")
         if merged["scaling"]:
             merged["scaling"] = {e: {int(n): v for n, v in row.items()} for e, row in merged["scaling"].items()}
         print_tables(merged)
@@ -262,12 +356,17 @@ def main(argv=None):
                                                     case["metrics"]),
                     "history": cases_mod.history_errors(refs["ours-implicit"]["history"],
                                                         refs[peer]["history"], case["history"][1])}
+        if name == SHIPPED_CASE and "ours-implicit" in refs and "moordyn" in refs:
+            log(f"\n== shipped settings ({os.path.relpath(SHIPPED_SCENARIO, engines.ROOT)}) against MoorDyn at "
+                f"n={SHIPPED_PEER_N}, {name}, settled within {100 * SHIPPED_TOL:g} %")
+            report["shipped"] = shipped_row(case, refs["ours-implicit"], refs["moordyn"], log)
         report["cases"][name] = entry
         write(report, args.out)           # after every case: a failure later keeps what was measured
     towed = [k for k in selected if k.startswith("towed")]
     if towed:
         log(f"\n== cost vs element count ({towed[0]}, 20 s from the static start)")
-        report["scaling"] = {e: scaling(e, all_cases[towed[0]]["scenario"], 20.0, log) for e in eng}
+        report["scaling"] = {e: scaling(e, all_cases[towed[0]]["scenario"], 20.0, log) for e in eng
+                             if e != "ours-adaptive"}     # its steps are its own: no fixed-step cost
     report["total_wall"] = time.perf_counter() - t_start
     report["load_average_end"] = os.getloadavg()
     print_tables(report)
@@ -299,14 +398,30 @@ def print_tables(report):
                 b = res.get("best")
                 if not b:
                     skipped = [r for r in res.get("rows", []) if "skipped" in r]
-                    why = (f"screening passed at n={skipped[0]['n']} dt={skipped[0]['dt']:.3g}, "
+                    why = (f"screening passed at n={skipped[0]['n']} dt={engines.setting_label(skipped[0]['dt'])}, "
                            + skipped[0]["skipped"].split(", ", 1)[-1].rstrip(")")) if skipped else "–"
                     print(f"| {name} | {e} | – | – | none within budget | {why} | – | – | – | – |")
                     continue
                 ratios = [f"{b['s_per_s'] / peers[p]['s_per_s']:.2f}, {b['cpu_per_s'] / peers[p]['cpu_per_s']:.2f}"
                           if peers[p] and e.startswith("ours") else "" for p in PEERS]
-                print(f"| {name} | {e} | {b['n']} | {b['dt']:.3g} | {100 * b['err']['max']:.2f} % | "
-                      f"{b['s_per_s']:.4f} | {b['cpu_per_s']:.4f} | {1 / b['s_per_s']:.0f} | {' | '.join(ratios)} |")
+                print(f"| {name} | {e} | {b['n']} | {engines.setting_label(b['dt'])} | {100 * b['err']['max']:.2f} % | "
+                      f"{b['s_per_s']:.5f} | {b['cpu_per_s']:.5f} | {1 / b['s_per_s']:.0f} | {' | '.join(ratios)} |")
+    shipped = report.get("shipped")
+    if shipped:
+        print(f"\n### shipped settings ({shipped['scenario']}), {shipped['case']}: the towed 120 m transient from "
+              f"rest, {shipped['duration']:g} s; {shipped['criterion']}\n")
+        print("| code | elements | dt (s) | settled error | CPU s per sim s | wall s per sim s "
+              "| x real time (CPU, wall) | ours / this (CPU) |")
+        print("|---|---|---|---|---|---|---|---|")
+        for key in ("ours", "moordyn", "moordyn_met"):
+            v = shipped.get(key)
+            if v is None:
+                continue
+            ratio = "" if key == "ours" else f"**{shipped['ours']['cpu_per_s'] / v['cpu_per_s']:.3f}**"
+            label = f"{v['engine']} (the scenario's settings)" if key == "ours" else v["engine"]
+            print(f"| {label} | {v['n']} | {v['dt']:.3g} | {100 * v['err']['max']:.3f} %"
+                  f"{'' if v['met'] else ' (not met)'} | {v['cpu_per_s']:.5f} | {v['s_per_s']:.5f} | "
+                  f"{1 / v['cpu_per_s']:.0f}, {1 / v['s_per_s']:.0f} | {ratio} |")
     if report.get("scaling"):
         print("\n| code | " + " | ".join(f"n={n}" for n in SCALING_ELEMENTS) + " |  (CPU s per sim s)")
         print("|---|" + "---|" * len(SCALING_ELEMENTS))
