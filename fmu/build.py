@@ -186,20 +186,28 @@ def build_fmu(scenario_path=None, out_dir=".") -> Path:
             linux_binary=shim)
 
 
+def build_slave_fmu(script: Path, class_name: str, variables, out_dir=".", *, stop_time: float,
+                    can_handle_state: bool = True) -> Path:
+    """Build ``out_dir/<class_name>.fmu`` from a self-contained pythonfmu slave script (nothing bundled):
+    pythonfmu's build, the loader and the XML patch (``variables``: name -> VariableInfo; DefaultExperiment
+    0 to ``stop_time`` s). The example ship and bench/fmu_overhead.py's do-nothing FMU are built this way."""
+    with tempfile.TemporaryDirectory(prefix=f"{class_name}_build_") as tmp:
+        stage = Path(tmp) / "stage"
+        stage.mkdir()
+        built = _pythonfmu_build(Path(script), stage, [], Path(tmp) / "out")
+        shim = compile_shim(Path(tmp) / f"{class_name}.so", class_name=class_name)
+        return _rewrite(built, Path(out_dir) / f"{class_name}.fmu", lambda xml: patch_model_description(
+            xml, variables, start_time=0.0, stop_time=stop_time, step_size=COMMUNICATION_STEP,
+            can_handle_state=can_handle_state), linux_binary=shim)
+
+
 def build_ship_fmu(out_dir=".", stop_time=480.0) -> Path:
     """Build ``out_dir/ShipSurge.fmu``, the example ship surge model (see cabletow_ship_slave.py)."""
     from .cabletow_ship_slave import SHIP_VARIABLES
 
     variables = {name: VariableInfo(unit, display, lo, hi)
                  for name, (_c, unit, _d, lo, hi, display) in SHIP_VARIABLES.items()}
-    with tempfile.TemporaryDirectory(prefix="cabletow_ship_build_") as tmp:
-        stage = Path(tmp) / "stage"
-        stage.mkdir()
-        built = _pythonfmu_build(SHIP_SCRIPT, stage, [], Path(tmp) / "out")
-        shim = compile_shim(Path(tmp) / "ShipSurge.so", class_name="ShipSurge")
-        return _rewrite(built, Path(out_dir) / "ShipSurge.fmu", lambda xml: patch_model_description(
-            xml, variables, start_time=0.0, stop_time=stop_time, step_size=COMMUNICATION_STEP,
-            can_handle_state=True), linux_binary=shim)
+    return build_slave_fmu(SHIP_SCRIPT, "ShipSurge", variables, out_dir, stop_time=stop_time)
 
 
 def add_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
