@@ -18,6 +18,7 @@ import importlib
 import json
 import math
 import struct
+import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,6 +74,16 @@ class Var:
     missing: float = 0.0        # an output's value when the core does not give it for this scenario
     lo_open: bool = False
     hi_open: bool = False
+    valid: tuple = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        # the valid numbers as a closed interval of floats [lower, upper]: an open bound moved to the next
+        # float inside, an absent one the largest finite float (so NaN and infinities fall outside)
+        lower = -sys.float_info.max if self.min is None else \
+            math.nextafter(self.min, math.inf) if self.lo_open else self.min
+        upper = sys.float_info.max if self.max is None else \
+            math.nextafter(self.max, -math.inf) if self.hi_open else self.max
+        object.__setattr__(self, "valid", (lower, upper))
 
 
 def schema_spec(key: str):
@@ -208,6 +219,7 @@ PARAMETER_BY_NAME = {v.name: v for v in [*PARAMETERS, START_TIME]}
 STATE_MAGIC = b"CableTowFMUstate1\n"
 NS = 1_000_000_000                 # clock ticks per second
 BUILD_INFO_FILE = "cabletow_build.json"
+HELD = struct.Struct("<4d")         # do_step's record of held inputs: ship velocity x, y, z, payout rate
 
 
 def _resolved_value(sc, var: Var):
@@ -257,26 +269,6 @@ def _is_start_value(value, start) -> bool:
     return isinstance(start, float) and isinstance(value, float) and value == float(f"{start:.16g}")
 
 
-def _bounds(variables, attribute: str) -> tuple:
-    """(getattr(var, attribute), lower, upper) of each var, an absent bound infinite."""
-    return tuple((getattr(var, attribute), -math.inf if var.min is None else var.min,
-                  math.inf if var.max is None else var.max) for var in variables)
-
-
-def _strictly_inside(values: dict, bounds: tuple) -> bool:
-    """Whether each values[name] is a float strictly inside (lower, upper) of its _bounds (so finite):
-    the usual input, accepted without _range_problem's messages."""
-    for name, lower, upper in bounds:
-        value = values[name]
-        if type(value) is not float or not lower < value < upper:
-            return False
-    return True
-
-
-INPUT_BOUNDS = _bounds(INPUTS, "name")                       # (keys of CableTow._inputs)
-DERIVATIVE_BOUNDS = _bounds(INPUT_DERIVATIVES, "key")         # (keys of CableTow._derivatives)
-
-
 def range_text(var: Var) -> str:
     """``[lo, hi]`` (``(`` / ``)`` for an open end) with the unit, as the messages print it."""
     unit = f" {var.unit}" if var.unit and var.unit != "1" else ""
@@ -284,16 +276,16 @@ def range_text(var: Var) -> str:
 
 
 def _range_problem(var: Var, value) -> Optional[str]:
-    """None if ``value`` is valid for ``var``, else a message naming the variable (and its range)."""
+    """None if ``value`` is valid for ``var`` (a finite number within its range, open ends excluded;
+    a string for a string), else a message naming the variable (and its range)."""
     if var.kind == "str":
         return None if isinstance(value, str) else f"{var.name} must be a string, got {value!r}"
-    if not _finite(value):
-        return f"{var.name} must be a finite number, got {value!r}"
-    if var.min is None or var.max is None:
+    lower, upper = var.valid
+    if isinstance(value, (int, float)) and lower <= value <= upper:
         return None
-    below = value < var.min or (var.lo_open and value == var.min)
-    above = value > var.max or (var.hi_open and value == var.max)
-    return f"{var.name} = {value!r} is outside its range {range_text(var)}" if below or above else None
+    if not _finite(value) or var.min is None or var.max is None:
+        return f"{var.name} must be a finite number, got {value!r}"
+    return f"{var.name} = {value!r} is outside its range {range_text(var)}"
 
 
 class CableTow(Fmi2Slave):
@@ -316,8 +308,12 @@ class CableTow(Fmi2Slave):
         self._spec = None             # (scenario file, overrides) the current Simulation was built from
         self._raw = None              # that scenario file's content (TOML as a dict): states carry it
         self._error = None            # why the parameters were refused (fmi2Error until a reset)
-        self._out = {}
-        self._real_outputs = {}       # value reference -> (output key, value when missing) of the Real outputs
+        self._out = {}                # the last outputs, with the value when missing of those the core lacks
+        self._missing = {}            # {output key: value when missing} of the outputs this model lacks
+        self._prescribed_top = True   # whether the model's top end follows the ship velocity inputs
+        self._held = None             # the inputs the core holds (HELD-packed) when set_inputs can be skipped
+        self._output_keys = {}        # value reference -> output key of the Real outputs (get_real's table)
+        self._input_vars = {}         # value reference -> Var of the inputs (set_real's table)
         base = cable_core.load_scenario(self._scenario_file(info["default_scenario"]))
         self._fill_unset_from(base)
         # the XML start values (pythonfmu reads them from a fresh instance at build time): a master that
@@ -325,16 +321,21 @@ class CableTow(Fmi2Slave):
         self._start = dict(self._params)
         self._inputs = self._default_inputs(base)
         self._derivatives = {var.key: 0.0 for var in INPUT_DERIVATIVES}    # input name -> d/dt (this step)
+        self._invalid = set()         # names of the inputs and derivatives whose value do_step Discards
+        self._recheck_inputs()
         for var in PARAMETERS:
             self._register(var, Fmi2Causality.parameter, self._param_getter(var), self._param_setter(var))
         for var in INPUTS:
-            self._register(var, Fmi2Causality.input, self._input_getter(var), self._input_setter(var))
+            reference = self._register(var, Fmi2Causality.input, self._input_getter(var),
+                                       lambda value, var=var: self._set_inputs((var,), (value,)))
+            self._input_vars[reference] = var
         for var in OUTPUTS:
             reference = self._register(var, Fmi2Causality.output, self._output_getter(var), None)
             if var.kind == "real":
-                self._real_outputs[reference] = (var.key, var.missing)
+                self._output_keys[reference] = var.key
         for var in INPUT_DERIVATIVES:
-            self._register(var, Fmi2Causality.local, self._derivative_getter(var), self._derivative_setter(var))
+            self._register(var, Fmi2Causality.local, self._derivative_getter(var),
+                           functools.partial(self._set_derivative, var))
 
     # ---- variable plumbing ---------------------------------------------------------------------
 
@@ -351,16 +352,25 @@ class CableTow(Fmi2Slave):
 
     @_fatal_guard
     def get_real(self, vrs):
-        """pythonfmu's get_real, with the Real outputs read from the last outputs directly (a master
-        reads them all after every step); during initialisation, and for the other variables, through
-        their getters."""
+        """pythonfmu's get_real, with the Real outputs (a master reads them all after every step) read
+        from the last outputs by a table of value references; during initialisation, before it, and for
+        the other variables, through their getters."""
         if not self._in_init:
-            out = self._out
             try:
-                return [float(out.get(key, missing)) for key, missing in map(self._real_outputs.__getitem__, vrs)]
-            except KeyError:                 # not only Real outputs
+                return list(map(self._out.__getitem__, map(self._output_keys.__getitem__, vrs)))
+            except KeyError:                 # not only Real outputs, or no model yet
                 pass
         return super().get_real(vrs)
+
+    @_fatal_guard
+    def set_real(self, vrs, values):
+        """pythonfmu's set_real, with the inputs (a master sets them before every step) found by a table
+        of value references; the other variables through their setters."""
+        try:
+            variables = list(map(self._input_vars.__getitem__, vrs))
+        except KeyError:                     # not only inputs
+            return Fmi2Slave.set_real(self, vrs, values)
+        self._set_inputs(variables, values)
 
     def _param_getter(self, var):
         return lambda: self._params[var.name]
@@ -385,19 +395,39 @@ class CableTow(Fmi2Slave):
     def _input_getter(self, var):
         return lambda: self._inputs[var.name]
 
-    def _input_setter(self, var):
-        def setter(value):
-            self._inputs[var.name] = value
-            self._set.add(var.name)
-        return setter
+    def _set_inputs(self, variables, values):
+        """Each input of ``variables`` = its value, checked at once: a value outside its range is kept,
+        and the next do_step Discards it (naming it) unless the master sets a valid one first."""
+        inputs, given, invalid = self._inputs, self._set, self._invalid
+        for var, value in zip(variables, values):
+            inputs[var.name] = value
+            given.add(var.name)
+            (invalid.discard if _range_problem(var, value) is None else invalid.add)(var.name)
 
     def _derivative_getter(self, var):
         return lambda: self._derivatives[var.key]
 
-    def _derivative_setter(self, var):
-        def setter(value):
-            self._derivatives[var.key] = value
-        return setter
+    def _set_derivative(self, var, value):
+        """Derivative ``var`` (of the input ``var.key``) = ``value``, checked like an input."""
+        self._derivatives[var.key] = value
+        (self._invalid.discard if _range_problem(var, value) is None else self._invalid.add)(var.name)
+
+    def _input_values(self):
+        """(Var, value) of each input, then of each input derivative."""
+        return [*((var, self._inputs[var.name]) for var in INPUTS),
+                *((var, self._derivatives[var.key]) for var in INPUT_DERIVATIVES)]
+
+    def _recheck_inputs(self):
+        """Check every input and derivative again (after they were replaced together)."""
+        self._invalid = {var.name for var, value in self._input_values() if _range_problem(var, value)}
+
+    def _input_problems(self) -> str:
+        """Why do_step Discards the inputs: the non-finite ones, or else those outside their ranges."""
+        values = self._input_values()
+        bad = [f"{var.name} = {value!r}" for var, value in values if not _finite(value)]
+        if bad:
+            return "non-finite input " + ", ".join(bad)
+        return "input " + "; ".join(problem for var, value in values if (problem := _range_problem(var, value)))
 
     def _output_getter(self, var):
         cast = int if var.kind == "int" else float
@@ -490,19 +520,24 @@ class CableTow(Fmi2Slave):
         for name, value in self._default_inputs(sc).items():
             if name not in self._set:
                 self._inputs[name] = value
+        self._recheck_inputs()
         self._sim = cable_core.Simulation(sc)
         self.log(f"CableTow: cable core {cable_core.__name__} ({Path(cable_core.__file__).parent}) on "
                  f"{self._sim.model.evaluation} ({kernel_note()}); resources {self._resources}")
         self._t_ns = round(sc.solver.t_start * NS)
         self._spec = (path, chosen)
         self._raw = raw
-        self._out = self._sim.outputs()
+        self._prescribed_top = sc.top.type == "prescribed"
+        self._held = None
+        out = self._sim.outputs()
+        self._missing = {var.key: var.missing for var in OUTPUTS if var.key not in out}   # (the seabed's)
+        out.update(self._missing)
+        self._out = out
 
     # ---- FMI life cycle ------------------------------------------------------------------------
 
     get_integer = _fatal_guard(Fmi2Slave.get_integer)
     get_string = _fatal_guard(Fmi2Slave.get_string)
-    set_real = _fatal_guard(Fmi2Slave.set_real)
     set_integer = _fatal_guard(Fmi2Slave.set_integer)
     set_string = _fatal_guard(Fmi2Slave.set_string)
 
@@ -548,18 +583,8 @@ class CableTow(Fmi2Slave):
         if not (_finite(step_size) and step_size > 0):
             return self._discard(current_time, step_size,
                                  f"step size must be a finite positive number of seconds, got {step_size!r}")
-        if not (_strictly_inside(self._inputs, INPUT_BOUNDS)
-                and _strictly_inside(self._derivatives, DERIVATIVE_BOUNDS)):
-            derivatives = {f"{name}_derivative": value for name, value in self._derivatives.items()}
-            bad = [f"{name} = {value!r}" for name, value in {**self._inputs, **derivatives}.items()
-                   if not _finite(value)]
-            if bad:
-                return self._discard(current_time, step_size, "non-finite input " + ", ".join(bad))
-            bad = [problem for var in INPUTS if (problem := _range_problem(var, self._inputs[var.name]))]
-            bad += [problem for var in INPUT_DERIVATIVES
-                    if (problem := _range_problem(var, self._derivatives[var.key]))]
-            if bad:
-                return self._discard(current_time, step_size, "input " + "; ".join(bad))
+        if self._invalid:
+            return self._discard(current_time, step_size, self._input_problems())
         t_own = self._t_ns / NS
         if abs(current_time - t_own) > 1e-6 * max(1.0, abs(t_own)):
             self.log(f"do_step current time {current_time!r} s differs from the FMU time {t_own!r} s; "
@@ -570,20 +595,24 @@ class CableTow(Fmi2Slave):
         inputs, slopes = self._inputs, self._derivatives
         velocity = (inputs["ship.velocity_x"], inputs["ship.velocity_y"], inputs["ship.velocity_z"])
         acceleration = (slopes["ship.velocity_x"], slopes["ship.velocity_y"], slopes["ship.velocity_z"])
-        prescribed_top = self._sim.scenario.top.type == "prescribed"
+        payout, payout_slope = inputs["winch.payout_rate"], slopes["winch.payout_rate"]
+        prescribed_top = self._prescribed_top
         if not prescribed_top and (any(velocity) or any(acceleration)):
             return self._discard(current_time, step_size,
                                  f"the scenario's top end is {self._sim.scenario.top.type!r}, not 'prescribed': "
                                  f"the ship velocity inputs and their derivatives must stay 0, got {velocity}, "
                                  f"{acceleration}")
+        # held inputs (no derivative) that the core already holds, to the bit: set_inputs again would
+        # change nothing but the time the core's commands were given (a held command is the same at any time)
+        ramp = payout_slope or any(acceleration)
+        held = None if ramp else HELD.pack(*velocity, payout)
         before = self._sim.snapshot()         # by reference: a step replaces the arrays, never writes into them
         try:
-            # (a zero derivative as None: the same held input, without checking the zeros)
-            self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
-                                 ship_velocity_derivative=acceleration if prescribed_top and any(acceleration)
-                                 else None,
-                                 payout_rate=self._inputs["winch.payout_rate"],
-                                 payout_rate_derivative=self._derivatives["winch.payout_rate"] or None)
+            if held is None or held != self._held:
+                # (a zero derivative as None: the same held input, without checking the zeros)
+                self._sim.set_inputs(ship_velocity=velocity if prescribed_top else None,
+                                     ship_velocity_derivative=acceleration if prescribed_top and any(acceleration)
+                                     else None, payout_rate=payout, payout_rate_derivative=payout_slope or None)
             self._sim.step(step_ns / NS)
             out = self._sim.outputs()
             if not math.isfinite(sum(out.values())):         # (a NaN touchdown: look closer)
@@ -591,11 +620,13 @@ class CableTow(Fmi2Slave):
                 if bad:
                     raise ArithmeticError(f"non-finite outputs {bad}")
         except (CableSimError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            self._sim.restore(before)
+            self._sim.restore(before)         # (with the commands it held before: self._held still applies)
             return self._discard(current_time, step_size, str(exc))
+        out.update(self._missing)
         self._out = out
+        self._held = held
         self._t_ns += step_ns
-        self._derivatives = dict.fromkeys(self._derivatives, 0.0)    # they held for this step only
+        self._derivatives = dict.fromkeys(self._derivatives, 0.0)        # they held for this step only
         return True
 
     def _discard(self, current_time, step_size, why: str) -> bool:
@@ -641,10 +672,13 @@ class CableTow(Fmi2Slave):
                 self.log(f"CableTow: fmi2SetFMUstate refused: {exc}", Fmi2Status.error)
                 return
             self._out = self._sim.outputs()
+            self._out.update(self._missing)
+        self._held = None                     # the restored core holds its own commands
         self._params = header["params"]
         self._set = set(header["set"])
         self._inputs = header["inputs"]
         self._derivatives = header["derivatives"]
+        self._recheck_inputs()
         self._t_ns = header["t_ns"]
         self._initialized = header["initialized"]
 

@@ -365,6 +365,25 @@ def test_reel_in_past_the_limit_is_discarded_at_the_pre_step_state(fmu_dir):
     inst.close()
 
 
+def test_after_a_discarded_command_the_inputs_held_before_hold_again(fmu_dir):
+    """A step Discarded with a new input leaves the core at the commands of the step before: setting
+    those inputs again (values the core holds, so the FMU does not pass them to it again) continues
+    exactly like an instance that never saw the refused command."""
+    inst, clean = Instance(fmu_dir, "retry", params=DRIVE_OFF), Instance(fmu_dir, "clean", params=DRIVE_OFF)
+    for x in (inst, clean):
+        x.inputs(U, 0.0)
+        x.step(0.5)
+    inst.inputs(U, -20.0)           # 100 m of reel-in from a 60 m cable
+    assert_discarded(inst, inst.t, 5.0, "min_length")
+    inst.inputs(U, 0.0)
+    for x in (inst, clean):
+        for _ in range(3):
+            x.step(0.5)
+    assert inst.outputs() == clean.outputs()
+    inst.close()
+    clean.close()
+
+
 def test_after_a_reel_in_discard_a_stop_command_brakes_the_drive(fmu_dir):
     """With the winch drive on (a pure 0.5 m/s^2 limit), reeling in at 1 m/s towards winch.min_length =
     59.5 m is Discarded at the limit; the master's retries with payout 0 succeed although the drive,
@@ -547,6 +566,37 @@ def test_input_out_of_its_range_is_discarded_naming_it(fmu_dir, name, value, tex
     inst.set(name, 0.0)
     inst.inputs(U, 0.0)
     inst.step(0.2)
+    inst.close()
+
+
+def test_input_derivative_out_of_its_range_is_discarded_naming_it(fmu_dir):
+    """An input derivative is checked like an input (its local's range), and after the Discard it
+    still holds for the retry until the master sets a valid one."""
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 0.0)
+    inst.s.setRealInputDerivatives([inst.vr["winch.payout_rate"]], [1], [2000.0])
+    text = "winch.payout_rate_derivative = 2000.0 is outside its range [-1000, 1000] m/s2"
+    assert_discarded(inst, 0.0, 0.2, text)
+    assert_discarded(inst, 0.0, 0.2, text)
+    inst.s.setRealInputDerivatives([inst.vr["winch.payout_rate"]], [1], [0.0])
+    inst.step(0.2)
+    inst.close()
+
+
+def test_a_state_taken_with_an_input_out_of_range_restores_it(fmu_dir):
+    """The inputs are part of the FMU state, checked again when it is restored: a state taken with an
+    input out of its range Discards the next step after fmi2SetFMUstate, as it did before."""
+    inst = Instance(fmu_dir)
+    inst.inputs(U, 25.0)
+    state = inst.s.getFMUstate()
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    inst.s.setFMUstate(state)
+    inst.t = 0.0
+    assert_discarded(inst, 0.0, 0.2, "winch.payout_rate = 25.0 is outside its range [-20, 20] m/s")
+    inst.inputs(U, 0.0)
+    inst.step(0.2)
+    inst.s.freeFMUstate(state)
     inst.close()
 
 
