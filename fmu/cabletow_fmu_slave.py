@@ -400,9 +400,13 @@ class CableTow(Fmi2Slave):
         and the next do_step Discards it (naming it) unless the master sets a valid one first."""
         inputs, given, invalid = self._inputs, self._set, self._invalid
         for var, value in zip(variables, values):
-            inputs[var.name] = value
-            given.add(var.name)
-            (invalid.discard if _range_problem(var, value) is None else invalid.add)(var.name)
+            name = var.name
+            inputs[name] = value
+            given.add(name)
+            if _range_problem(var, value) is None:
+                invalid.discard(name)
+            else:
+                invalid.add(name)
 
     def _derivative_getter(self, var):
         return lambda: self._derivatives[var.key]
@@ -410,7 +414,10 @@ class CableTow(Fmi2Slave):
     def _set_derivative(self, var, value):
         """Derivative ``var`` (of the input ``var.key``) = ``value``, checked like an input."""
         self._derivatives[var.key] = value
-        (self._invalid.discard if _range_problem(var, value) is None else self._invalid.add)(var.name)
+        if _range_problem(var, value) is None:
+            self._invalid.discard(var.name)
+        else:
+            self._invalid.add(var.name)
 
     def _input_values(self):
         """(Var, value) of each input, then of each input derivative."""
