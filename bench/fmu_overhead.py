@@ -7,7 +7,9 @@ least, in this host. Then advances the scenario for the same simulated time with
 step h and times, in CPU (process) time per call, the machine being shared:
   core       Simulation.set_inputs(...); step(h); outputs()   (what the FMU's do_step does inside), and
              step(h); outputs() with the inputs set once (held: the FMU skips set_inputs for inputs the core holds)
-  exchange   fmpy FMU2Slave setReal(3 ship velocity inputs); doStep(h); getReal(every Real output)
+  exchange   fmpy FMU2Slave setReal(3 ship velocity inputs); doStep(h); getReal(every Real output), the
+             inputs the same every step, and again with the velocity changing every step (as in a coupled run:
+             then the FMU passes the inputs to the core at every step, as the core's loop does)
   doStep     doStep(h) alone (the inputs set once before: they are held)
   setReal, getReal   each alone, after the steps
 each call three ways: through fmpy (a master's usual path); "raw", the same ctypes function of the FMU's
@@ -116,15 +118,21 @@ def _per_call(call, *args):
     return (time.process_time() - t0) / CALLS
 
 
+def velocities(velocity, n):
+    """The ship velocity of each of n steps when it changes every step, as in a coupled run: ``velocity``
+    with its x component alternately 1e-4 larger."""
+    return [[velocity[0] * (1.0 + 1e-4 * (k % 2)), *velocity[1:]] for k in range(n)]
+
+
 def time_core(scenario, sim_time, h, velocity, compiled):
-    """CPU seconds per communication step of the bare core: set_inputs + step + outputs ("exchange"), and
-    step + outputs with the inputs set once before ("held": they are held)."""
+    """CPU seconds per communication step of the bare core: set_inputs + step + outputs ("exchange"; with a
+    velocity changing every step, "changing"), and step + outputs with the inputs set once before ("held")."""
     import cable_core
     n = int(round(sim_time / h))
 
-    def exchange():
-        for _ in range(n):
-            sim.set_inputs(ship_velocity=velocity, payout_rate=0.0)
+    def exchange(sequence):
+        for v in sequence:
+            sim.set_inputs(ship_velocity=v, payout_rate=0.0)
             sim.step(h)
             sim.outputs()
 
@@ -133,9 +141,12 @@ def time_core(scenario, sim_time, h, velocity, compiled):
             sim.step(h)
             sim.outputs()
 
-    sim = cable_core.Simulation(cable_core.load_scenario(scenario), compiled=compiled)
-    figures = {"exchange": _cpu(exchange, n)}
-    out = sim.outputs()
+    figures = {}
+    for name, sequence in (("exchange", [velocity] * n), ("changing", velocities(velocity, n))):
+        sim = cable_core.Simulation(cable_core.load_scenario(scenario), compiled=compiled)
+        figures[name] = _cpu(lambda: exchange(sequence), n)
+        if name == "exchange":
+            out = sim.outputs()
     sim = cable_core.Simulation(cable_core.load_scenario(scenario), compiled=compiled)
     sim.set_inputs(ship_velocity=velocity, payout_rate=0.0)
     figures["held"] = _cpu(held, n)
@@ -171,30 +182,33 @@ class Host:
 
 
 def time_fmu(fmu_path, unzip, sim_time, h, velocity, raw=True):
-    """CPU seconds per call of the FMU in fmpy: {exchange, doStep, setReal, getReal} through fmpy, and with
+    """CPU seconds per call of the FMU in fmpy: {exchange, changing (the exchange with a velocity changing every
+    step), doStep, setReal, getReal} through fmpy, and with
     ``raw`` the same through the binary's ctypes functions with prebuilt arrays ({raw_...}); and the last
     Real outputs by name. A fresh instance for the exchange, another for the calls alone."""
     from fmpy.fmi2 import fmi2Real
     n = int(round(sim_time / h))
     velocity = list(velocity)
     figures = {}
-    host = Host(fmu_path, unzip)
-    fmu, vin, vout = host.fmu, host.inputs, host.outputs
 
-    def exchange():
+    def exchange(sequence):
         t = 0.0
-        for _ in range(n):
-            fmu.setReal(vin, velocity)
+        for v in sequence:
+            fmu.setReal(vin, v)
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             values = fmu.getReal(vout)
             t += h
         host.values = values
 
-    try:
-        figures["exchange"] = _cpu(exchange, n)
-        last = dict(zip(host.names, host.values))
-    finally:
-        host.close()
+    for name, sequence in (("exchange", [velocity] * n), ("changing", velocities(velocity, n))):
+        host = Host(fmu_path, unzip)
+        fmu, vin, vout = host.fmu, host.inputs, host.outputs
+        try:
+            figures[name] = _cpu(lambda: exchange(sequence), n)
+            if name == "exchange":
+                last = dict(zip(host.names, host.values))
+        finally:
+            host.close()
     host = Host(fmu_path, unzip)
     fmu = host.fmu
     c, raw_in, raw_out, raw_values = fmu.component, host.raw_in, host.raw_out, host.raw_values
@@ -309,6 +323,8 @@ def report(best, loads, args, velocity, compiled, build_wall, starts):
         print(f"| {label} | {_us(ours[call])} | {_us(ours['raw_' + call])} | {_us(py[call])} "
               f"| {_us(floor[call])} | {_us(floor['raw_' + call])} | {_us(floor_py[call])} |")
     print(f"| setReal + doStep + getReal in one loop | {_us(ours['exchange'])} | | | {_us(floor['exchange'])} | | |")
+    print(f"| the same, the velocity changing every step | {_us(ours['changing'])} | | | {_us(floor['changing'])} "
+          "| | |")
     print("Split (µs): fmpy's wrapper (fmpy - raw) / binary layers: ctypes, loader, pythonfmu's C++ (raw - Python) "
           "/ the slave's Python")
     own = {}
@@ -330,15 +346,19 @@ def report(best, loads, args, velocity, compiled, build_wall, starts):
           f"({1e6 * (ours['doStep'] - core['exchange']):+.1f} µs); / its step + outputs with the inputs held: "
           f"{ours['doStep'] / core['held']:.3f}")
     print(f"setReal + doStep + getReal / set_inputs + step + outputs: {exchange_ratio:.3f} "
-          f"(+{_us(ours['exchange'] - core['exchange'])} µs)")
+          f"(+{_us(ours['exchange'] - core['exchange'])} µs); the velocity changing every step (a coupled run): "
+          f"{ours['changing'] / core['changing']:.3f} (+{_us(ours['changing'] - core['changing'])} µs; core "
+          f"{_us(core['changing'])} µs)")
     print(f"floor of the exchange for any pythonfmu FMU in fmpy: core + the do-nothing FMU's exchange = "
           f"{floor_ratio:.3f} x the core (+{_us(floor['exchange'])} µs)")
     if "baseline" in best:
         base = best["baseline"]
         print(f"baseline {args.baseline}: doStep {_us(base['doStep'])} µs ({base['doStep'] / core['exchange']:.3f} x), "
               f"setReal {_us(base['setReal'])}, getReal {_us(base['getReal'])}, exchange {_us(base['exchange'])} µs "
-              f"({base['exchange'] / core['exchange']:.3f} x); this tree: doStep {_us(ours['doStep'])}, setReal "
-              f"{_us(ours['setReal'])}, getReal {_us(ours['getReal'])}, exchange {_us(ours['exchange'])} µs")
+              f"({base['exchange'] / core['exchange']:.3f} x), changing {_us(base['changing'])} µs "
+              f"({base['changing'] / core['changing']:.3f} x); this tree: doStep {_us(ours['doStep'])}, setReal "
+              f"{_us(ours['setReal'])}, getReal {_us(ours['getReal'])}, exchange {_us(ours['exchange'])}, changing "
+              f"{_us(ours['changing'])} µs")
     print(f"check: tension_top core {best['core_out']['tension_top']:.6g} N, FMU {best['last']['cable.tension_top']:.6g} N")
     if starts:
         print("FMU first start in a new process: instantiate, initialise, first doStep (and with fmpy's import "
