@@ -321,8 +321,7 @@ class CableTow(Fmi2Slave):
         self._start = dict(self._params)
         self._inputs = self._default_inputs(base)
         self._derivatives = {var.key: 0.0 for var in INPUT_DERIVATIVES}    # input name -> d/dt (this step)
-        self._invalid = set()         # names of the inputs and derivatives whose value do_step Discards
-        self._recheck_inputs()
+        self._recheck_inputs()        # self._invalid: the inputs and derivatives (names) do_step Discards
         for var in PARAMETERS:
             self._register(var, Fmi2Causality.parameter, self._param_getter(var), self._param_setter(var))
         for var in INPUTS:
