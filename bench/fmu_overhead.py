@@ -419,14 +419,16 @@ def main(argv=None):
 
         sys.path.insert(0, os.path.join(unzip["floor"], "resources"))
         floor_module = importlib.import_module(floor_class.lower())
-        for _ in range(args.repeat):        # interleaved, best of each: the cores are shared
+        for i in range(args.repeat):        # interleaved, best of each: the cores are shared
             figures, best["core_out"] = time_core(args.scenario, args.time, args.h, velocity, compiled)
             keep("core", figures)
-            figures, best["last"] = time_fmu(fmus["fmu"], unzip["fmu"], args.time, args.h, velocity)
-            keep("fmu", figures)
-            if "baseline" in fmus:
-                keep("baseline", time_fmu(fmus["baseline"], unzip["baseline"], args.time, args.h, velocity,
-                                          raw=False)[0])
+            for name in (["fmu", "baseline"] if i % 2 == 0 else ["baseline", "fmu"]):    # each first in turn
+                if name in fmus:
+                    figures, last = time_fmu(fmus[name], unzip[name], args.time, args.h, velocity,
+                                             raw=name == "fmu")
+                    keep(name, figures)
+                    if name == "fmu":
+                        best["last"] = last
             keep("floor", time_fmu(fmus["floor"], unzip["floor"], args.time, args.h, velocity)[0])
             slave = CableTow(instance_name="direct", resources=os.path.join(unzip["fmu"], "resources"))
             keep("python", time_python(slave, list(best["last"]), args.time, args.h, velocity))
