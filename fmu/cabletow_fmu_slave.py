@@ -78,11 +78,12 @@ class Var:
 
     def __post_init__(self):
         # the valid numbers as a closed interval of floats [lower, upper]: an open bound moved to the next
-        # float inside, an absent one the largest finite float (so NaN and infinities fall outside)
-        lower = -sys.float_info.max if self.min is None else \
-            math.nextafter(self.min, math.inf) if self.lo_open else self.min
-        upper = sys.float_info.max if self.max is None else \
-            math.nextafter(self.max, -math.inf) if self.hi_open else self.max
+        # float inside; without both bounds, every finite float (NaN and infinities fall outside)
+        if self.min is None or self.max is None:
+            lower, upper = -sys.float_info.max, sys.float_info.max
+        else:
+            lower = math.nextafter(self.min, math.inf) if self.lo_open else self.min
+            upper = math.nextafter(self.max, -math.inf) if self.hi_open else self.max
         object.__setattr__(self, "valid", (lower, upper))
 
 
