@@ -1,6 +1,7 @@
 """Profile the core with pyinstrument on a benchmark case (default: towed 120 m at 1.543 m/s), printed
 (not asserted), with the run's work counters (Simulation.work); or, with --step-cost, time one implicit
-step on the compiled path against the numpy path in the same process (ratios: the machine is shared),
+step on the compiled path (fresh Newton, and with the Newton matrix kept across steps:
+solver.reuse_newton_matrix) against the numpy path in the same process (ratios: the machine is shared),
 and split the compiled step's time into the compiled call, the integrator's Python and the bookkeeping.
 
 Usage: python bench/profile_core.py [--case towed|mooring] [--integrator implicit|rk4] [--elements 20]
@@ -32,8 +33,9 @@ def step_cost(args):
     print(f"{sc.name} ({os.path.relpath(args.scenario, ROOT)}), {args.elements + 1} nodes, dt "
           f"{sc.solver.dt:g} s, {args.time:g} s from the start; load average {os.getloadavg()[0]:.2f}")
     rows = {}
-    for compiled in (True, False):
-        sim = cable_core.Simulation(sc, compiled=compiled)
+    kept = sc.with_overrides({"solver.reuse_newton_matrix": True})
+    for compiled, reuse in ((True, False), (True, True), (False, False)):
+        sim = cable_core.Simulation(kept if reuse else sc, compiled=compiled)
         sim.step(sc.solver.dt)                              # compiled (or loaded from cache) before timing
         start = sim.work
         wall, cpu = time.perf_counter(), time.process_time()
@@ -41,12 +43,13 @@ def step_cost(args):
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         work = {k: v - start[k] for k, v in sim.work.items()}
         steps = work["steps"]
-        rows[compiled] = cpu / steps
-        path = "compiled step (numba)" if compiled else "numpy reference"
+        rows[compiled, reuse] = cpu / steps
+        path = ("compiled, kept matrix" if reuse else "compiled step (numba)") if compiled else "numpy reference"
         print(f"  {path:22s} {1e6 * wall / steps:7.0f} us wall, {1e6 * cpu / steps:7.0f} us CPU per step, "
               f"{args.time / cpu:6.0f}x real time (CPU); {work_line(work)}; status {sim.status}; "
               f"tension_top {sim.outputs()['tension_top']:.6f} N")
-    print(f"  numpy / compiled CPU per step: {rows[False] / rows[True]:.1f}")
+    print(f"  numpy / compiled CPU per step: {rows[False, False] / rows[True, False]:.1f}; kept matrix "
+          f"(solver.reuse_newton_matrix) / fresh: {rows[True, True] / rows[True, False]:.2f}")
     split_compiled_step(sc, args.time)
 
 

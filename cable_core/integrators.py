@@ -18,10 +18,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from . import kernels
 from .ends import EndKinematics
-from .model import Evaluation
+from .model import BLOCK, DQ, Evaluation
+
+# a kept Newton matrix given up (solver.reuse_newton_matrix) is not tried again for 1, then 2, 4 ... up
+# to this many steps after consecutive give-ups
+MAX_REUSE_WAIT = 16
+# Simulation state entries of a kept Newton matrix (GeneralizedAlpha.saved)
+MATRIX_KEYS = ("newton_h", "newton_ab", "newton_ipiv", "newton_lower", "newton_top", "newton_wait",
+               "newton_next_wait")
 
 
 @dataclass
@@ -109,6 +117,43 @@ def accelerations(model, q: np.ndarray, v: np.ndarray, t: float, ends: EndKinema
         raise StepFailure("singular mass matrix", 0) from None
 
 
+@dataclass(frozen=True)
+class KeptMatrix:
+    """The LU factors of a Newton matrix kept for later steps (solver.reuse_newton_matrix): the step h (s)
+    and element lengths L (m) it was made for, and the factors, never written into (a new factorization
+    makes new arrays): on the compiled path kernels._band_factor's (ab (nb, 2kl+ku+1), ipiv, lower, top),
+    on the numpy path LAPACK dgbtrf's (ab (2kl+ku+1, nb), ipiv as scipy gives it, 0-based; lower, top
+    empty)."""
+    h: float
+    L: np.ndarray
+    ab: np.ndarray
+    ipiv: np.ndarray
+    lower: np.ndarray
+    top: np.ndarray
+
+
+def band_factor(model, H: np.ndarray, D: np.ndarray, fixed: list[int]) -> tuple:
+    """LAPACK dgbtrf's factors (ab, ipiv) of model.newton_solve's matrix (D - P^T H P, band storage)."""
+    pattern = model.band_pattern(fixed)
+    ab, ipiv, info = lapack.dgbtrf(pattern.matrix(H, D), pattern.kl, pattern.ku, overwrite_ab=True)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular Newton matrix")
+    return ab, ipiv
+
+
+def band_solve(model, ab: np.ndarray, ipiv: np.ndarray, rhs: np.ndarray, fixed: list[int]) -> np.ndarray:
+    """model.newton_solve's dq (N+1, 3) on band_factor's factors (LAPACK dgbtrs; dgbsv is dgbtrf then
+    this, so the numbers are newton_solve's)."""
+    pattern = model.band_pattern(fixed)
+    b = np.zeros((model.n_nodes, BLOCK))
+    b[:, DQ:DQ + 3] = rhs
+    b[pattern.fixed_nodes, DQ:DQ + 3] = 0.0
+    x, _ = lapack.dgbtrs(ab, pattern.kl, pattern.ku, b.ravel(), ipiv, overwrite_b=True)
+    dq = x.reshape(model.n_nodes, BLOCK)[:, DQ:DQ + 3]
+    dq[pattern.fixed_nodes] = 0.0
+    return dq
+
+
 class RK4:
     """Classical explicit Runge-Kutta, the paper's integrator. Its step takes the end kinematics, with
     accelerations, at t, t + h/2 and t + h (``stages``, in steps)."""
@@ -120,6 +165,13 @@ class RK4:
     def __init__(self):
         self.counters = WorkCounters()
         self.last_evaluation = None      # (only the compiled implicit step hands its last one on)
+
+    def saved(self) -> dict:
+        """The integrator's part of Simulation.snapshot (GeneralizedAlpha's; none here)."""
+        return {}
+
+    def restore(self, d: dict, model) -> None:
+        """Return to saved()'s entries in d (none here)."""
 
     def _derivative(self, model, q, v, t, payout_rate, ends: EndKinematics):
         q, v = q.copy(), v.copy()
@@ -163,6 +215,13 @@ class GeneralizedAlpha:
     (a line landing on the seabed), the lagged one converges; the equations solved are the same.
     The unknowns are the accelerations at t_{n+1}; corrections are solved for as position increments
     dq = beta' d(q_tt), with beta' = h^2 beta (1 - alpha_f) / (1 - alpha_m).
+    With reuse (solver.reuse_newton_matrix), a step of the same h on the same mesh, every element taut at
+    its start, first iterates on the last factored matrix's LU (simplified Newton, Hairer & Wanner II
+    Sec. IV.8): each iteration one evaluation without Jacobians and one back-substitution, an iterate
+    accepted when the error left in it, from its residual's correction and the contraction, is below
+    kernels.REUSE_FRACTION x the tolerance (kernels._reuse_test); where that gives up, the step is
+    redone from the predictor on a fresh matrix, and the kept one is not tried for 1, 2, 4 ...
+    MAX_REUSE_WAIT steps. The kept factors are part of the state (saved / restore).
 
     On the compiled path (model.evaluation == "numba") the whole step is one call of
     kernels._alpha_step (the same predictor, Newton loop, stopping test and checks, with a band LU of
@@ -174,7 +233,11 @@ class GeneralizedAlpha:
     stages = (1.0,)
     end_accelerations = False
 
-    def __init__(self, rho_inf: float, newton_tol: float, max_iterations: int):
+    def __init__(self, rho_inf: float, newton_tol: float, max_iterations: int, reuse: bool = False):
+        self.reuse = reuse
+        self.kept: KeptMatrix | None = None     # the factors reuse starts on
+        self.wait = 0                   # steps before the kept matrix is tried again (after a give-up)
+        self.next_wait = 1              # the wait after the next give-up
         self.alpha_m = (2.0 * rho_inf - 1.0) / (rho_inf + 1.0)
         self.alpha_f = rho_inf / (rho_inf + 1.0)
         self.gamma = 0.5 + self.alpha_f - self.alpha_m
@@ -184,8 +247,65 @@ class GeneralizedAlpha:
         self.last_iterations = 0
         self.counters = WorkCounters()
         self.last_evaluation = None      # the compiled step's evaluation of the state it returned
-        self._counts = np.zeros(3, dtype=np.int64)     # the compiled step's counts of one call
-        self._info = np.zeros(1)
+        self._counts = np.zeros(5, dtype=np.int64)     # the compiled step's counts of one call
+        self._info = np.zeros(2)
+        self._factors = None            # the compiled step's factor arrays for its next factorization
+
+    def saved(self) -> dict:
+        """The integrator's part of Simulation.snapshot: the kept matrix (by reference; MATRIX_KEYS, h 0
+        and empty arrays for none) and the back-off; empty without reuse."""
+        if not self.reuse:
+            return {}
+        m = self.kept
+        none = np.zeros(0), np.zeros(0, dtype=np.int64)
+        ab, ipiv, lower, top = (none[0], none[1], none[1], none[1]) if m is None else (m.ab, m.ipiv, m.lower, m.top)
+        return dict(zip(MATRIX_KEYS, (0.0 if m is None else m.h, ab, ipiv, lower, top, self.wait, self.next_wait)))
+
+    def restore(self, d: dict, model) -> None:
+        """Return to saved()'s entries in d (for model's current mesh); without them (a state saved
+        without reuse), or with factors of another shape (the other path's, another mesh's): no kept
+        matrix."""
+        if not self.reuse:
+            return
+        self.kept, self.wait, self.next_wait = None, 0, 1
+        if "newton_h" not in d or not d["newton_h"] > 0.0:
+            return
+        band = model.plain_band()
+        nb, width = 9 * model.n_nodes, 2 * band[0] + band[1] + 1
+        ab, lower = d["newton_ab"], d["newton_lower"]
+        compiled = model.evaluation == "numba"
+        if ab.shape != ((nb, width) if compiled else (width, nb)) or lower.size != (nb if compiled else 0):
+            return
+        self.kept = KeptMatrix(float(d["newton_h"]), model.L, ab, d["newton_ipiv"], lower, d["newton_top"])
+        self.wait, self.next_wait = int(d["newton_wait"]), int(d["newton_next_wait"])
+
+    def _reusable(self, model, h: float, taut: np.ndarray | None) -> bool:
+        """Whether a step of h s starts on the kept matrix: reuse on, not waiting after a give-up, made
+        for this h and these element lengths, every element taut at the start (on the tension-only law:
+        the kept matrix is an all-taut one)."""
+        m = self.kept
+        if not self.reuse or m is None or self.wait > 0 or m.h != h:
+            return False
+        if m.L is not model.L and not np.array_equal(m.L, model.L):
+            return False
+        return model.props.slack_width <= 0.0 or (taut is not None and taut.size == m.L.size and bool(taut.all()))
+
+    def _keep(self, model, h: float, tried: bool, gave_up: bool, factors: tuple | None, theta: float) -> None:
+        """After a step (reuse on): the back-off (a give-up waits 1, 2, 4 ... MAX_REUSE_WAIT steps,
+        doubling while they follow each other; a reused step resets it) and the factors of the step's
+        last factorization (None: none made), kept for the next steps; a reused step accepted at a
+        contraction theta above kernels.REUSE_REFRESH_CONTRACTION drops the kept matrix (the next step
+        makes a fresh one)."""
+        if gave_up:
+            self.wait, self.next_wait = self.next_wait, min(2 * self.next_wait, MAX_REUSE_WAIT)
+        elif tried:
+            self.next_wait = 1
+            if theta > kernels.REUSE_REFRESH_CONTRACTION:
+                self.kept = None
+        elif self.wait > 0:
+            self.wait -= 1
+        if factors is not None:
+            self.kept = KeptMatrix(h, model.L, *factors)
 
     def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float, ends: tuple,
              taut: np.ndarray | None = None) -> DynamicState:
@@ -194,10 +314,11 @@ class GeneralizedAlpha:
         springs; None: none)."""
         self.last_evaluation = None
         kin, = ends
+        reuse = self._reusable(model, h, taut)
         if taut is None or model.props.slack_width <= 0.0 or taut.size != model.L.size:
             taut = np.zeros(model.L.size, dtype=bool)     # (on the elastic law, springs change nothing)
         if model.evaluation == "numba":
-            return self._compiled_step(model, s, t, h, payout_rate, kin, taut)
+            return self._compiled_step(model, s, t, h, payout_rate, kin, taut, reuse)
         am, af, beta, gamma = self.alpha_m, self.alpha_f, self.beta, self.gamma
         beta_p = h * h * beta * (1.0 - af) / (1.0 - am)       # d q_{n+1} / d acc_{n+1}
         gamma_p = h * gamma * (1.0 - af) / (1.0 - am)         # d v_{n+1} / d acc_{n+1}
@@ -209,18 +330,47 @@ class GeneralizedAlpha:
         v0 = s.v + h * ((1.0 - gamma) * s.a + gamma * a_known)
         fixed = model.prescribed_nodes()
         nodes = kin.nodes
-        acc = s.acc.copy()                                    # predictor: constant acceleration
-        acc[nodes] = (kin.v - s.v[nodes]) / h
-        q = q0 + beta_p * acc
-        v = v0 + gamma_p * acc
-        q[nodes], v[nodes] = kin.q, kin.v
+        acc_start = s.acc.copy()                              # predictor: constant acceleration
+        acc_start[nodes] = (kin.v - s.v[nodes]) / h
+
+        def start():                                          # (kernels._start_iterate)
+            acc = acc_start.copy()
+            q, v = q0 + beta_p * acc, v0 + gamma_p * acc
+            q[nodes], v[nodes] = kin.q, kin.v
+            return q, v, acc
+        q, v, acc = start()
         tol = self.newton_tol * max(model.length, 1.0)
+        tension_only = model.props.slack_width > 0.0
+        work = self.counters
+        iterations_before = work.newton_iterations
+        converged = gave_up = False
+        if reuse:                                             # simplified Newton on the kept factors
+            kept, last_size = self.kept, 0.0
+            iterate_taut = np.ones(model.L.size, dtype=bool)
+            for k in range(1, kernels.REUSE_MAX_ITERATIONS + 1):
+                springs = taut if k == 1 and taut.any() else None
+                ev = model.evaluate(q, v, acc, t + h, want_jacobian=False, payout_rate=payout_rate, springs=springs)
+                work.newton_iterations += 1
+                work.function_evaluations += 1
+                kink = k > 1 and kernels._taut_set_changed(tension_only, ev.tension, iterate_taut)
+                dq = band_solve(model, kept.ab, kept.ipiv, ev.f, fixed)
+                size = float(np.abs(dq).max())
+                accept, give_up, theta = kernels._reuse_test(k, size, last_size, tol, kink)
+                if accept or give_up:
+                    converged, gave_up = accept, give_up
+                    break
+                q += dq
+                v += (gamma_p / beta_p) * dq
+                acc += dq / beta_p
+                last_size = size
+            if not converged:                                 # again from the predictor, on a fresh matrix
+                gave_up = True
+                q, v, acc = start()
+        factors, theta = None, (theta if converged else 0.0)
         last_size = last_theta = 0.0
         lagged = False                                        # the friction's lagged Jacobian (kernels.LAG_*)
         iterate_taut = np.zeros(model.L.size, dtype=bool)     # the elements taut at the last iterate
-        tension_only = model.props.slack_width > 0.0
-        work = self.counters
-        for it in range(1, self.max_iterations + 1):
+        for it in range(1, 0 if converged else self.max_iterations + 1):
             springs = taut if it == 1 and taut.any() else None
             ev = model.evaluate(q, v, acc, t + h, want_jacobian=True, payout_rate=payout_rate, springs=springs,
                                 lagged_friction=lagged)
@@ -234,7 +384,11 @@ class GeneralizedAlpha:
             H = ev.H_X + (gamma_p / beta_p) * ev.H_V + ev.H_A / beta_p
             D = -ev.nodal_dq - (gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
             try:
-                dq = model.newton_solve(H, D, f, fixed)
+                if self.reuse:
+                    factors = band_factor(model, H, D, fixed) + (np.zeros(0, dtype=np.int64),) * 2
+                    dq = band_solve(model, factors[0], factors[1], f, fixed)
+                else:
+                    dq = model.newton_solve(H, D, f, fixed)
             except np.linalg.LinAlgError:
                 raise StepFailure(CAUSES[kernels.STEP_SINGULAR], int(np.argmax(np.abs(f).max(1)))) from None
             q += dq
@@ -245,21 +399,35 @@ class GeneralizedAlpha:
             kink = kernels._taut_set_changed(tension_only, ev.tension, iterate_taut)
             small, theta, lag = kernels._newton_test(it, size, last_size, last_theta, tol, kink)
             if exact and small:
+                converged = True
                 break
             lagged = lagged or lag
             last_size, last_theta = size, theta
-        else:
+        if not converged:
             raise StepFailure(unconverged(self.max_iterations, np.max(np.abs(dq))), int(np.argmax(np.abs(f).max(1))))
-        self.last_iterations = it
+        self.last_iterations = work.newton_iterations - iterations_before
         a_new = ((1.0 - af) / (1.0 - am)) * acc + a_known
         a_new[nodes] = acc[nodes]
         check_step(model, s.q, q, v)
+        if self.reuse:
+            self._keep(model, h, reuse, gave_up, factors, theta)
         return DynamicState(q, v, acc, a_new)
 
     def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float,
-                       kin: EndKinematics, taut: np.ndarray) -> DynamicState:
-        """The step in one call of kernels._alpha_step; its status code becomes the StepFailure the
-        numpy path raises, and the evaluation of the new state is kept as last_evaluation."""
+                       kin: EndKinematics, taut: np.ndarray, reuse: bool) -> DynamicState:
+        """The step in one call of kernels._alpha_step (reuse: starting on the kept matrix); its status
+        code becomes the StepFailure the numpy path raises, and the evaluation of the new state is kept
+        as last_evaluation. The factor arrays it factors into are new ones after a factorization was
+        kept (the kept ones are only read), the same ones otherwise."""
+        band = model.plain_band()
+        nb = 9 * model.n_nodes
+        shape = (nb, 2 * band[0] + band[1] + 1)
+        factors = self._factors
+        if factors is None or factors[0].shape != shape:
+            factors = self._factors = (np.empty(shape), np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64),
+                                       np.empty(nb, dtype=np.int64))
+        kept = self.kept if reuse else None
+        old = factors if kept is None else (kept.ab, kept.ipiv, kept.lower, kept.top)
         n = model.n_nodes
         q, v, acc, a_new, f, p_nodes = np.empty((6, n, 3))
         tension = np.empty(n - 1)
@@ -271,12 +439,13 @@ class GeneralizedAlpha:
         status, node = kernels._alpha_step(
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
             self.newton_tol * max(model.length, 1.0), self.max_iterations, kin.nodes, kin.q, kin.v,
-            model.b, model.plain_records, model.plain_band(), model.point_nodes,
-            model._point_forces, Q, payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info)
+            model.b, model.plain_records, band, model.point_nodes,
+            model._point_forces, Q, payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info,
+            reuse, *old, *factors)
         work = self.counters
         iterations = int(counts[0])
         work.newton_iterations += iterations
-        work.jacobian_evaluations += iterations
+        work.jacobian_evaluations += int(counts[3])
         work.lu_factorizations += int(counts[1])
         work.function_evaluations += int(counts[2])
         if status != kernels.STEP_OK:
@@ -287,4 +456,9 @@ class GeneralizedAlpha:
             raise StepFailure(CAUSES[status], int(node))
         self.last_iterations = iterations
         self.last_evaluation = Evaluation(f, tension, p_nodes, Q, (ends[0], ends[1]), nodal[0], nodal[1], nodal[2])
+        if self.reuse:
+            factored = counts[1] > 0
+            self._keep(model, h, reuse, counts[4] > 0, factors if factored else None, info[1] if reuse else 0.0)
+            if factored:
+                self._factors = None
         return DynamicState(q, v, acc, a_new)

@@ -60,6 +60,17 @@ LAGGED_FRICTION = 3
 # iteration >= LAG_ITERATION whose correction shrank by less than LAG_CONTRACTION (docs/model.md)
 LAG_ITERATION = 3
 LAG_CONTRACTION = 0.8
+# simplified Newton on a kept Newton matrix (solver.reuse_newton_matrix, docs/model.md): an iterate is
+# accepted when the error left in it, estimated from its residual's correction, is below REUSE_FRACTION
+# times newton_tol x length; the matrix is given up where two corrections contract by less than
+# REUSE_MAX_CONTRACTION, or the contraction would need more than REUSE_MAX_ITERATIONS iterations (one
+# is an evaluation without Jacobians and a back-substitution, ~1/5 of a fresh iteration)
+REUSE_FRACTION = 1e-5
+REUSE_MAX_CONTRACTION = 0.5
+REUSE_MAX_ITERATIONS = 5
+# a kept matrix whose accepted iterate came at a contraction above this is replaced at the next step (a
+# fresh one costs about five reused iterations; at 0.1 the next steps would need three or more)
+REUSE_REFRESH_CONTRACTION = 0.1
 
 
 def _njit(function):
@@ -735,20 +746,92 @@ def _newton_test(it, size, last_size, last_theta, tol, kink):
 
 
 @_njit
+def _reuse_test(k, size, last_size, tol, kink):
+    """The decisions of simplified Newton's iteration k on a kept matrix, the same on both paths, from the
+    correction computed from iterate k's residual (size, m; not applied), the last one (last_size, m),
+    newton_tol x length (tol, m) and whether an element went slack (kink, _taut_set_changed). Returns
+    (accept, give_up): accept iterate k, the error left in it, size / (1 - theta) with theta = size /
+    last_size (the geometric tail of contracting corrections), below REUSE_FRACTION tol; give up the
+    matrix (the step is redone on a fresh one) if not, where an element went slack (the matrix is the
+    all-taut one), the corrections contract by less than REUSE_MAX_CONTRACTION (or not at all, or are
+    not finite), or at this contraction the estimate would reach the bound only after iteration
+    REUSE_MAX_ITERATIONS (Hairer & Wanner II Sec. IV.8, as RADAU5); and theta (0 at the first
+    iteration). The first iteration decides nothing (its residual was the predictor's)."""
+    if k == 1:
+        return False, False, 0.0
+    if kink:
+        return False, True, 0.0
+    if size == 0.0:
+        return True, False, 0.0
+    bound = REUSE_FRACTION * tol
+    theta = size / last_size if last_size > 0.0 else np.inf
+    if theta < 1.0 and size <= bound * (1.0 - theta):
+        return True, False, theta
+    if not theta <= REUSE_MAX_CONTRACTION:
+        return False, True, theta
+    needed = np.log(bound * (1.0 - theta) / size) / np.log(theta)     # theta^needed size reaches it
+    return False, k + needed > REUSE_MAX_ITERATIONS, theta
+
+
+@_njit
+def _start_iterate(q0, v0, acc_start, beta_p, gamma_p, kin_nodes, kin_q, kin_v, q, v, acc):
+    """Newton's first iterate: acc = acc_start, q = q0 + beta' acc, v = v0 + gamma' acc at the free
+    nodes, the prescribed ones' kin_q, kin_v at the rest (all (N+1, 3); _alpha_step's predictor)."""
+    for k in range(q0.shape[0]):
+        for c in range(3):
+            acc[k, c] = acc_start[k, c]
+            q[k, c] = q0[k, c] + beta_p * acc[k, c]
+            v[k, c] = v0[k, c] + gamma_p * acc[k, c]
+    for i in range(kin_nodes.size):
+        for c in range(3):
+            q[kin_nodes[i], c] = kin_q[i, c]
+            v[kin_nodes[i], c] = kin_v[i, c]
+
+
+@_njit
+def _newton_rhs(f, fixed, x):
+    """The Newton system's right-hand side x (N+1) * 9 from the forces f (N+1, 3): f on the free nodes'
+    dq rows, 0 elsewhere."""
+    x[:] = 0.0
+    for k in range(f.shape[0]):
+        if not fixed[k]:
+            for c in range(3):
+                x[9 * k + c] = f[k, c]
+
+
+@_njit
+def _correction_size(x, fixed):
+    """The largest |dq| (m) of the solution x of the Newton system on the free nodes, NaN if any is."""
+    size = 0.0
+    for k in range(fixed.size):
+        if not fixed[k]:
+            for c in range(3):
+                dq = x[9 * k + c]
+                if abs(dq) > size or dq != dq:
+                    size = abs(dq)
+    return size
+
+
+@_njit
 def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
                 kin_nodes, kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque,
-                payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info):
+                payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info,
+                reuse, kept_ab, kept_ipiv, kept_lower, kept_top, ab, ipiv, lower, top):
     """One generalized-alpha step from the state (q_n, v_n, acc_n, a_n) over h (s): the whole of
     integrators.GeneralizedAlpha.step (predictor, Newton on the banded augmented system of model.py,
     its first iteration with the elements taut at the start (taut, (ne,) bool) as springs, its stopping
     test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
     their positions and velocities at t + h; records, band_fields: plain(Records) and plain(Band).
     Fills q, v, acc, a_new (N+1, 3) and the forces, tensions, nodal slopes, end forces and nodal
-    Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:3] += Newton iterations, LU
+    Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:4] += Newton iterations, LU
     factorizations, force evaluations of the iterations (that of the new state, for the outputs, is
-    not counted: the numpy path's Simulation makes it outside the step). Returns (status, node): a
-    STEP_* code and the node it concerns; info[0] carries the last Newton correction (m) or the
-    distance moved (m)."""
+    not counted: the numpy path's Simulation makes it outside the step), Jacobian evaluations, and
+    counters[4] += 1 if a kept matrix was given up. Returns (status, node): a STEP_* code and the node
+    it concerns; info[0] carries the last Newton correction (m) or the distance moved (m), info[1] the
+    contraction of the reused iteration accepted (_reuse_test's theta; left as it was otherwise).
+    reuse: first iterate on the kept factors (kept_*, _band_factor's of an earlier step: read only) by
+    simplified Newton (_reuse_test), on a fresh matrix if that gives up; the fresh iterations factor
+    into ab, ipiv, lower, top (the caller's, _band_factor's shapes)."""
     mesh, material, hydro = Mesh(*records[0]), Material(*records[1]), Hydro(*records[2])
     seabed, body, band = Seabed(*records[3]), Body(*records[4]), Band(*band_fields)
     # the evaluation's modes as int64 values, not literals: numba would compile _nodal_forces once per
@@ -763,43 +846,73 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     ratio = gamma_p / beta_p
     # predictor (constant acceleration); q = q0 + beta' acc, v = v0 + gamma' acc (Arnold & Bruls 2007)
     a_known = np.empty((n, 3))
+    acc_start = np.empty((n, 3))
     for k in range(n):
         for c in range(3):
             a_known[k, c] = (alpha_f * acc_n[k, c] - alpha_m * a_n[k, c]) / (1.0 - alpha_m)
-            acc[k, c] = acc_n[k, c]
+            acc_start[k, c] = acc_n[k, c]
     for i in range(kin_nodes.size):
         for c in range(3):
-            acc[kin_nodes[i], c] = (kin_v[i, c] - v_n[kin_nodes[i], c]) / h
+            acc_start[kin_nodes[i], c] = (kin_v[i, c] - v_n[kin_nodes[i], c]) / h
     q0 = np.empty((n, 3))
     v0 = np.empty((n, 3))
     for k in range(n):
         for c in range(3):
             q0[k, c] = q_n[k, c] + h * v_n[k, c] + h * h * ((0.5 - beta) * a_n[k, c] + beta * a_known[k, c])
             v0[k, c] = v_n[k, c] + h * ((1.0 - gamma) * a_n[k, c] + gamma * a_known[k, c])
-            q[k, c] = q0[k, c] + beta_p * acc[k, c]
-            v[k, c] = v0[k, c] + gamma_p * acc[k, c]
+    _start_iterate(q0, v0, acc_start, beta_p, gamma_p, kin_nodes, kin_q, kin_v, q, v, acc)
     fixed = np.zeros(n, dtype=np.bool_)
     for i in range(kin_nodes.size):
         fixed[kin_nodes[i]] = True
-        for c in range(3):
-            q[kin_nodes[i], c] = kin_q[i, c]
-            v[kin_nodes[i], c] = kin_v[i, c]
     shape = (ne, 4, 4, 3, 3)
     H_X, H_V, H_A = np.empty(shape), np.empty(shape), np.empty(shape)
     nodal_dq, nodal_dv, nodal_da = nodal[0], nodal[1], nodal[2]
-    ab = np.empty((nb, 2 * band.kl + band.ku + 1))
-    ipiv = np.empty(nb, dtype=np.int64)
-    lower, top = np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64)     # the factors' extents
+    no_jacobian = np.zeros((0, 4, 4, 3, 3))
     x = np.empty(nb)
     no_springs = np.zeros(ne, dtype=np.bool_)
     iterate_taut = np.zeros(ne, dtype=np.bool_)        # the elements taut at the last iterate
     tension_only = material.slack_width > 0.0
-    last_size = 0.0
-    last_theta = 0.0
     size = 0.0
     converged = False
+    evaluated = False                   # f, tension, ... are the accepted state's (no-Jacobian) evaluation
+    if reuse:                           # simplified Newton on the kept factors
+        last_size = 0.0
+        iterate_taut[:] = True          # (the caller reuses only where every element is taut)
+        for k in range(1, REUSE_MAX_ITERATIONS + 1):
+            nodal[:] = 0.0
+            springs = taut if k == 1 else no_springs
+            _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
+                          payout_rate, no_jacobians, springs, f, tension, p_nodes, no_jacobian, no_jacobian,
+                          no_jacobian, end_forces, nodal_dq, nodal_dv, nodal_da)
+            counters[0] += 1
+            counters[2] += 1
+            kink = k > 1 and _taut_set_changed(tension_only, tension, iterate_taut)
+            _newton_rhs(f, fixed, x)
+            _band_solve(kept_ab, band.kl, band.ku, kept_ipiv, kept_lower, kept_top, x)
+            size = _correction_size(x, fixed)
+            accept, give_up, theta = _reuse_test(k, size, last_size, tol, kink)
+            if accept:
+                converged = evaluated = True
+                info[1] = theta
+                break
+            if give_up:
+                break
+            for j in range(n):
+                if not fixed[j]:
+                    for c in range(3):
+                        dq = x[9 * j + c]
+                        q[j, c] += dq
+                        v[j, c] += ratio * dq
+                        acc[j, c] += dq / beta_p
+            last_size = size
+        if not converged:               # the step again, from the predictor, on a fresh matrix
+            counters[4] += 1
+            _start_iterate(q0, v0, acc_start, beta_p, gamma_p, kin_nodes, kin_q, kin_v, q, v, acc)
+            iterate_taut[:] = False
+    last_size = 0.0
+    last_theta = 0.0
     mode = all_jacobians                # lagged: the friction's lagged Jacobian (LAG_ITERATION, ...)
-    for it in range(1, max_iterations + 1):
+    for it in range(1, 0 if converged else max_iterations + 1):
         nodal[:] = 0.0
         springs = taut if it == 1 else no_springs
         _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
@@ -807,6 +920,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
                       nodal_dv, nodal_da)
         counters[0] += 1
         counters[2] += 1
+        counters[3] += 1
         if not np.isfinite(f.sum()):
             return STEP_NONFINITE_RESIDUAL, _worst_node(f)      # its first non-finite row
         exact = _no_spring_compressed(springs, tension)
@@ -817,21 +931,15 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         counters[1] += 1
         if _band_factor(ab, band.kl, band.ku, ipiv, band.row_end, lower, top) != 0:
             return STEP_SINGULAR, _worst_node(f)
-        x[:] = 0.0
-        for k in range(n):
-            if not fixed[k]:
-                for c in range(3):
-                    x[9 * k + c] = f[k, c]
+        _newton_rhs(f, fixed, x)
         _band_solve(ab, band.kl, band.ku, ipiv, lower, top, x)
-        size = 0.0
         for k in range(n):
             for c in range(3):
                 dq = 0.0 if fixed[k] else x[9 * k + c]     # exactly 0 on the fixed rows
                 q[k, c] += dq
                 v[k, c] += ratio * dq
                 acc[k, c] += dq / beta_p
-                if abs(dq) > size or dq != dq:         # the largest |dq|, NaN if any is
-                    size = abs(dq)
+        size = _correction_size(x, fixed)
         small, theta, lag = _newton_test(it, size, last_size, last_theta, tol, kink)
         if exact and small:
             converged = True
@@ -868,9 +976,10 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     if moved2 > longest * longest:
         info[0] = np.sqrt(moved2)
         return STEP_MOVED, node
+    if evaluated:
+        return STEP_OK, 0
     # the forces of the new state, for the outputs (no Jacobian)
     nodal[:] = 0.0
-    no_jacobian = np.zeros((0, 4, 4, 3, 3))
     _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
                   payout_rate, no_jacobians, no_springs, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian,
                   end_forces, nodal_dq, nodal_dv, nodal_da)

@@ -312,6 +312,10 @@ class Solver:
                              "to the cable length", 1e-6, lo=1e-14, hi=1e-2)
     max_newton_iterations: int = _key("int", "-", "Newton iterations per step before divergence is reported",
                                       20, lo=1, hi=200)
+    reuse_newton_matrix: bool = _key("bool", "-", "keep the Newton matrix's LU factors across steps of the same "
+                                     "length while every element is taut (simplified Newton, redone on a fresh "
+                                     "matrix where it converges slowly; docs/model.md)", False,
+                                     when=("integrator", ("implicit",)))
     gauss_points: int = _key("int", "-", "Gauss points per element", 4, lo=2, hi=6)
     output_interval: float = _key("float", "s", "time between recorded outputs (recorded at step ends)", 0.1,
                                   lo=0.0, lo_open=True, hi=1e5)

@@ -12,7 +12,7 @@ from . import kernels, validation
 from .drive import follow
 from .ends import EndMotions, Schedule
 from .errors import InputError, ReelInLimitError, SolverDivergence
-from .integrators import RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
+from .integrators import MATRIX_KEYS, RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
 from .monitor import RunMonitor
 from .outputs import compute_outputs, monitored_outputs
@@ -66,7 +66,7 @@ class Simulation:
         self.ends = EndMotions(sc)      # the end motions: commanded, advanced and snapshotted here only
         self.integrator = (RK4() if sc.solver.integrator == "rk4" else
                            GeneralizedAlpha(sc.solver.rho_inf, sc.solver.newton_tol,
-                                            sc.solver.max_newton_iterations))
+                                            sc.solver.max_newton_iterations, sc.solver.reuse_newton_matrix))
         self.nominal_element = sc.winch.element_length
         self._payout_schedule = Schedule(np.asarray(sc.winch.payout_schedule, dtype=float).reshape(-1, 2))
         self._payout_command: float | None = None    # set_inputs' payout rate (m/s) ...
@@ -305,6 +305,7 @@ class Simulation:
                 "payout_command_time": self._payout_command_time,
                 "payout_actual": self._payout_actual,       # the winch drive's state
                 "length_rate": self._length_rate,           # the last step's payout rate: the damper reads it
+                **self.integrator.saved(),                  # a kept Newton matrix (solver.reuse_newton_matrix)
                 **self.ends.state()}
 
     def restore(self, d: dict) -> None:
@@ -316,6 +317,7 @@ class Simulation:
         self._payout_command, self._payout_slope = d["payout_command"], d["payout_slope"]
         self._payout_command_time, self._payout_actual = d["payout_command_time"], d["payout_actual"]
         self._length_rate = d["length_rate"]
+        self.integrator.restore(d, self.model)
         self.ends.restore(d)
         self._cache_key = None          # re-evaluated on demand
 
@@ -404,6 +406,8 @@ class Simulation:
         """Return to a state taken by checkpoint() (or decoded from get_state())."""
         values = {}
         for key in self.snapshot():
+            if key not in d and key in MATRIX_KEYS:     # (a state without a kept matrix: a fresh one)
+                continue
             a = d[key]
             if a.ndim:
                 value = None if key.endswith("_commanded") and np.isnan(a).any() else a.copy()

@@ -17,14 +17,18 @@ import numbers
 import numpy as np
 
 from .errors import InputError
+from .integrators import MATRIX_KEYS, MAX_REUSE_WAIT
 from .scenario import input_limits
 
 STATE_FORMAT = "cable-sim-state"
 STATE_VERSION = 3          # 2: the winch drive and the input slopes; 3: the step-size controller's next step
 # scenario keys that change what is recorded or for how long, not the state's future: a state saved
-# during a 700 s run may be restored into a 20 s run of the same scenario
+# during a 700 s run may be restored into a 20 s run of the same scenario; and reuse_newton_matrix,
+# which only changes how Newton solves the same equations (within its tolerance): states saved with
+# and without it restore into either (a kept matrix travels as optional entries, MATRIX_KEYS, ignored
+# where none is kept), and states saved before the key existed keep their fingerprint
 _NOT_IN_FINGERPRINT = {"name", "description", "solver.duration", "solver.output_interval",
-                       "solver.snapshot_interval"}
+                       "solver.snapshot_interval", "solver.reuse_newton_matrix"}
 _LIMITS = input_limits()
 
 
@@ -226,4 +230,48 @@ def decode_state(blob, sim) -> dict:
         cmd = d.get(keys[2])
         if cmd is None or cmd.shape != (3,) or cmd.dtype.kind != "f":
             raise _bad(f"entry {keys[2]!r} missing or not 3 numbers")
+    for key in MATRIX_KEYS:
+        out.pop(key, None)
+    out.update(_kept_matrix(d, sim, n_nodes))
+    return out
+
+
+
+def _kept_matrix(d: dict, sim, n_nodes: int) -> dict:
+    """The kept Newton matrix entries of a state for ``sim``: none (Simulation.rollback then starts
+    without a kept matrix) unless sim keeps one (solver.reuse_newton_matrix) and the state has them, for
+    sim's path and node count; then checked: finite factors of the band's shape, pivots and extents
+    inside the band (a back-substitution must stay inside the arrays); InputError otherwise."""
+    if not sim.integrator.saved() or any(key not in d for key in MATRIX_KEYS):
+        return {}
+    h = d["newton_h"]
+    if h.shape != () or h.dtype.kind != "f" or not (math.isfinite(float(h)) and float(h) >= 0.0):
+        raise _bad("entry 'newton_h' (s) must be a number >= 0")
+    out = {"newton_h": h}
+    for key, lo in (("newton_wait", 0), ("newton_next_wait", 1)):
+        a = d[key]
+        if a.shape != () or a.dtype.kind not in "iu" or not lo <= int(a) <= MAX_REUSE_WAIT:
+            raise _bad(f"entry {key!r} must be an integer in [{lo}, {MAX_REUSE_WAIT}]")
+        out[key] = a
+    ab, ipiv, lower, top = (d[k] for k in MATRIX_KEYS[1:5])
+    compiled = sim.model.evaluation == "numba"
+    if float(h) == 0.0 or n_nodes != sim.model.n_nodes or lower.size != (ipiv.size if compiled else 0):
+        return {}                   # no matrix, another mesh or the other path's factors: a fresh matrix
+    pattern = sim.model.band_pattern(sim.model.prescribed_nodes())
+    kl, ku, nb = pattern.kl, pattern.ku, 9 * n_nodes
+    width = 2 * kl + ku + 1
+    if ab.dtype.kind != "f" or ab.shape != ((nb, width) if compiled else (width, nb)) or not np.all(np.isfinite(ab)):
+        raise _bad(f"entry 'newton_ab' must be finite numbers of the Newton matrix's band shape, got {ab.dtype} "
+                   f"{ab.shape}")
+    j = np.arange(nb)
+    for key, a in (("newton_ipiv", ipiv), ("newton_lower", lower), ("newton_top", top)):
+        if a.dtype.kind not in "iu" or a.shape != ((nb,) if compiled or key == "newton_ipiv" else (0,)):
+            raise _bad(f"entry {key!r} must be integers of shape ({nb},), got {a.dtype} {a.shape}")
+    inside = np.all((ipiv >= j) & (ipiv <= np.minimum(j + kl, nb - 1)))     # (0-based, scipy's too)
+    if compiled:
+        inside = inside and np.all((lower >= 0) & (lower <= kl) & (j + lower < nb) & (top >= 0) & (top <= j)
+                                   & (j - top <= kl + ku))
+    if not inside:
+        raise _bad("entries 'newton_ipiv', 'newton_lower', 'newton_top': pivots or extents outside the band")
+    out.update(newton_ab=ab, newton_ipiv=ipiv, newton_lower=lower, newton_top=top)
     return out

@@ -23,6 +23,20 @@ def scenario(cable: dict, top: dict, bottom: dict, **tables) -> cable_core.Scena
     return cable_core.load_scenario({"cable": cable, "top": top, "bottom": bottom, **tables})
 
 
+def lowering_case(slope: float = 0.0) -> cable_core.Scenario:
+    """test_seabed's line lowered onto the bottom: 30 m (10 elements) hanging at rest 5 m above a 40 m
+    deep seabed sloping `slope` across the line's plane, lowered 14 m at 0.5 m/s while its top moves
+    11 m sideways, then held; 0.05 s steps."""
+    return scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                           "elements": 10},
+                    top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
+                         "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [2.0, 0.4, 0.0, -0.5], [30.0, 0.4, 0.0, -0.5],
+                                               [30.5, 0.0, 0.0, 0.0]]},
+                    bottom={"type": "free"},
+                    seabed={"depth": 40.0, "slope_y": slope, "friction_axial": 0.5, "friction_lateral": 0.9},
+                    solver={"dt": 0.05})
+
+
 def release_case(elements: int = 6, **overrides) -> cable_core.Scenario:
     """RELEASE with ``elements`` elements (cheap runs) and ``overrides`` (dotted keys, as for --set)."""
     return cable_core.load_scenario(RELEASE, overrides={"cable.elements": elements, **overrides})

@@ -7,7 +7,7 @@ from scipy.special import j0, jn_zeros
 import cable_core
 from cable_core.integrators import GeneralizedAlpha, StepFailure
 from cable_core.simulation import MAX_STEP_HALVINGS
-from support import linear_modes, release_case, restart_at_rest, scenario, wet_weight_per_length
+from support import linear_modes, lowering_case, release_case, restart_at_rest, scenario, wet_weight_per_length
 
 # --------------------------------------------------------------------------- hanging chain
 CHAIN_L = 10.0
@@ -263,13 +263,7 @@ def test_no_stop_on_the_contraction_estimate_across_the_slack_kink():
     crossed the tension-only law's kink, so the contraction measured over it says nothing: such a
     stop once left 2.2 kN of residual). Without the kink test in kernels._newton_test: 3 such stops by
     13 s (the first at 11.9 s; 105 in the case's 91 s)."""
-    sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
-                         "elements": 10},
-                  top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
-                       "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [2.0, 0.4, 0.0, -0.5], [30.0, 0.4, 0.0, -0.5],
-                                             [30.5, 0.0, 0.0, 0.0]]},
-                  bottom={"type": "free"},
-                  seabed={"depth": 40.0, "friction_axial": 0.5, "friction_lateral": 0.9}, solver={"dt": 0.05})
+    sc = lowering_case()
     sim = cable_core.Simulation(sc, compiled=False)
     evaluate, iterates = sim.model.evaluate, []
 
@@ -409,18 +403,24 @@ def at_the_boundaries():
     (lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]}), 2.0),
     (at_the_boundaries, 5.0),
     (lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]], "solver.tolerance": 1e-5,
-                             "solver.dt": 0.2}), 2.0)], ids=["payout", "seabed_waterline", "error_controlled"])
+                             "solver.dt": 0.2}), 2.0),
+    (lambda: release_case(**{"solver.reuse_newton_matrix": True}), 1.0)],
+    ids=["payout", "seabed_waterline", "error_controlled", "reuse_newton_matrix"])
 def test_state_restore_is_bit_identical(case, t_save):
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
     saved state loaded into a fresh Simulation continues identically too, and so do a rollback to
     an in-memory checkpoint and a restore of a snapshot (by reference: the steps between must
     replace the state's arrays, never write into them). Also with seabed contact (body and cable) and an element through the
-    waterline, and with error-controlled steps (the controller's next step is part of the state)."""
+    waterline, with error-controlled steps (the controller's next step is part of the state), and
+    with the Newton matrix kept across steps (no payout: it is kept while the mesh stays; its factors
+    and back-off are part of the state, and a step must not factor into the kept arrays: a run
+    restarted on a fresh matrix differs at 1e-7 of the tension)."""
     sc = case()
     sim = cable_core.Simulation(sc)
     sim.step(t_save)
     sim.set_inputs(ship_velocity=(1.0, 0.2, 0.0))
     blob = sim.get_state()
+    work = sim.work
 
     def continue_run(s):
         rows = []
@@ -430,6 +430,9 @@ def test_state_restore_is_bit_identical(case, t_save):
         return rows, s.node_positions()
 
     first, q1 = continue_run(sim)
+    if sc.solver.reuse_newton_matrix:        # (the continuation does reuse the kept matrix)
+        assert sim.work["lu_factorizations"] - work["lu_factorizations"] < 0.7 * (sim.steps - work["steps"])
+        assert sim.integrator.kept is not None
     sim.set_state(blob)
     second, q2 = continue_run(sim)
     fresh = cable_core.Simulation(sc)
@@ -451,7 +454,8 @@ def test_state_restore_is_bit_identical(case, t_save):
         assert [list(row) for row in rows] == [list(row) for row in first]
         assert np.array_equal(values(rows), values(first), equal_nan=True)
     assert all(np.array_equal(q1, q) for q in (q2, q3, q4, q5))
-    assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
+    if not sc.solver.reuse_newton_matrix:
+        assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
     if sc.seabed is not None:
         assert max(row["grounded_length"] for row in first) > 0.0 and first[0]["body_altitude"] < 0.0
 

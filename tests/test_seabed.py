@@ -7,7 +7,7 @@ from scipy.optimize import fsolve
 
 import cable_core
 from cable_core.seabed import GROUNDED_BAND, contact_load
-from support import G, RHO_W, ROOT, scenario, wet_weight_per_length
+from support import G, RHO_W, ROOT, lowering_case, scenario, wet_weight_per_length
 
 # a 40 mm wire (6 kg/m, EA 7.5e7 N), 250 m from a fairlead at the surface to an anchor on the seabed at
 # 80 m depth, 220 m away: about 99 m of it lie on the bottom
@@ -222,15 +222,7 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope):
     its inertia; SolverDivergence at 13.5 s); the lagged friction Jacobian lets it run through. Newton's
     stop on the contraction estimate once accepted a step 3.5 kN off equilibrium there (alternating
     corrections), after which single steps gained up to 17 J: the energy check fails on that."""
-    sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
-                         "elements": 10},
-                  top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
-                       "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [2.0, 0.4, 0.0, -0.5], [30.0, 0.4, 0.0, -0.5],
-                                             [30.5, 0.0, 0.0, 0.0]]},
-                  bottom={"type": "free"},
-                  seabed={"depth": 40.0, "slope_y": slope, "friction_axial": 0.5, "friction_lateral": 0.9},
-                  solver={"dt": 0.05})
-    sim = cable_core.Simulation(sc)
+    sim = cable_core.Simulation(lowering_case(slope))
     sim.step(31.0)
     energies, kinetic = [], []
     for _ in range(60):
