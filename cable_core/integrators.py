@@ -27,6 +27,11 @@ from .model import BLOCK, DQ, Evaluation
 # a kept Newton matrix given up (solver.reuse_newton_matrix) is not tried again for 1, then 2, 4 ... up
 # to this many steps after consecutive give-ups
 MAX_REUSE_WAIT = 16
+# the factors of a step whose fresh Newton took more iterations than this are not kept: the next step,
+# as nonlinear, would give them up (at 1 s steps; without the rule the 20-element mooring at 1 s made
+# 7.38 force evaluations a step against fresh Newton's 7.17, with it 7.17, and the towed case 2.88
+# against 2.77, 2.98 with two iterations allowed)
+KEEP_ITERATIONS = 1
 # Simulation state entries of a kept Newton matrix (GeneralizedAlpha.saved)
 MATRIX_KEYS = ("newton_h", "newton_ab", "newton_ipiv", "newton_lower", "newton_top", "newton_wait",
                "newton_next_wait")
@@ -290,12 +295,13 @@ class GeneralizedAlpha:
             return False
         return model.props.slack_width <= 0.0 or (taut is not None and taut.size == m.L.size and bool(taut.all()))
 
-    def _keep(self, model, h: float, tried: bool, gave_up: bool, factors: tuple | None, theta: float) -> None:
+    def _keep(self, model, h: float, tried: bool, gave_up: bool, factors: tuple | None, theta: float,
+              fresh: int) -> None:
         """After a step (reuse on): the back-off (a give-up waits 1, 2, 4 ... MAX_REUSE_WAIT steps,
         doubling while they follow each other; a reused step resets it) and the factors of the step's
-        last factorization (None: none made), kept for the next steps; a reused step accepted at a
-        contraction theta above kernels.REUSE_REFRESH_CONTRACTION drops the kept matrix (the next step
-        makes a fresh one)."""
+        last factorization (None: none made), kept for the next steps if its fresh Newton took at most
+        KEEP_ITERATIONS iterations (fresh), else none; a reused step accepted at a contraction theta
+        above kernels.REUSE_REFRESH_CONTRACTION drops the kept matrix (the next step makes a fresh one)."""
         if gave_up:
             self.wait, self.next_wait = self.next_wait, min(2 * self.next_wait, MAX_REUSE_WAIT)
         elif tried:
@@ -305,7 +311,7 @@ class GeneralizedAlpha:
         elif self.wait > 0:
             self.wait -= 1
         if factors is not None:
-            self.kept = KeptMatrix(h, model.L, *factors)
+            self.kept = KeptMatrix(h, model.L, *factors) if fresh <= KEEP_ITERATIONS else None
 
     def step(self, model, s: DynamicState, t: float, h: float, payout_rate: float, ends: tuple,
              taut: np.ndarray | None = None) -> DynamicState:
@@ -410,7 +416,7 @@ class GeneralizedAlpha:
         a_new[nodes] = acc[nodes]
         check_step(model, s.q, q, v)
         if self.reuse:
-            self._keep(model, h, reuse, gave_up, factors, theta)
+            self._keep(model, h, reuse, gave_up, factors, theta, 0 if factors is None else it)
         return DynamicState(q, v, acc, a_new)
 
     def _compiled_step(self, model, s: DynamicState, t: float, h: float, payout_rate: float,
@@ -458,7 +464,8 @@ class GeneralizedAlpha:
         self.last_evaluation = Evaluation(f, tension, p_nodes, Q, (ends[0], ends[1]), nodal[0], nodal[1], nodal[2])
         if self.reuse:
             factored = counts[1] > 0
-            self._keep(model, h, reuse, counts[4] > 0, factors if factored else None, info[1] if reuse else 0.0)
+            self._keep(model, h, reuse, counts[4] > 0, factors if factored else None, info[1] if reuse else 0.0,
+                       int(counts[3]))
             if factored:
                 self._factors = None
         return DynamicState(q, v, acc, a_new)
