@@ -155,3 +155,28 @@ def test_compiled_step_equals_numpy_step_with_the_kept_matrix():
     length, dt = float(sc.cable.length), sc.solver.dt
     for name, scale in (("q", length), ("v", length / dt), ("acc", length / dt ** 2), ("a", length / dt ** 2)):
         assert np.abs(getattr(compiled.state, name) - getattr(reference.state, name)).max() <= 1e-10 * scale
+
+
+def test_a_new_step_length_or_mesh_makes_a_fresh_matrix():
+    """With the matrix kept at 50 ms steps, the first step of another length does not try it (one
+    evaluation, one factorization: trying the other length's matrix costs evaluations first), the
+    next steps of that length reuse the new one, and every step that pays out factorizes in each
+    iteration (a new mesh each step); the bool key is validated by name."""
+    sim = cable_core.Simulation(load(TOWED, reuse_newton_matrix=True))
+    sim.step(2.0)
+    for h in (0.03, 0.05):
+        before = sim.work
+        sim.step(h)
+        assert sim.work["lu_factorizations"] == before["lu_factorizations"] + 1
+        assert sim.work["function_evaluations"] == before["function_evaluations"] + 1
+        sim.step(10 * h)
+        assert sim.work["lu_factorizations"] < before["lu_factorizations"] + 6
+    sim.set_inputs(payout_rate=1.0)
+    sim.step(1.0)                                      # (the winch drive ramps up)
+    before = sim.work
+    sim.step(1.0)
+    assert sim.model.n_nodes > 25 or sim.model.L[0] > 5.5
+    assert sim.work["lu_factorizations"] - before["lu_factorizations"] == \
+        sim.work["newton_iterations"] - before["newton_iterations"] >= 20
+    with pytest.raises(cable_core.ScenarioError, match="reuse_newton_matrix"):
+        load(TOWED, reuse_newton_matrix="yes")
