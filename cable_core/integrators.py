@@ -269,10 +269,11 @@ class GeneralizedAlpha:
     def restore(self, d: dict, model) -> None:
         """Return to saved()'s entries in d (for model's current mesh); without them (a state saved
         without reuse), or with factors of another shape (the other path's, another mesh's): no kept
-        matrix."""
+        matrix (the back-off is restored wherever it is given)."""
         if not self.reuse:
             return
-        self.kept, self.wait, self.next_wait = None, 0, 1
+        self.kept = None
+        self.wait, self.next_wait = (int(d["newton_wait"]), int(d["newton_next_wait"])) if "newton_wait" in d else (0, 1)
         if "newton_h" not in d or not d["newton_h"] > 0.0:
             return
         band = model.plain_band()
@@ -282,7 +283,6 @@ class GeneralizedAlpha:
         if ab.shape != ((nb, width) if compiled else (width, nb)) or lower.size != (nb if compiled else 0):
             return
         self.kept = KeptMatrix(float(d["newton_h"]), model.L, ab, d["newton_ipiv"], lower, d["newton_top"])
-        self.wait, self.next_wait = int(d["newton_wait"]), int(d["newton_next_wait"])
 
     def _reusable(self, model, h: float, taut: np.ndarray | None) -> bool:
         """Whether a step of h s starts on the kept matrix: reuse on, not waiting after a give-up, made

@@ -239,24 +239,25 @@ def decode_state(blob, sim) -> dict:
 
 def _kept_matrix(d: dict, sim, n_nodes: int) -> dict:
     """The kept Newton matrix entries of a state for ``sim``: none (Simulation.rollback then starts
-    without a kept matrix) unless sim keeps one (solver.reuse_newton_matrix) and the state has them, for
-    sim's path and node count; then checked: finite factors of the band's shape, pivots and extents
-    inside the band (a back-substitution must stay inside the arrays); InputError otherwise."""
+    without a kept matrix) unless sim keeps one (solver.reuse_newton_matrix) and the state has them;
+    the back-off entries then, checked, and the factors if they are for sim's path and node count,
+    checked: finite factors of the band's shape, pivots and extents inside the band (a
+    back-substitution must stay inside the arrays); InputError otherwise."""
     if not sim.integrator.saved() or any(key not in d for key in MATRIX_KEYS):
         return {}
     h = d["newton_h"]
     if h.shape != () or h.dtype.kind != "f" or not (math.isfinite(float(h)) and float(h) >= 0.0):
         raise _bad("entry 'newton_h' (s) must be a number >= 0")
-    out = {"newton_h": h}
+    out = {}
     for key, lo in (("newton_wait", 0), ("newton_next_wait", 1)):
         a = d[key]
         if a.shape != () or a.dtype.kind not in "iu" or not lo <= int(a) <= MAX_REUSE_WAIT:
             raise _bad(f"entry {key!r} must be an integer in [{lo}, {MAX_REUSE_WAIT}]")
-        out[key] = a
+        out[key] = a                # (the back-off, kept with or without a matrix)
     ab, ipiv, lower, top = (d[k] for k in MATRIX_KEYS[1:5])
     compiled = sim.model.evaluation == "numba"
     if float(h) == 0.0 or n_nodes != sim.model.n_nodes or lower.size != (ipiv.size if compiled else 0):
-        return {}                   # no matrix, another mesh or the other path's factors: a fresh matrix
+        return out                  # no matrix, another mesh or the other path's factors: a fresh matrix
     pattern = sim.model.band_pattern(sim.model.prescribed_nodes())
     kl, ku, nb = pattern.kl, pattern.ku, 9 * n_nodes
     width = 2 * kl + ku + 1
@@ -273,5 +274,5 @@ def _kept_matrix(d: dict, sim, n_nodes: int) -> dict:
                                    & (j - top <= kl + ku))
     if not inside:
         raise _bad("entries 'newton_ipiv', 'newton_lower', 'newton_top': pivots or extents outside the band")
-    out.update(newton_ab=ab, newton_ipiv=ipiv, newton_lower=lower, newton_top=top)
+    out.update(newton_h=h, newton_ab=ab, newton_ipiv=ipiv, newton_lower=lower, newton_top=top)
     return out

@@ -125,8 +125,10 @@ def test_a_restore_continues_on_the_kept_matrix_bit_identically(compiled):
 
 def test_a_state_without_factors_or_with_bad_ones():
     """A state saved without reuse restores into a simulation with reuse (starting on a fresh matrix);
-    one with reuse into one without (its factors ignored); a blob whose pivots leave the band is
-    refused by name (a back-substitution on it would read outside the arrays)."""
+    one with reuse into one without (its factors ignored); a back-off running without a kept matrix
+    (a step after a give-up that needed several fresh iterations) travels in the blob and the
+    snapshot; a blob whose pivots leave the band is refused by name (a back-substitution on it would
+    read outside the arrays)."""
     plain, kept = (cable_core.Simulation(load(TOWED, reuse_newton_matrix=r)) for r in (False, True))
     for sim in (plain, kept):
         sim.step(1.0)
@@ -135,6 +137,13 @@ def test_a_state_without_factors_or_with_bad_ones():
     kept.step(1.0)
     plain.set_state(kept.get_state())
     plain.step(0.5)
+    waiting = cable_core.Simulation(load(TOWED, reuse_newton_matrix=True))
+    kept.integrator.kept, kept.integrator.wait, kept.integrator.next_wait = None, 3, 8
+    for restart in (lambda s: s.set_state(kept.get_state()), lambda s: s.restore(kept.snapshot())):
+        waiting.integrator.wait = waiting.integrator.next_wait = 1
+        restart(waiting)
+        assert (waiting.integrator.kept, waiting.integrator.wait, waiting.integrator.next_wait) == (None, 3, 8)
+    kept.step(1.0)
     arrays = kept.checkpoint()
     arrays["newton_ipiv"] = arrays["newton_ipiv"] + 10 ** 6
     with pytest.raises(cable_core.InputError, match="newton_ipiv"):
