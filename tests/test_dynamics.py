@@ -7,7 +7,7 @@ from scipy.special import j0, jn_zeros
 import cable_core
 from cable_core.integrators import GeneralizedAlpha, StepFailure
 from cable_core.simulation import MAX_STEP_HALVINGS
-from support import linear_modes, release_case, restart_at_rest, scenario, wet_weight_per_length
+from support import linear_modes, lowering_case, release_case, restart_at_rest, scenario, wet_weight_per_length
 
 # --------------------------------------------------------------------------- hanging chain
 CHAIN_L = 10.0
@@ -254,6 +254,37 @@ def test_an_iteration_with_a_compressed_spring_does_not_end_newton():
     GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 2).step(sim.model, sim.state, sim.time, 1.0, 0.0, ends, taut)
 
 
+def test_no_stop_on_the_contraction_estimate_across_the_slack_kink():
+    """The first 13 s of test_seabed's line lowered onto a flat bottom (10 elements, 0.05 s steps; its
+    grounded part piles up slack), numpy path, every Jacobian evaluation of every step watched from
+    outside the integrator: no step ends on the contraction estimate (its last correction, the
+    accepted state minus the last iterate evaluated, larger than newton_tol x length) in an iteration
+    whose evaluation has another set of taut elements than the one before (the correction before it
+    crossed the tension-only law's kink, so the contraction measured over it says nothing: such a
+    stop once left 2.2 kN of residual). Without the kink test in kernels._newton_test: 3 such stops by
+    13 s (the first at 11.9 s; 105 in the case's 91 s)."""
+    sc = lowering_case()
+    sim = cable_core.Simulation(sc, compiled=False)
+    evaluate, iterates = sim.model.evaluate, []
+
+    def watched(q, *args, want_jacobian=False, **kwargs):
+        ev = evaluate(q, *args, want_jacobian=want_jacobian, **kwargs)
+        if want_jacobian is True:
+            iterates.append((q.copy(), ev.tension > 0.0))
+        return ev
+    sim.model.evaluate = watched
+    tol = sc.solver.newton_tol * sc.cable.length
+    estimate_stops = 0
+    for _ in range(260):
+        iterates.clear()
+        sim.step(0.05)
+        (_, taut_before), (q_last, taut_last) = iterates[-2] if len(iterates) > 1 else iterates[-1], iterates[-1]
+        if np.abs(sim.state.q - q_last).max() > tol:
+            estimate_stops += 1
+            assert np.array_equal(taut_before, taut_last), f"stop across the kink at {sim.time:.2f} s"
+    assert estimate_stops > 10          # (the estimate does end steps here)
+
+
 # --------------------------------------------------------------------------- error-controlled steps
 def tow_positions(dt, tolerance=0.0, duration=10.0, every=0.5):
     """Node positions (m) of the soft tow every `every` s, and the work counts of the run."""
@@ -389,18 +420,24 @@ def at_the_boundaries():
     (lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]]}), 2.0),
     (at_the_boundaries, 5.0),
     (lambda: release_case(**{"winch.payout_schedule": [[0, 0.0], [1, 2.0]], "solver.tolerance": 1e-5,
-                             "solver.dt": 0.2}), 2.0)], ids=["payout", "seabed_waterline", "error_controlled"])
+                             "solver.dt": 0.2}), 2.0),
+    (lambda: release_case(**{"solver.reuse_newton_matrix": True}), 1.0)],
+    ids=["payout", "seabed_waterline", "error_controlled", "reuse_newton_matrix"])
 def test_state_restore_is_bit_identical(case, t_save):
     """Save, run 5 s with inputs and payout, restore, repeat: identical outputs and positions; the
     saved state loaded into a fresh Simulation continues identically too, and so do a rollback to
     an in-memory checkpoint and a restore of a snapshot (by reference: the steps between must
     replace the state's arrays, never write into them). Also with seabed contact (body and cable) and an element through the
-    waterline, and with error-controlled steps (the controller's next step is part of the state)."""
+    waterline, with error-controlled steps (the controller's next step is part of the state), and
+    with the Newton matrix kept across steps (no payout: it is kept while the mesh stays; its factors
+    and back-off are part of the state, and a step must not factor into the kept arrays: a run
+    restarted on a fresh matrix differs at 1e-7 of the tension)."""
     sc = case()
     sim = cable_core.Simulation(sc)
     sim.step(t_save)
     sim.set_inputs(ship_velocity=(1.0, 0.2, 0.0))
     blob = sim.get_state()
+    work = sim.work
 
     def continue_run(s):
         rows = []
@@ -410,6 +447,9 @@ def test_state_restore_is_bit_identical(case, t_save):
         return rows, s.node_positions()
 
     first, q1 = continue_run(sim)
+    if sc.solver.reuse_newton_matrix:        # (the continuation does reuse the kept matrix)
+        assert sim.work["lu_factorizations"] - work["lu_factorizations"] < 0.7 * (sim.steps - work["steps"])
+        assert sim.integrator.kept is not None
     sim.set_state(blob)
     second, q2 = continue_run(sim)
     fresh = cable_core.Simulation(sc)
@@ -431,7 +471,8 @@ def test_state_restore_is_bit_identical(case, t_save):
         assert [list(row) for row in rows] == [list(row) for row in first]
         assert np.array_equal(values(rows), values(first), equal_nan=True)
     assert all(np.array_equal(q1, q) for q in (q2, q3, q4, q5))
-    assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
+    if not sc.solver.reuse_newton_matrix:
+        assert first[-1]["n_nodes"] > sc.cable.elements + 1     # payout inserted nodes on the way
     if sc.seabed is not None:
         assert max(row["grounded_length"] for row in first) > 0.0 and first[0]["body_altitude"] < 0.0
 
