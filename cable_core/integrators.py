@@ -217,6 +217,8 @@ class GeneralizedAlpha:
         tol = self.newton_tol * max(model.length, 1.0)
         last_size = last_theta = 0.0
         lagged = False                                        # the friction's lagged Jacobian (kernels.LAG_*)
+        iterate_taut = np.zeros(model.L.size, dtype=bool)     # the elements taut at the last iterate
+        tension_only = model.props.slack_width > 0.0
         work = self.counters
         for it in range(1, self.max_iterations + 1):
             springs = taut if it == 1 and taut.any() else None
@@ -240,7 +242,8 @@ class GeneralizedAlpha:
             acc += dq / beta_p
             size = float(np.abs(dq).max())
             exact = springs is None or kernels._no_spring_compressed(springs, ev.tension)
-            small, theta, lag = kernels._newton_test(it, size, last_size, last_theta, tol)
+            kink = kernels._taut_set_changed(tension_only, ev.tension, iterate_taut)
+            small, theta, lag = kernels._newton_test(it, size, last_size, last_theta, tol, kink)
             if exact and small:
                 break
             lagged = lagged or lag

@@ -718,7 +718,22 @@ def _no_spring_compressed(springs, tension):
 
 
 @_njit
-def _newton_test(it, size, last_size, last_theta, tol):
+def _taut_set_changed(tension_only, tension, taut):
+    """Whether the set of taut elements (tension (N) > 0) differs from taut ((ne,) bool, the last
+    iteration's; updated in place): the last correction crossed the tension-only law's slack/taut
+    kink, so the contraction measured over it says nothing of the next (False on the elastic law,
+    tension_only False, which has no kink). Both paths."""
+    changed = False
+    for e in range(taut.size):
+        now = tension[e] > 0.0
+        if now != taut[e]:
+            changed = True
+            taut[e] = now
+    return changed and tension_only
+
+
+@_njit
+def _newton_test(it, size, last_size, last_theta, tol, kink):
     """Newton's per-iteration decisions, the same on both paths (this kernel's _alpha_step and
     integrators.GeneralizedAlpha.step), from the iteration number, this correction's and the last one's
     size (m), the last contraction (0 before one is measured) and the tolerance (m). Returns (small,
@@ -726,12 +741,14 @@ def _newton_test(it, size, last_size, last_theta, tol):
     estimate theta / (1 - theta) |dq| from the contraction theta of the last two corrections (Hairer &
     Wanner, Solving ODEs II, Sec. IV.8), if the one before contracted too (alternating corrections
     fooled the estimate: steps accepted 3.5 kN off equilibrium; the caller ends the loop only if the
-    iteration also solved the true equations); theta, the contraction to pass as last_theta next (0 at
+    iteration also solved the true equations), and not if the last correction crossed the slack/taut
+    kink (kink, _taut_set_changed: the contraction was measured across a change of the Jacobian; a
+    step was accepted 2.2 kN off equilibrium); theta, the contraction to pass as last_theta next (0 at
     the first iteration); lag, switch the rest of the step to the friction's lagged Jacobian (from
     iteration LAG_ITERATION on, a correction that shrank by less than LAG_CONTRACTION)."""
     theta = size / last_size if it > 1 else 1.0
     contracting = theta < 1.0 and last_theta < 1.0
-    small = size <= tol or (contracting and theta / (1.0 - theta) * size <= tol)
+    small = size <= tol or (contracting and not kink and theta / (1.0 - theta) * size <= tol)
     lag = it >= LAG_ITERATION and theta > LAG_CONTRACTION
     return small, (theta if it > 1 else 0.0), lag
 
@@ -794,6 +811,8 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     lower, top = np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64)     # the factors' extents
     x = np.empty(nb)
     no_springs = np.zeros(ne, dtype=np.bool_)
+    iterate_taut = np.zeros(ne, dtype=np.bool_)        # the elements taut at the last iterate
+    tension_only = material.slack_width > 0.0
     last_size = 0.0
     last_theta = 0.0
     size = 0.0
@@ -810,6 +829,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         if not np.isfinite(f.sum()):
             return STEP_NONFINITE_RESIDUAL, _worst_node(f)      # its first non-finite row
         exact = _no_spring_compressed(springs, tension)
+        kink = _taut_set_changed(tension_only, tension, iterate_taut)
         # Newton on the equations of motion f(q, q_t, q_tt) = 0 at the free nodes (eq. 32): solve
         # (D - P^T H P) dq = f as model.py's banded augmented system (eq. 31 as constraint rows)
         _assemble(H_X, H_V, H_A, nodal_dq, nodal_dv, nodal_da, ratio, beta_p, band, ab)
@@ -831,7 +851,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
                 acc[k, c] += dq / beta_p
                 if abs(dq) > size or dq != dq:         # the largest |dq|, NaN if any is
                     size = abs(dq)
-        small, theta, lag = _newton_test(it, size, last_size, last_theta, tol)
+        small, theta, lag = _newton_test(it, size, last_size, last_theta, tol, kink)
         if exact and small:
             converged = True
             break

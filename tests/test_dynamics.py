@@ -254,6 +254,43 @@ def test_an_iteration_with_a_compressed_spring_does_not_end_newton():
     GeneralizedAlpha(sc.solver.rho_inf, 1e-2, 2).step(sim.model, sim.state, sim.time, 1.0, 0.0, ends, taut)
 
 
+def test_no_stop_on_the_contraction_estimate_across_the_slack_kink():
+    """The first 13 s of test_seabed's line lowered onto a flat bottom (10 elements, 0.05 s steps; its
+    grounded part piles up slack), numpy path, every Jacobian evaluation of every step watched from
+    outside the integrator: no step ends on the contraction estimate (its last correction, the
+    accepted state minus the last iterate evaluated, larger than newton_tol x length) in an iteration
+    whose evaluation has another set of taut elements than the one before (the correction before it
+    crossed the tension-only law's kink, so the contraction measured over it says nothing: such a
+    stop once left 2.2 kN of residual). Without the kink test in kernels._newton_test: 3 such stops by
+    13 s (the first at 11.9 s; 105 in the case's 91 s)."""
+    sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
+                         "elements": 10},
+                  top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
+                       "velocity_schedule": [[0.0, 0.0, 0.0, 0.0], [2.0, 0.4, 0.0, -0.5], [30.0, 0.4, 0.0, -0.5],
+                                             [30.5, 0.0, 0.0, 0.0]]},
+                  bottom={"type": "free"},
+                  seabed={"depth": 40.0, "friction_axial": 0.5, "friction_lateral": 0.9}, solver={"dt": 0.05})
+    sim = cable_core.Simulation(sc, compiled=False)
+    evaluate, iterates = sim.model.evaluate, []
+
+    def watched(q, *args, want_jacobian=False, **kwargs):
+        ev = evaluate(q, *args, want_jacobian=want_jacobian, **kwargs)
+        if want_jacobian is True:
+            iterates.append((q.copy(), ev.tension > 0.0))
+        return ev
+    sim.model.evaluate = watched
+    tol = sc.solver.newton_tol * sc.cable.length
+    estimate_stops = 0
+    for _ in range(260):
+        iterates.clear()
+        sim.step(0.05)
+        (_, taut_before), (q_last, taut_last) = iterates[-2] if len(iterates) > 1 else iterates[-1], iterates[-1]
+        if np.abs(sim.state.q - q_last).max() > tol:
+            estimate_stops += 1
+            assert np.array_equal(taut_before, taut_last), f"stop across the kink at {sim.time:.2f} s"
+    assert estimate_stops > 10          # (the estimate does end steps here)
+
+
 # --------------------------------------------------------------------------- error-controlled steps
 def tow_positions(dt, tolerance=0.0, duration=10.0, every=0.5):
     """Node positions (m) of the soft tow every `every` s, and the work counts of the run."""
