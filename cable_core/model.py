@@ -279,6 +279,11 @@ class CableModel:
         """Structural mass of the cable (kg): mass_per_length times the unstretched length."""
         return float(self.props.mass_per_length * self.L.sum())
 
+    def element_strains(self, q: np.ndarray) -> np.ndarray:
+        """The elements' axial strains (ne,) at positions q (m): the arc-length strain the axial law
+        reads (element.element_state), without the axial damper's rate term."""
+        return element_state(self.quad, gather_element_dofs(q, self.curvatures(q)), self.props).strain
+
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """1/2 int v(s).(m + m_a) v(s) ds + 1/2 m_body |v_N|^2 (J), with v(s) the velocity spline."""
         X = gather_element_dofs(q, self.curvatures(q))

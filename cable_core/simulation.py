@@ -27,7 +27,7 @@ from .validation import duration as checked_duration
 # in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped),
 # if the halved steps reach the element's axial period (longer ones cannot follow the snap)
 MAX_STEP_HALVINGS = 4
-SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
+SNAP_STRAIN_WIDTHS = 10.0     # "well taut": a strain above this many slack_smoothing widths
 # error-controlled steps (solver.tolerance > 0): the step-size controller's safety factor and its bounds on
 # the ratio of successive steps (the generalized-alpha scheme degrades on abrupt ratio changes); the
 # shortest step, as a fraction of solver.dt, below which a step over the tolerance is accepted
@@ -81,6 +81,8 @@ class Simulation:
         self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
+        self._strain_key = None         # (state, element lengths) of the cached element strains
+        self._strain_cached = None
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
             v_free = np.array(sc.initial.ship_velocity, dtype=float)
@@ -244,6 +246,8 @@ class Simulation:
         saved = self.snapshot()
         t = self.time
         tension_before = self._evaluation().tension
+        resolving = halvings_left > 0 and self.model.props.slack_width > 0.0     # snaps (_snapped)
+        strain_before = self._strains() if resolving else None
         try:
             winch = self.scenario.winch
             setpoint_end = self.payout_rate(t + h)
@@ -270,8 +274,7 @@ class Simulation:
                 raise _Rejected(error)
             if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
                 self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
-            if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension,
-                                                   h * 0.5 ** halvings_left):
+            if resolving and self._snapped(strain_before, self._strains(), h * 0.5 ** halvings_left):
                 raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
         except StepFailure as failure:
             self.restore(saved)
@@ -319,21 +322,35 @@ class Simulation:
         self.ends.restore(d)
         self._cache_key = None          # re-evaluated on demand
 
+    def _strains(self) -> np.ndarray:
+        """The elements' axial strains (ne,) at the current state (CableModel.element_strains), computed
+        once per state: the snap test reads them before and after every step."""
+        state, L = self.state, self.model.L
+        if self._strain_key is None or self._strain_key[0] is not state or self._strain_key[1] is not L:
+            self._strain_key, self._strain_cached = (state, L), self.model.element_strains(state.q)
+        return self._strain_cached
+
     def _snapped(self, before: np.ndarray, after: np.ndarray, shortest: float) -> bool:
-        """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
-        one step on the tension-only law, and the halved steps, down to `shortest` (s), reach that
+        """Whether an element went from slack (strain before (ne,) <= 0) to well taut (strain after
+        beyond SNAP_STRAIN_WIDTHS blend widths) in one step on the tension-only law, and the halved
+        steps, down to `shortest` (s), reach that
         element's axial period 2 pi L sqrt(m / EA) (m with the axial added mass). The snap, an impact
         that lasts about half that period, is then not resolved, and the implicit step would overshoot
         it by about EA v h / L: the step is halved (down to MAX_STEP_HALVINGS). Steps that stay longer
         than the period cannot follow the snap either; halving them only changes the step size, which
         rings the unresolved axial mode (2 elements of the flume at 0.1 s: 22 slack events and 442 N
-        peaks against 1 and 16 N unhalved, a fine reference never going slack at 15.8 N)."""
+        peaks against 1 and 16 N unhalved, a fine reference never going slack at 15.8 N). The test
+        reads the strain, not the tension: the axial damper's rate term makes a slack element that is
+        closing pull (T > 0 at a strain < 0) and one that overshot carry little (837 N at a strain of
+        1.45e-3, 72 kN elastic), so a test on the tension missed the snaps of a line lowered onto the
+        seabed, and the elastic energy of their unresolved overshoot came back as motion (+450 J over
+        a 60 s hold, tests/test_seabed.py)."""
         p = self.model.props
         width = p.slack_width
-        if width <= 0.0 or before.size != after.size or before.min() > 0.0:   # compression allowed,
-            return False                                    # re-meshed, or no element was slack
+        if before.size != after.size or before.min() > 0.0:     # re-meshed, or no element was slack
+            return False
         period = 2.0 * np.pi * self.model.L * np.sqrt((p.mass_per_length + p.ca_t * p.rho_area) / p.EA)
-        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * p.EA) & (period >= shortest)))
+        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width) & (period >= shortest)))
 
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:

@@ -207,10 +207,18 @@ def test_lagged_friction_jacobian_is_the_derivative_at_a_fixed_sliding_speed():
     assert np.abs(exact_dv - fd_v).max() > 0.1 * scale        # (the two matrices do differ here)
 
 
-@pytest.mark.parametrize("slope", [0.0, 0.1], ids=["flat", "10 % slope"])
-def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope):
-    """A 30 m line hanging at rest 5 m above a 40 m deep seabed (flat, or sloping 10 % across the line's
-    plane) is lowered 14 m at 0.5 m/s while its top
+# round-off-level perturbations of the slope: the landing is chaotic (slack elements piling up, snaps,
+# friction), so one run passing said little: on the tension-tested snap halving, slope 1e-9 on the numpy
+# path gained 450 J over the hold while 0 and 0.1 passed on both paths
+LANDINGS = [(0.0, True), (1e-9, True), (-1e-9, True), (0.1, True), (0.1 + 1e-9, True), (0.1 - 1e-9, True),
+            (0.1 + 3e-9, True), (1e-9, False), (0.1 + 1e-9, False)]
+
+
+@pytest.mark.parametrize("slope, compiled", LANDINGS,
+                         ids=[f"slope {s!r} {'compiled' if c else 'numpy'}" for s, c in LANDINGS])
+def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope, compiled):
+    """A 30 m line hanging at rest 5 m above a 40 m deep seabed (flat, or sloping across the line's
+    plane, the slopes perturbed by 1e-9) is lowered 14 m at 0.5 m/s while its top
     moves 11 m sideways (it is laid on the bottom) and is then held. Over the next 60 s its kinetic
     energy falls below 2 % of its largest value (the hanging part's slow swing is damped by drag, and
     the smoothed friction lets the grounded part creep with it at mm/s: there is no true sticking;
@@ -221,7 +229,11 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope):
     dissipates). On the slope, exact Newton used to cycle where the free end lands (friction outweighing
     its inertia; SolverDivergence at 13.5 s); the lagged friction Jacobian lets it run through. Newton's
     stop on the contraction estimate once accepted a step 3.5 kN off equilibrium there (alternating
-    corrections), after which single steps gained up to 17 J: the energy check fails on that."""
+    corrections), after which single steps gained up to 17 J: the energy check fails on that. The snap
+    halving's test on the tension (Simulation._snapped; the axial damper makes a slack, closing element
+    pull) let snaps of the piled slack part go unresolved: their overshoot's elastic energy (up to 158 J
+    in one step, converged: the same at a Newton tolerance of 1e-10, lost in 16 substeps) came back as
+    motion, +450 J over the hold at slope 1e-9 on the numpy path: the energy check fails on that."""
     sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
                          "elements": 10},
                   top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
@@ -230,7 +242,7 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope):
                   bottom={"type": "free"},
                   seabed={"depth": 40.0, "slope_y": slope, "friction_axial": 0.5, "friction_lateral": 0.9},
                   solver={"dt": 0.05})
-    sim = cable_core.Simulation(sc)
+    sim = cable_core.Simulation(sc, compiled=compiled)
     sim.step(31.0)
     energies, kinetic = [], []
     for _ in range(60):
