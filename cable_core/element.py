@@ -133,6 +133,13 @@ class ElementState:
     rate_stiffness: np.ndarray  # dT/d(eps rate) (ne,), N s
 
 
+def arc_strain(quad: ElementQuadrature, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The elements' strain (ne,), of the arc length by the Gauss rule, and the stretch |r'| (ne, ng) at
+    the Gauss points, from the spline's slope p = r' there (ne, ng, 3)."""
+    stretch = np.sqrt(np.einsum("egc,egc->eg", p, p))
+    return np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0, stretch
+
+
 def element_state(quad: ElementQuadrature, X: np.ndarray, props: "CableProperties",
                   V: np.ndarray | None = None, payout_rate: float = 0.0,
                   springs: np.ndarray | None = None) -> ElementState:
@@ -144,9 +151,8 @@ def element_state(quad: ElementQuadrature, X: np.ndarray, props: "CablePropertie
     Y = evaluate_element(X, quad.all_shapes)                  # one matmul for all four derivatives
     ng = quad.xi.size
     r, p, rpp, r3 = Y[:, :ng], Y[:, ng:2 * ng], Y[:, 2 * ng:3 * ng], Y[:, 3 * ng:]
-    stretch = np.sqrt(np.einsum("egc,egc->eg", p, p))
+    strain, stretch = arc_strain(quad, p)
     t = p / stretch[..., None]
-    strain = np.sum(quad.weights * stretch, axis=1) / quad.L - 1.0
     a = np.einsum("eg,egj,egc->ejc", quad.weights, quad.dphi, t)
     if V is None:
         strain_rate, b = 0.0, np.zeros_like(a)

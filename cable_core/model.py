@@ -28,7 +28,7 @@ from scipy.linalg import lapack
 
 from . import kernels
 from .axial import axial_energy
-from .element import CableProperties, ElementQuadrature, element_forces, element_state
+from .element import CableProperties, ElementQuadrature, arc_strain, element_forces, element_state
 from .ends import TowedBody
 from .hydro import EYE3, CurrentField, added_mass_blocks
 from .seabed import GROUNDED_BAND, SeabedPlane, contact_load
@@ -281,8 +281,9 @@ class CableModel:
 
     def element_strains(self, q: np.ndarray) -> np.ndarray:
         """The elements' axial strains (ne,) at positions q (m): the arc-length strain the axial law
-        reads (element.element_state), without the axial damper's rate term."""
-        return element_state(self.quad, gather_element_dofs(q, self.curvatures(q)), self.props).strain
+        reads (element.arc_strain, as element_state), without the axial damper's rate term."""
+        slopes = evaluate_element(gather_element_dofs(q, self.curvatures(q)), self.quad.dphi)     # r'
+        return arc_strain(self.quad, slopes)[0]
 
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """1/2 int v(s).(m + m_a) v(s) ds + 1/2 m_body |v_N|^2 (J), with v(s) the velocity spline."""
