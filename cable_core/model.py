@@ -279,11 +279,15 @@ class CableModel:
         """Structural mass of the cable (kg): mass_per_length times the unstretched length."""
         return float(self.props.mass_per_length * self.L.sum())
 
-    def element_strains(self, q: np.ndarray) -> np.ndarray:
-        """The elements' axial strains (ne,) at positions q (m): the arc-length strain the axial law
-        reads (element.arc_strain, as element_state), without the axial damper's rate term."""
-        slopes = evaluate_element(gather_element_dofs(q, self.curvatures(q)), self.quad.dphi)     # r'
-        return arc_strain(self.quad, slopes)[0]
+    def strains_and_penetrations(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """At positions q (m): the elements' axial strains (ne,), the arc-length strain the axial law reads
+        (element.arc_strain, as element_state; without the axial damper's rate term), and the cable's
+        penetration into the seabed (m, > 0 in contact) at the Gauss points (ne, ng), None without one."""
+        X = gather_element_dofs(q, self.curvatures(q))
+        strain = arc_strain(self.quad, evaluate_element(X, self.quad.dphi))[0]
+        if self.seabed is None:
+            return strain, None
+        return strain, (self.seabed.point - evaluate_element(X, self.quad.phi)) @ self.seabed.normal
 
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """1/2 int v(s).(m + m_a) v(s) ds + 1/2 m_body |v_N|^2 (J), with v(s) the velocity spline."""

@@ -28,6 +28,7 @@ from .validation import duration as checked_duration
 # if the halved steps reach the element's axial period (longer ones cannot follow the snap)
 MAX_STEP_HALVINGS = 4
 SNAP_STRAIN_WIDTHS = 10.0     # "well taut": a strain above this many slack_smoothing widths
+BOUNCE_PENETRATIONS = 10.0    # a bounce: leaving the seabed from this many resting penetrations w / k
 # error-controlled steps (solver.tolerance > 0): the step-size controller's safety factor and its bounds on
 # the ratio of successive steps (the generalized-alpha scheme degrades on abrupt ratio changes); the
 # shortest step, as a fraction of solver.dt, below which a step over the tolerance is accepted
@@ -81,8 +82,8 @@ class Simulation:
         self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
-        self._strain_key = None         # (state, element lengths) of the cached element strains
-        self._strain_cached = None
+        self._contact_key = None        # (state, element lengths) of the cached strains and penetrations
+        self._contact_cached = None
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
             v_free = np.array(sc.initial.ship_velocity, dtype=float)
@@ -246,8 +247,8 @@ class Simulation:
         saved = self.snapshot()
         t = self.time
         tension_before = self._evaluation().tension
-        resolving = halvings_left > 0 and self.model.props.slack_width > 0.0     # snaps (_snapped)
-        strain_before = self._strains() if resolving else None
+        resolving = halvings_left > 0 and (self.model.props.slack_width > 0.0 or self.model.seabed is not None)
+        geometry = self._slack_and_contact() if resolving else None   # (_snapped, _lifted_off)
         try:
             winch = self.scenario.winch
             setpoint_end = self.payout_rate(t + h)
@@ -274,8 +275,12 @@ class Simulation:
                 raise _Rejected(error)
             if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
                 self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
-            if resolving and self._snapped(strain_before, self._strains(), h * 0.5 ** halvings_left):
-                raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
+            if resolving:
+                after, shortest = self._slack_and_contact(), h * 0.5 ** halvings_left
+                if self._snapped(geometry[0], after[0], shortest):
+                    raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
+                if self._lifted_off(geometry[1], after[1], shortest):
+                    raise StepFailure("the cable bounced off the seabed within the step: resolving it", 0)
         except StepFailure as failure:
             self.restore(saved)
             if tolerance > 0.0:             # the controller retries it shorter
@@ -322,13 +327,14 @@ class Simulation:
         self.ends.restore(d)
         self._cache_key = None          # re-evaluated on demand
 
-    def _strains(self) -> np.ndarray:
-        """The elements' axial strains (ne,) at the current state (CableModel.element_strains), computed
-        once per state: the snap test reads them before and after every step."""
+    def _slack_and_contact(self) -> tuple:
+        """The elements' axial strains and the seabed penetrations at the current state
+        (CableModel.strains_and_penetrations), computed once per state: the snap and bounce tests read
+        them before and after every step."""
         state, L = self.state, self.model.L
-        if self._strain_key is None or self._strain_key[0] is not state or self._strain_key[1] is not L:
-            self._strain_key, self._strain_cached = (state, L), self.model.element_strains(state.q)
-        return self._strain_cached
+        if self._contact_key is None or self._contact_key[0] is not state or self._contact_key[1] is not L:
+            self._contact_key, self._contact_cached = (state, L), self.model.strains_and_penetrations(state.q)
+        return self._contact_cached
 
     def _snapped(self, before: np.ndarray, after: np.ndarray, shortest: float) -> bool:
         """Whether an element went from slack (strain before (ne,) <= 0) to well taut (strain after
@@ -347,10 +353,25 @@ class Simulation:
         a 60 s hold, tests/test_seabed.py)."""
         p = self.model.props
         width = p.slack_width
-        if before.size != after.size or before.min() > 0.0:     # re-meshed, or no element was slack
-            return False
+        if width <= 0.0 or before.size != after.size or before.min() > 0.0:    # compression allowed,
+            return False                                        # re-meshed, or no element was slack
         period = 2.0 * np.pi * self.model.L * np.sqrt((p.mass_per_length + p.ca_t * p.rho_area) / p.EA)
         return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width) & (period >= shortest)))
+
+    def _lifted_off(self, before: np.ndarray | None, after: np.ndarray | None, shortest: float) -> bool:
+        """Whether the cable left the seabed within one step from a penetration (before, after: (ne, ng) m
+        at the Gauss points, CableModel.strains_and_penetrations) beyond BOUNCE_PENETRATIONS times the
+        resting one w / k, and the halved steps, down to `shortest` (s), reach the contact's period
+        2 pi sqrt((m + m_a,n) / k) (36 ms for 30 mm of cable at the default stiffness). A bounce the step
+        does not resolve gains energy (a line landing on a 15 % slope: +11.4 J in one converged 50 ms step
+        as two points lifted off from 7.6 mm, -1.75 J in 16 substeps). The towed body's point contact is
+        not tested here."""
+        if before is None or before.shape != after.shape:       # no seabed, or re-meshed
+            return False
+        p, seabed = self.model.props, self.model.seabed
+        resting = np.linalg.norm(p.weight) / seabed.stiffness
+        period = 2.0 * np.pi * np.sqrt((p.mass_per_length + p.ca_n * p.rho_area) / seabed.stiffness)
+        return bool(period >= shortest and np.any((before > BOUNCE_PENETRATIONS * resting) & (after <= 0.0)))
 
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:

@@ -209,9 +209,10 @@ def test_lagged_friction_jacobian_is_the_derivative_at_a_fixed_sliding_speed():
 
 # round-off-level perturbations of the slope: the landing is chaotic (slack elements piling up, snaps,
 # friction), so one run passing said little: on the tension-tested snap halving, slope 1e-9 on the numpy
-# path gained 450 J over the hold while 0 and 0.1 passed on both paths
+# path gained 450 J over the hold while 0 and 0.1 passed on both paths; with snaps resolved, 0.15 + 2e-9
+# (compiled) gained 7.2 J from unresolved bounces off the seabed (Simulation._lifted_off)
 LANDINGS = [(0.0, True), (1e-9, True), (-1e-9, True), (0.1, True), (0.1 + 1e-9, True), (0.1 - 1e-9, True),
-            (0.1 + 3e-9, True), (1e-9, False), (0.1 + 1e-9, False)]
+            (0.1 + 3e-9, True), (0.15 + 2e-9, True), (1e-9, False), (0.1 + 1e-9, False)]
 
 
 @pytest.mark.parametrize("slope, compiled", LANDINGS,
@@ -233,7 +234,9 @@ def test_a_line_lowered_onto_the_bottom_comes_to_rest(slope, compiled):
     halving's test on the tension (Simulation._snapped; the axial damper makes a slack, closing element
     pull) let snaps of the piled slack part go unresolved: their overshoot's elastic energy (up to 158 J
     in one step, converged: the same at a Newton tolerance of 1e-10, lost in 16 substeps) came back as
-    motion, +450 J over the hold at slope 1e-9 on the numpy path: the energy check fails on that."""
+    motion, +450 J over the hold at slope 1e-9 on the numpy path: the energy check fails on that. So it
+    does on unresolved bounces: points leaving the seabed within a step from several mm of penetration
+    (+11.4 J in one 50 ms step, -1.75 J in 16 substeps; +7.2 J over the hold at slope 0.15 + 2e-9)."""
     sc = scenario(cable={"length": 30.0, "diameter": 0.03, "mass_per_length": 3.0, "EA": 5e7, "EI": 10.0,
                          "elements": 10},
                   top={"type": "prescribed", "position": [0.0, 0.0, -5.0],
