@@ -28,7 +28,7 @@ from scipy.linalg import lapack
 
 from . import kernels
 from .axial import axial_energy
-from .element import CableProperties, ElementQuadrature, element_forces, element_state
+from .element import CableProperties, ElementQuadrature, arc_strain, element_forces, element_state
 from .ends import PRESCRIBED_TYPES, TowedBody, prescribed_nodes
 from .hydro import EYE3, CurrentField, added_mass_blocks
 from .seabed import GROUNDED_BAND, SeabedPlane, contact_load
@@ -277,6 +277,16 @@ class CableModel:
     def cable_mass(self) -> float:
         """Structural mass of the cable (kg): mass_per_length times the unstretched length."""
         return float(self.props.mass_per_length * self.L.sum())
+
+    def strains_and_penetrations(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """At positions q (m): the elements' axial strains (ne,), the arc-length strain the axial law reads
+        (element.arc_strain, as element_state; without the axial damper's rate term), and the cable's
+        penetration into the seabed (m, > 0 in contact) at the Gauss points (ne, ng), None without one."""
+        X = gather_element_dofs(q, self.curvatures(q))
+        strain = arc_strain(self.quad, evaluate_element(X, self.quad.dphi))[0]
+        if self.seabed is None:
+            return strain, None
+        return strain, (self.seabed.point - evaluate_element(X, self.quad.phi)) @ self.seabed.normal
 
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """1/2 int v(s).(m + m_a) v(s) ds + 1/2 m_body |v_N|^2 (J), with v(s) the velocity spline."""

@@ -27,7 +27,8 @@ from .validation import duration as checked_duration
 # in which an element snaps from slack to taut is halved as often, then accepted (Simulation._snapped),
 # if the halved steps reach the element's axial period (longer ones cannot follow the snap)
 MAX_STEP_HALVINGS = 4
-SNAP_STRAIN_WIDTHS = 10.0     # "well taut": tension above this many slack_smoothing widths times EA
+SNAP_STRAIN_WIDTHS = 10.0     # "well taut": a strain above this many slack_smoothing widths
+BOUNCE_PENETRATIONS = 10.0    # a bounce: leaving the seabed from this many resting penetrations w / k
 # error-controlled steps (solver.tolerance > 0): the step-size controller's safety factor and its bounds on
 # the ratio of successive guesses (the generalized-alpha scheme degrades on abrupt ratio changes; no
 # accepted step is more than 1 / STEP_RATIO_MIN times the one before); the shortest step, as a fraction
@@ -108,6 +109,8 @@ class Simulation:
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
         self._axial_periods = (None, None)   # (element lengths, their axial periods in s): _snapped's
+        self._contact_key = None        # (state, element lengths) of the cached strains and penetrations
+        self._contact_cached = None
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
             v_free = np.array(sc.initial.ship_velocity, dtype=float)
@@ -273,6 +276,8 @@ class Simulation:
         saved = self.snapshot()
         t = self.time
         tension_before = self._evaluation().tension
+        resolving = halvings_left > 0 and (self.model.props.slack_width > 0.0 or self.model.seabed is not None)
+        geometry = self._slack_and_contact() if resolving else None   # (_snapped, _lifted_off)
         try:
             winch = self.scenario.winch
             setpoint_end = self.payout_rate(t + h)
@@ -299,9 +304,12 @@ class Simulation:
                 raise _Rejected(error)
             if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
                 self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
-            if halvings_left > 0 and self._snapped(tension_before, self._evaluation(t + h).tension,
-                                                   h * 0.5 ** halvings_left):
-                raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
+            if resolving:
+                after, shortest = self._slack_and_contact(), h * 0.5 ** halvings_left
+                if self._snapped(geometry[0], after[0], shortest):
+                    raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
+                if self._lifted_off(geometry[1], after[1], shortest):
+                    raise StepFailure("the cable bounced off the seabed within the step: resolving it", 0)
         except StepFailure as failure:
             self.restore(saved)
             if tolerance > 0.0:             # the controller retries it shorter
@@ -368,15 +376,30 @@ class Simulation:
         self.ends.restore(d)
         self._cache_key = None          # re-evaluated on demand
 
+    def _slack_and_contact(self) -> tuple:
+        """The elements' axial strains and the seabed penetrations at the current state
+        (CableModel.strains_and_penetrations), computed once per state: the snap and bounce tests read
+        them before and after every step."""
+        state, L = self.state, self.model.L
+        if self._contact_key is None or self._contact_key[0] is not state or self._contact_key[1] is not L:
+            self._contact_key, self._contact_cached = (state, L), self.model.strains_and_penetrations(state.q)
+        return self._contact_cached
+
     def _snapped(self, before: np.ndarray, after: np.ndarray, shortest: float) -> bool:
-        """Whether an element went from slack to well taut (beyond SNAP_STRAIN_WIDTHS blend widths) in
-        one step on the tension-only law, and the halved steps, down to `shortest` (s), reach that
+        """Whether an element went from slack (strain before (ne,) <= 0) to well taut (strain after
+        beyond SNAP_STRAIN_WIDTHS blend widths) in one step on the tension-only law, and the halved
+        steps, down to `shortest` (s), reach that
         element's axial period 2 pi L sqrt(m / EA) (m with the axial added mass). The snap, an impact
         that lasts about half that period, is then not resolved, and the implicit step would overshoot
         it by about EA v h / L: the step is halved (down to MAX_STEP_HALVINGS). Steps that stay longer
         than the period cannot follow the snap either; halving them only changes the step size, which
         rings the unresolved axial mode (2 elements of the flume at 0.1 s: 22 slack events and 442 N
-        peaks against 1 and 16 N unhalved, a fine reference never going slack at 15.8 N)."""
+        peaks against 1 and 16 N unhalved, a fine reference never going slack at 15.8 N). The test
+        reads the strain, not the tension: the axial damper's rate term makes a slack element that is
+        closing pull (T > 0 at a strain < 0) and one that overshot carry little (837 N at a strain of
+        1.45e-3, 72 kN elastic), so a test on the tension missed the snaps of a line lowered onto the
+        seabed, and the elastic energy of their unresolved overshoot came back as motion (+450 J over
+        a 60 s hold, tests/test_seabed.py)."""
         p = self.model.props
         width = p.slack_width
         if width <= 0.0 or before.size != after.size or before.min() > 0.0:   # compression allowed,
@@ -385,7 +408,22 @@ class Simulation:
         if self._axial_periods[0] is not L:                 # once per mesh (a new mesh is a new array)
             self._axial_periods = (L, 2.0 * np.pi * L * np.sqrt((p.mass_per_length + p.ca_t * p.rho_area) / p.EA))
         period = self._axial_periods[1]
-        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width * p.EA) & (period >= shortest)))
+        return bool(np.any((before <= 0.0) & (after > SNAP_STRAIN_WIDTHS * width) & (period >= shortest)))
+
+    def _lifted_off(self, before: np.ndarray | None, after: np.ndarray | None, shortest: float) -> bool:
+        """Whether the cable left the seabed within one step from a penetration (before, after: (ne, ng) m
+        at the Gauss points, CableModel.strains_and_penetrations) beyond BOUNCE_PENETRATIONS times the
+        resting one w / k, and the halved steps, down to `shortest` (s), reach the contact's period
+        2 pi sqrt((m + m_a,n) / k) (36 ms for 30 mm of cable at the default stiffness). A bounce the step
+        does not resolve gains energy (a line landing on a 15 % slope: +11.4 J in one converged 50 ms step
+        as two points lifted off from 7.6 mm, -1.75 J in 16 substeps). The towed body's point contact is
+        not tested here."""
+        if before is None or before.shape != after.shape:       # no seabed, or re-meshed
+            return False
+        p, seabed = self.model.props, self.model.seabed
+        resting = np.linalg.norm(p.weight) / seabed.stiffness
+        period = 2.0 * np.pi * np.sqrt((p.mass_per_length + p.ca_n * p.rho_area) / seabed.stiffness)
+        return bool(period >= shortest and np.any((before > BOUNCE_PENETRATIONS * resting) & (after <= 0.0)))
 
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:
