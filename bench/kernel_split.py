@@ -56,31 +56,21 @@ def loops(kernels):
 
     @numba.njit
     def step(reps, args):
-        (q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations, kin_nodes, kin_q, kin_v,
-         b, records, band_fields, point_nodes, point_loads, torque, payout_rate, taut, q, v, acc, a_new, f,
-         tension, p_nodes, end_forces, nodal, counters, info) = args
         for _ in range(reps):
-            alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations, kin_nodes,
-                       kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque, payout_rate, taut,
-                       q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info)
+            alpha_step(*args)
 
     # the step zeroes the element Jacobians before each evaluation, or the evaluation does (newer versions)
     zero_jacobians = "H_X[:] = 0.0" in inspect.getsource(alpha_step.py_func)
 
     @numba.njit
-    def evaluate(reps, mode, q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, springs, f,
-                 tension, p_nodes, H_X, H_V, H_A, end_forces, nodal):
-        mesh, material, hydro = Mesh(*records[0]), Material(*records[1]), Hydro(*records[2])
-        seabed, body = Seabed(*records[3]), Body(*records[4])
+    def evaluate(reps, H_X, H_V, H_A, nodal, args):
         for _ in range(reps):
             if zero_jacobians:
                 H_X[:] = 0.0
                 H_V[:] = 0.0
                 H_A[:] = 0.0
             nodal[:] = 0.0
-            nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                         payout_rate, mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal[0],
-                         nodal[1], nodal[2])
+            nodal_forces(*args)
 
     @numba.njit
     def assembly(reps, H_X, H_V, H_A, nodal, c_v, beta_p, band_fields, ab):
@@ -109,9 +99,10 @@ def jobs(core, sc, warm: float) -> tuple:
     """(description, {part: function of the repetitions}) for package `core` on the scenario."""
     a = capture(core, sc, warm)
     step, evaluate, assembly, factor, solve = loops(core.kernels)
-    (q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations, kin_nodes, kin_q, kin_v, b,
-     records, band_fields, point_nodes, point_loads, torque, payout_rate, taut, q, v, acc, a_new, f, tension,
-     p_nodes, end_forces, nodal, counters, info) = a
+    named = dict(zip(inspect.signature(core.kernels._alpha_step.py_func).parameters, a))
+    q_n, h, alpha_m, alpha_f, beta, gamma = (named[k] for k in ("q_n", "h", "alpha_m", "alpha_f", "beta", "gamma"))
+    records, band_fields, counters = named["records"], named["band_fields"], named["counters"]
+    q, v, acc, nodal = named["q"], named["v"], named["acc"], named["nodal"]
     n = q_n.shape[0]
     band = core.kernels.Band(*band_fields)
     beta_p = h * h * beta * (1.0 - alpha_f) / (1.0 - alpha_m)
@@ -122,9 +113,19 @@ def jobs(core, sc, warm: float) -> tuple:
     shape = (n - 1, 4, 4, 3, 3)
     H_X, H_V, H_A = np.zeros(shape), np.zeros(shape), np.zeros(shape)
     empty = np.zeros((0, 4, 4, 3, 3))
-    ev = (q.copy(), v.copy(), acc.copy(), b, records, point_nodes, point_loads, torque, payout_rate,
-          np.zeros(n - 1, dtype=np.bool_), np.empty((n, 3)), np.empty(n - 1), np.empty((n, 3)))   # no springs
-    evaluate(1, np.int64(2), *ev, H_X, H_V, H_A, np.empty((2, 3)), nodal)
+    k = core.kernels
+    inputs = {**named, "q": q.copy(), "v": v.copy(), "acc": acc.copy(), "mesh": k.Mesh(*records[0]),
+              "material": k.Material(*records[1]), "hydro": k.Hydro(*records[2]), "seabed": k.Seabed(*records[3]),
+              "body": k.Body(*records[4]), "springs": np.zeros(n - 1, dtype=np.bool_), "f": np.empty((n, 3)),
+              "tension": np.empty(n - 1), "strain": np.empty(n - 1), "p_nodes": np.empty((n, 3)),
+              "end_forces": np.empty((2, 3)), "nodal_dq": nodal[0], "nodal_dv": nodal[1], "nodal_da": nodal[2]}
+    names = list(inspect.signature(k._nodal_forces.py_func).parameters)     # (this version's arguments)
+
+    def evaluation(mode, jacobians):
+        return tuple({**inputs, "mode": np.int64(mode), "H_X": jacobians[0], "H_V": jacobians[1],
+                      "H_A": jacobians[2]}[name] for name in names)
+    with_jacobians, without = evaluation(2, (H_X, H_V, H_A)), evaluation(0, (empty, empty, empty))
+    evaluate(1, H_X, H_V, H_A, nodal, with_jacobians)
     ab = np.empty((n * 9, 2 * band.kl + band.ku + 1))
     assembly(1, H_X, H_V, H_A, nodal, ratio, beta_p, band_fields, ab)
     source, work_ab = ab.copy(), ab.copy()
@@ -139,9 +140,8 @@ def jobs(core, sc, warm: float) -> tuple:
              f"{iterations} Newton iteration(s) in the captured step")
     return title, iterations, {
         "whole step (_alpha_step)": lambda r: step(r, a),
-        "evaluation + Jacobians": lambda r: evaluate(r, np.int64(2), *ev, H_X, H_V, H_A, np.empty((2, 3)), nodal),
-        "evaluation, no Jacobian": lambda r: evaluate(r, np.int64(0), *ev, empty, empty, empty, np.empty((2, 3)),
-                                                      nodal),
+        "evaluation + Jacobians": lambda r: evaluate(r, H_X, H_V, H_A, nodal, with_jacobians),
+        "evaluation, no Jacobian": lambda r: evaluate(r, empty, empty, empty, nodal, without),
         "assembly": lambda r: assembly(r, H_X, H_V, H_A, nodal, ratio, beta_p, band_fields, ab),
         "band copy": lambda r: factor(r, source, work_ab, ipiv, band_fields, work, False),
         "band copy + factor": lambda r: factor(r, source, work_ab, ipiv, band_fields, work, True),

@@ -444,7 +444,7 @@ class GeneralizedAlpha:
         old = factors if kept is None else (kept.ab, kept.ipiv, kept.lower, kept.top)
         n = model.n_nodes
         q, v, acc, a_new, f, p_nodes = np.empty((6, n, 3))
-        tension = np.empty(n - 1)
+        tension, strain = np.empty((2, n - 1))
         ends = np.empty((2, 3))
         nodal = np.empty((3, n, 3, 3))
         Q = model.torque(t + h)
@@ -454,7 +454,7 @@ class GeneralizedAlpha:
             s.q, s.v, s.acc, s.a, h, self.alpha_m, self.alpha_f, self.beta, self.gamma,
             self.newton_tol * max(model.length, 1.0), self.max_iterations, kin.nodes, kin.q, kin.v,
             model.b, model.plain_records, band, model.point_nodes,
-            model._point_forces, Q, payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, ends, nodal, counts, info,
+            model._point_forces, Q, payout_rate, taut, q, v, acc, a_new, f, tension, strain, p_nodes, ends, nodal, counts, info,
             reuse, *old, *factors)
         work = self.counters
         iterations = int(counts[0])
@@ -469,7 +469,8 @@ class GeneralizedAlpha:
                 raise StepFailure(moved_too_far(info[0], model.L.max()), int(node))
             raise StepFailure(CAUSES[status], int(node))
         self.last_iterations = iterations
-        self.last_evaluation = Evaluation(f, tension, p_nodes, Q, (ends[0], ends[1]), nodal[0], nodal[1], nodal[2])
+        self.last_evaluation = Evaluation(f, tension, strain, p_nodes, Q, (ends[0], ends[1]), nodal[0], nodal[1],
+                                          nodal[2])
         if self.reuse:
             factored = counts[1] > 0
             self._keep(model, h, reuse, counts[4] > 0, factors if factored else None, info[1] if reuse else 0.0,

@@ -249,7 +249,7 @@ def _tridiagonal_solve(dl, d, du, du2, ipiv, B, transpose):
 
 @_njit
 def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode, springs,
-                  f, tension, p_nodes, H_X, H_V, H_A):
+                  f, tension, strain, p_nodes, H_X, H_V, H_A):
     """Fill the generalized nodal forces f (N+1, 3), tension (ne,), nodal slopes p_nodes (N+1, 3) and,
     by mode (0 none, 1 mass only, 2 all, 3 all with the friction's lagged), the element Jacobians
     H_X, H_V, H_A (ne, 4, 4, 3, 3; any content on entry). mesh, material, hydro, seabed: the records of
@@ -337,9 +337,10 @@ def _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_ra
         if e == 0:                     # the first element grows by payout: no strain rate of its own
             strain_rate -= arc / L[0] * payout_rate
         damping = element_damping(L[e], EA, mass_per_length, damping_ratio)
-        T, dT_deps, dT_drate = axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, slack_width, damping)
+        strain[e] = arc / L[e] - 1.0
+        T, dT_deps, dT_drate = axial_force(strain[e], strain_rate / L[e], EA, slack_width, damping)
         if springs[e] and T <= 0.0:    # compressed (or at rest) on the tension-only law: the elastic law
-            T, dT_deps, dT_drate = axial_force(arc / L[e] - 1.0, strain_rate / L[e], EA, 0.0, damping)
+            T, dT_deps, dT_drate = axial_force(strain[e], strain_rate / L[e], EA, 0.0, damping)
         tension[e] = T
         for g in range(ng):
             w = weights[e, g]
@@ -535,14 +536,14 @@ def _body_force(v_rel, z, body, force, d_dv):
 
 @_njit
 def _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                  payout_rate, mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
+                  payout_rate, mode, springs, f, tension, strain, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq, nodal_dv,
                   nodal_da):
     """CableModel.evaluate compiled: the cable's forces (_cable_forces; end_forces (2, 3) gets its
     forces on the end nodes), then the point loads (rows point_nodes, loads (k, 3), N) and the body at
     the bottom node (drag, weight, inertia, seabed contact) with their nodal Jacobians
     nodal_dq, nodal_dv, nodal_da (N+1, 3, 3), which start at zero."""
     _cable_forces(q, v, acc, b, mesh, material, hydro, seabed, torque, payout_rate, mode, springs,
-                  f, tension, p_nodes, H_X, H_V, H_A)
+                  f, tension, strain, p_nodes, H_X, H_V, H_A)
     n = q.shape[0]
     for c in range(3):
         end_forces[0, c] = f[0, c]
@@ -836,14 +837,14 @@ def _correction_size(x, fixed):
 @_njit
 def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max_iterations,
                 kin_nodes, kin_q, kin_v, b, records, band_fields, point_nodes, point_loads, torque,
-                payout_rate, taut, q, v, acc, a_new, f, tension, p_nodes, end_forces, nodal, counters, info,
+                payout_rate, taut, q, v, acc, a_new, f, tension, strain, p_nodes, end_forces, nodal, counters, info,
                 reuse, kept_ab, kept_ipiv, kept_lower, kept_top, ab, ipiv, lower, top):
     """One generalized-alpha step from the state (q_n, v_n, acc_n, a_n) over h (s): the whole of
     integrators.GeneralizedAlpha.step (predictor, Newton on the banded augmented system of model.py,
     its first iteration with the elements taut at the start (taut, (ne,) bool) as springs, its stopping
     test and check_step) in one call. kin_nodes, kin_q, kin_v: the prescribed nodes and
     their positions and velocities at t + h; records, band_fields: plain(Records) and plain(Band).
-    Fills q, v, acc, a_new (N+1, 3) and the forces, tensions, nodal slopes, end forces and nodal
+    Fills q, v, acc, a_new (N+1, 3) and the forces, tensions, strains, nodal slopes, end forces and nodal
     Jacobians (nodal: (3, N+1, 3, 3)) of the new state; counters[0:4] += Newton iterations, LU
     factorizations, force evaluations of the iterations (that of the new state, for the outputs, is
     not counted: the numpy path's Simulation makes it outside the step), Jacobian evaluations, and
@@ -903,7 +904,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
             nodal[:] = 0.0
             springs = taut if k == 1 else no_springs
             _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                          payout_rate, no_jacobians, springs, f, tension, p_nodes, no_jacobian, no_jacobian,
+                          payout_rate, no_jacobians, springs, f, tension, strain, p_nodes, no_jacobian, no_jacobian,
                           no_jacobian, end_forces, nodal_dq, nodal_dv, nodal_da)
             counters[0] += 1
             counters[2] += 1
@@ -937,7 +938,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
         nodal[:] = 0.0
         springs = taut if it == 1 else no_springs
         _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                      payout_rate, mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq,
+                      payout_rate, mode, springs, f, tension, strain, p_nodes, H_X, H_V, H_A, end_forces, nodal_dq,
                       nodal_dv, nodal_da)
         counters[0] += 1
         counters[2] += 1
@@ -1002,25 +1003,25 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
     # the forces of the new state, for the outputs (no Jacobian)
     nodal[:] = 0.0
     _nodal_forces(q, v, acc, b, mesh, material, hydro, seabed, body, point_nodes, point_loads, torque,
-                  payout_rate, no_jacobians, no_springs, f, tension, p_nodes, no_jacobian, no_jacobian, no_jacobian,
+                  payout_rate, no_jacobians, no_springs, f, tension, strain, p_nodes, no_jacobian, no_jacobian, no_jacobian,
                   end_forces, nodal_dq, nodal_dv, nodal_da)
     return STEP_OK, 0
 
 
 @_njit
 def _evaluate(q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, mode, springs, f, tension,
-              p_nodes, H_X, H_V, H_A, end_forces, nodal):
+              strain, p_nodes, H_X, H_V, H_A, end_forces, nodal):
     """_nodal_forces on plain(Records), named here (as _alpha_step does): the dispatcher types plain
     tuples in C, named ones in Python."""
     _nodal_forces(q, v, acc, b, Mesh(*records[0]), Material(*records[1]), Hydro(*records[2]), Seabed(*records[3]),
                   Body(*records[4]), point_nodes, point_loads, torque, payout_rate, mode, springs, f, tension,
-                  p_nodes, H_X, H_V, H_A, end_forces, nodal[0], nodal[1], nodal[2])
+                  strain, p_nodes, H_X, H_V, H_A, end_forces, nodal[0], nodal[1], nodal[2])
 
 
 def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout_rate, want_jacobian, springs=None,
                  lagged_friction=False):
     """CableModel.evaluate's numbers, compiled (_nodal_forces): the generalized nodal forces f (N),
-    element tensions (N), nodal slopes dr/ds, the cable's forces on the end nodes (2, 3), the nodal
+    element tensions (N) and strains, nodal slopes dr/ds, the cable's forces on the end nodes (2, 3), the nodal
     Jacobians (dq, dv, dq_tt: each (N+1, 3, 3)) and the element Jacobians (None unless asked for; as
     element.element_forces), from nodal positions q (m), velocities v (m/s) and accelerations acc
     (m/s^2), all (N+1, 3). records: plain(the model's Records) (three or more nodes); b the boundary vector
@@ -1031,6 +1032,7 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
     mode = LAGGED_FRICTION if lagged_friction and want_jacobian is True else JACOBIAN_MODE[want_jacobian]
     f = np.empty((n, 3))
     tension = np.empty(ne)
+    strain = np.empty(ne)
     p_nodes = np.empty((n, 3))
     end_forces = np.empty((2, 3))
     nodal = np.zeros((3, n, 3, 3))
@@ -1041,8 +1043,8 @@ def nodal_forces(records, b, point_nodes, point_loads, q, v, acc, torque, payout
     contiguous = np.ascontiguousarray          # one compiled signature, whatever views come in
     springs = np.zeros(ne, dtype=np.bool_) if springs is None else np.asarray(springs, dtype=np.bool_)
     _evaluate(contiguous(q), contiguous(v), contiguous(acc), b, records, point_nodes, point_loads,
-              float(torque), float(payout_rate), mode, springs, f, tension, p_nodes, H_X, H_V, H_A, end_forces, nodal)
-    return (f, tension, p_nodes, end_forces, nodal, H_X if mode >= 2 else None,
+              float(torque), float(payout_rate), mode, springs, f, tension, strain, p_nodes, H_X, H_V, H_A, end_forces, nodal)
+    return (f, tension, strain, p_nodes, end_forces, nodal, H_X if mode >= 2 else None,
             H_V if mode >= 2 else None, H_A if mode >= 1 else None)
 
 

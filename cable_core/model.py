@@ -28,7 +28,7 @@ from scipy.linalg import lapack
 
 from . import kernels
 from .axial import axial_energy
-from .element import CableProperties, ElementQuadrature, arc_strain, element_forces, element_state
+from .element import CableProperties, ElementQuadrature, element_forces, element_state
 from .ends import PRESCRIBED_TYPES, TowedBody, prescribed_nodes
 from .hydro import EYE3, CurrentField, added_mass_blocks
 from .seabed import GROUNDED_BAND, SeabedPlane, contact_load
@@ -46,6 +46,7 @@ class Evaluation:
     the slopes' directions, computed when first asked for."""
     f: np.ndarray            # generalized nodal forces incl. inertia (N+1, 3), N
     tension: np.ndarray      # element tensions T_i (ne,), N
+    strain: np.ndarray       # element strains eps_i (ne,) the axial law reads (no rate term)
     slopes: np.ndarray       # the centreline's slope dr/ds at the nodes (N+1, 3)
     torque: float            # Q = GJ tau, N m
     end_forces: tuple        # cable-only generalized forces on the end nodes (top, bottom), N
@@ -187,13 +188,13 @@ class CableModel:
         p = self.props
         Q = self.torque(t)
         if self.records is not None:          # compiled: cable, point loads and body in one call
-            f, tension, slopes, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
+            f, tension, strain, slopes, ends, nodal, H_X, H_V, H_A = kernels.nodal_forces(
                 self.plain_records, self.b, self.point_nodes, self._point_forces, q, v, acc, Q, payout_rate,
                 want_jacobian, springs, lagged_friction)
-            return Evaluation(f=f, tension=tension, slopes=slopes, torque=Q, end_forces=(ends[0], ends[1]),
+            return Evaluation(f=f, tension=tension, strain=strain, slopes=slopes, torque=Q, end_forces=(ends[0], ends[1]),
                               nodal_dq=nodal[0], nodal_dv=nodal[1], nodal_da=nodal[2], H_X=H_X, H_V=H_V, H_A=H_A)
         contact = (*self.seabed.parameters(), lagged_friction) if self.seabed is not None else None
-        f, tension, slopes, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
+        f, tension, strain, slopes, H_X, H_V, H_A = self._cable_forces(self.spline, self.b, self.quad, p, self.current,
                                                                  contact, q, v, acc, Q, payout_rate, want_jacobian,
                                                                  springs)
         end_forces = (f[0].copy(), f[-1].copy())
@@ -214,14 +215,14 @@ class CableModel:
                 f[-1] += fc
                 nodal_dq[-1] += dc_dq
                 nodal_dv[-1] += dc_dv
-        return Evaluation(f=f, tension=tension, slopes=slopes, torque=Q, end_forces=end_forces,
+        return Evaluation(f=f, tension=tension, strain=strain, slopes=slopes, torque=Q, end_forces=end_forces,
                           nodal_dq=nodal_dq, nodal_dv=nodal_dv, nodal_da=nodal_da, H_X=H_X, H_V=H_V, H_A=H_A)
 
     @staticmethod
     def _cable_forces(spline, b, quad, p, current, seabed, q, v, acc, Q, payout_rate, want_jacobian, springs):
         """The cable's part of evaluate on numpy (kernels._cable_forces is its compiled twin):
         element.py's vectorised element forces, assembled at the nodes through eq. 31; returns the
-        nodal forces, element tensions, nodal slopes and the element Jacobians."""
+        nodal forces, element tensions and strains, nodal slopes and the element Jacobians."""
         M, Mv, Ma = spline.curvatures_and_rates(q, v, acc, b)
         X, V = gather_element_dofs(q, M), gather_element_dofs(v, Mv)
         st = element_state(quad, X, p, V, payout_rate, springs)
@@ -232,7 +233,7 @@ class CableModel:
         p_ends = np.einsum("ekj,ejc->ekc", quad.dphi_ends, X)          # (ne, 2, 3)
         p_nodes = np.concatenate([p_ends[:1, 0], p_ends[:, 1]], axis=0)
         f = spline.generalized_nodal(*scatter_element_forces(G))
-        return f, st.tension, p_nodes, H_X, H_V, H_A
+        return f, st.tension, st.strain, p_nodes, H_X, H_V, H_A
 
     def centreline(self, q: np.ndarray, points_per_element: int = 8) -> np.ndarray:
         """Points (m) along the spline centreline of eq. 16, node 0 first: points_per_element per
@@ -278,15 +279,13 @@ class CableModel:
         """Structural mass of the cable (kg): mass_per_length times the unstretched length."""
         return float(self.props.mass_per_length * self.L.sum())
 
-    def strains_and_penetrations(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """At positions q (m): the elements' axial strains (ne,), the arc-length strain the axial law reads
-        (element.arc_strain, as element_state; without the axial damper's rate term), and the cable's
-        penetration into the seabed (m, > 0 in contact) at the Gauss points (ne, ng), None without one."""
-        X = gather_element_dofs(q, self.curvatures(q))
-        strain = arc_strain(self.quad, evaluate_element(X, self.quad.dphi))[0]
+    def seabed_penetrations(self, q: np.ndarray) -> np.ndarray | None:
+        """The cable's penetration into the seabed (m, > 0 in contact) at the Gauss points (ne, ng) at
+        positions q (m); None without a seabed."""
         if self.seabed is None:
-            return strain, None
-        return strain, (self.seabed.point - evaluate_element(X, self.quad.phi)) @ self.seabed.normal
+            return None
+        X = gather_element_dofs(q, self.curvatures(q))
+        return (self.seabed.point - evaluate_element(X, self.quad.phi)) @ self.seabed.normal
 
     def kinetic_energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """1/2 int v(s).(m + m_a) v(s) ds + 1/2 m_body |v_N|^2 (J), with v(s) the velocity spline."""

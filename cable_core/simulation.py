@@ -109,7 +109,7 @@ class Simulation:
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
         self._axial_periods = (None, None)   # (element lengths, their axial periods in s): _snapped's
-        self._contact_key = None        # (state, element lengths) of the cached strains and penetrations
+        self._contact_key = None        # (state, element lengths) of the cached seabed penetrations
         self._contact_cached = None
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
@@ -305,7 +305,7 @@ class Simulation:
             if self.integrator.last_evaluation is not None:      # the compiled step evaluated it
                 self._cache_key, self._cached = (self.state, self.model.L), self.integrator.last_evaluation
             if resolving:
-                after, shortest = self._slack_and_contact(), h * 0.5 ** halvings_left
+                after, shortest = self._slack_and_contact(t + h), h * 0.5 ** halvings_left
                 if self._snapped(geometry[0], after[0], shortest):
                     raise StepFailure("a slack element snapped taut within the step: resolving it", 0)
                 if self._lifted_off(geometry[1], after[1], shortest):
@@ -376,14 +376,14 @@ class Simulation:
         self.ends.restore(d)
         self._cache_key = None          # re-evaluated on demand
 
-    def _slack_and_contact(self) -> tuple:
-        """The elements' axial strains and the seabed penetrations at the current state
-        (CableModel.strains_and_penetrations), computed once per state: the snap and bounce tests read
-        them before and after every step."""
+    def _slack_and_contact(self, t: float | None = None) -> tuple:
+        """The elements' axial strains (ne,) at the current state (its evaluation's, at time t: the compiled
+        step hands it on) and the seabed penetrations (m, (ne, ng); CableModel.seabed_penetrations, once
+        per state; None without a seabed): the snap and bounce tests read them before and after a step."""
         state, L = self.state, self.model.L
         if self._contact_key is None or self._contact_key[0] is not state or self._contact_key[1] is not L:
-            self._contact_key, self._contact_cached = (state, L), self.model.strains_and_penetrations(state.q)
-        return self._contact_cached
+            self._contact_key, self._contact_cached = (state, L), self.model.seabed_penetrations(state.q)
+        return self._evaluation(t).strain, self._contact_cached
 
     def _snapped(self, before: np.ndarray, after: np.ndarray, shortest: float) -> bool:
         """Whether an element went from slack (strain before (ne,) <= 0) to well taut (strain after
@@ -412,7 +412,7 @@ class Simulation:
 
     def _lifted_off(self, before: np.ndarray | None, after: np.ndarray | None, shortest: float) -> bool:
         """Whether the cable left the seabed within one step from a penetration (before, after: (ne, ng) m
-        at the Gauss points, CableModel.strains_and_penetrations) beyond BOUNCE_PENETRATIONS times the
+        at the Gauss points, CableModel.seabed_penetrations) beyond BOUNCE_PENETRATIONS times the
         resting one w / k, and the halved steps, down to `shortest` (s), reach the contact's period
         2 pi sqrt((m + m_a,n) / k) (36 ms for 30 mm of cable at the default stiffness). A bounce the step
         does not resolve gains energy (a line landing on a 15 % slope: +11.4 J in one converged 50 ms step
