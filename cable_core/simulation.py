@@ -15,7 +15,7 @@ from .errors import InputError, ReelInLimitError, SolverDivergence
 from .integrators import MATRIX_KEYS, RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
 from .model import CableModel
 from .monitor import RunMonitor
-from .outputs import compute_outputs, monitored_outputs
+from .outputs import monitored_outputs, state_outputs, with_inputs
 from .payout import change_length
 from .results import Recorder, record_run
 from .scenario import load_scenario
@@ -107,6 +107,7 @@ class Simulation:
         self.status = "ready"           # "ready", "running" after a step, "failed" after a solver error
         self._cache_key = None          # (state, element lengths) of the cached model evaluation
         self._cached = None
+        self._outputs_of, self._state_outputs = None, None   # (the evaluation, its outputs.state_outputs)
         self._axial_periods = (None, None)   # (element lengths, their axial periods in s): _snapped's
         if sc.initial.method == "static":
             q = solve_static(sc, self.model).positions
@@ -390,10 +391,12 @@ class Simulation:
     # ----------------------------------------------------------------- outputs
     def outputs(self) -> dict:
         """Outputs at the current state (names and units: OUTPUT_UNITS)."""
+        ev = self._evaluation()
+        if self._outputs_of is not ev:      # the state's part: once per evaluation, i.e. per state and mesh
+            self._outputs_of, self._state_outputs = ev, state_outputs(self.model, self.state.q, self.state.v, ev)
         top = self.ends.top
         ship_v = top.velocity(self.time) if top is not None else self.state.v[0]
-        return compute_outputs(self.model, self.state.q, self.state.v, self.state.acc, self.time,
-                               ship_v, self.payout_rate(self.time), self._payout_actual, self._evaluation())
+        return with_inputs(self._state_outputs, self.time, ship_v, self.payout_rate(self.time), self._payout_actual)
 
     def node_positions(self) -> np.ndarray:
         """Node positions (N+1, 3) in m, node 0 = top."""

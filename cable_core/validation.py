@@ -58,20 +58,43 @@ def _in_range(v: float, limit: dict) -> bool:
     return (lo < v if limit["lo_open"] else lo <= v) and (v < hi if limit["hi_open"] else v <= hi)
 
 
+def _fast_bounds(limit: dict) -> tuple[float, float]:
+    """(lo, hi) of a closed range with finite ends, in which a float needs no other check (NaN and
+    +-inf fail the comparisons lo <= v <= hi); (inf, -inf), which holds nothing, for any other range."""
+    lo, hi = float(limit["lo"]), float(limit["hi"])
+    closed = not (limit["lo_open"] or limit["hi_open"]) and math.isfinite(lo) and math.isfinite(hi)
+    return (lo, hi) if closed else (math.inf, -math.inf)
+
+
+# the set_inputs fields' bounds for the fast acceptance of plain floats (the common case of a coupled run,
+# checked at every step): a value these accept is one the full check (number, _vector) accepts, to the bit
+_FAST = {name: _fast_bounds(limit) for name, limit in _LIMITS.items()}
+
+
 def number(field: str, value, limit: dict, what: str = "a number") -> float:
     """``value`` as a float after checking type, finiteness and range; InputError names ``field``."""
-    expect = f"must be {what} in {range_text(limit)}"
+    def refuse(got: str):               # (the message is built only on a failure)
+        return InputError(field, f"must be {what} in {range_text(limit)}, got {got}")
     if isinstance(value, np.ndarray) and value.shape == ():
         value = value[()]
     if not _is_number(value):
-        raise InputError(field, f"{expect}, got {show(value)} ({type(value).__name__})")
+        raise refuse(f"{show(value)} ({type(value).__name__})")
     try:
         v = float(value)
     except (OverflowError, ValueError):
-        raise InputError(field, f"{expect}, got {show(value)}") from None
+        raise refuse(show(value)) from None
     if not math.isfinite(v) or not _in_range(v, limit):
-        raise InputError(field, f"{expect}, got {show(value)}")
+        raise refuse(show(value))
     return v
+
+
+def _input_number(field: str, value) -> float:
+    """number(field, value, input_limits()[field]): a float or int inside the closed range at once."""
+    lo, hi = _FAST[field]
+    kind = type(value)
+    if (kind is float or kind is int) and lo <= value <= hi:
+        return float(value)
+    return number(field, value, _LIMITS[field])
 
 
 def duration(field: str, value) -> float:
@@ -80,22 +103,44 @@ def duration(field: str, value) -> float:
 
 
 def vector(field: str, value, names: str = "(vx, vy, vz)") -> np.ndarray:
-    """A world-frame vector input (3 numbers) of ``field``, each component in its input_limits() range."""
+    """A world-frame vector input (3 numbers) of ``field``, each component in its input_limits() range:
+    a new float array (3,). Three floats (a tuple or list) or a float array (3,) inside a closed range
+    are taken at once; anything else goes through the full check (_vector)."""
+    lo, hi = _FAST[field]
+    kind = type(value)
+    if kind is tuple or kind is list:
+        if len(value) == 3:
+            x, y, z = value
+            if type(x) is float and type(y) is float and type(z) is float and lo <= x <= hi and lo <= y <= hi \
+                    and lo <= z <= hi:
+                return np.array(value)
+    elif kind is np.ndarray and value.shape == (3,) and value.dtype.char in "fd":
+        x, y, z = value.tolist()        # (Python floats, exact)
+        if lo <= x <= hi and lo <= y <= hi and lo <= z <= hi:
+            return np.array((x, y, z))
+    return _vector(field, value, names)
+
+
+def _vector(field: str, value, names: str) -> np.ndarray:
+    """vector()'s full check: any sequence or array of 3 numbers (numbers.Real or numpy numbers, not
+    bool); InputError naming ``field``, the expected form and the range, built only on a failure."""
     limit = _LIMITS[field]
-    expect = f"must be 3 numbers {names}, each in {range_text(limit)}"
+
+    def refuse(got: str):               # (the message is built only on a failure)
+        return InputError(field, f"must be 3 numbers {names}, each in {range_text(limit)}, got {got}")
     if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
-        raise InputError(field, f"{expect}, got {show(value)} ({type(value).__name__})")
+        raise refuse(f"{show(value)} ({type(value).__name__})")
     items = list(np.asarray(value, dtype=object).ravel()) if isinstance(value, np.ndarray) else list(value)
     if (isinstance(value, np.ndarray) and value.shape != (3,)) or len(items) != 3:
         shape = value.shape if isinstance(value, np.ndarray) else len(items)
-        raise InputError(field, f"{expect}, got {shape} values: {show(value)}")
+        raise refuse(f"{shape} values: {show(value)}")
     out = np.empty(3)
     for i, c in enumerate(items):
         if not _is_number(c):
-            raise InputError(field, f"{expect}, got component {i} = {show(c)} ({type(c).__name__})")
+            raise refuse(f"component {i} = {show(c)} ({type(c).__name__})")
         out[i] = float(c)
         if not math.isfinite(out[i]) or not _in_range(out[i], limit):
-            raise InputError(field, f"{expect}, got component {i} = {show(c)}")
+            raise refuse(f"component {i} = {show(c)}")
     return out
 
 
@@ -111,12 +156,12 @@ def ship_velocity_derivative(value) -> np.ndarray:
 
 def payout_rate(value) -> float:
     """The payout rate in m/s (positive = paid out) in the schema's range."""
-    return number("payout_rate", value, _LIMITS["payout_rate"])
+    return _input_number("payout_rate", value)
 
 
 def payout_rate_derivative(value) -> float:
     """The slope in m/s^2 of a linearly changing payout rate input."""
-    return number("payout_rate_derivative", value, _LIMITS["payout_rate_derivative"])
+    return _input_number("payout_rate_derivative", value)
 
 
 def ramp_end(field: str, value, input_name: str, seconds: float) -> None:

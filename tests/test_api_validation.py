@@ -12,6 +12,7 @@ import pytest
 
 import cable_core
 from cable_core import scenario as schema
+from cable_core.outputs import tension_range
 from cable_core.validation import STATE_FORMAT, STATE_VERSION, scenario_fingerprint
 from support import release_case
 
@@ -89,6 +90,73 @@ def test_set_inputs_accepts_the_limits_and_numpy_values():
     assert s.payout_rate(s.time) == -20.0
     s.set_inputs(ship_velocity=[1, 0, 0], payout_rate=2)     # ints are numbers
     assert s.outputs()["ship_vx"] == 1.0 and s.payout_rate(s.time) == 2.0
+
+
+# every refused value of each set_inputs field, in each form the checks take at once (floats, a tuple or
+# list of floats, float64 and float32 arrays): the field named, with its range; a component refused at
+# each position. (field, its range's text, the bounds, the keyword arguments that go with it)
+INPUT_FIELDS = [
+    ("ship_velocity", "[-100, 100] m/s", 100.0, {}),
+    ("ship_velocity_derivative", "[-1000, 1000] m/s^2", 1e3, {"ship_velocity": (1.0, 0.0, 0.0)}),
+    ("payout_rate", "[-20, 20] m/s", 20.0, {}),
+    ("payout_rate_derivative", "[-1000, 1000] m/s^2", 1e3, {"payout_rate": 1.0}),
+]
+
+
+def bad_values(bound: float) -> list:
+    """Floats just outside [-bound, bound], far outside and the non-finite ones."""
+    return [math.nextafter(bound, math.inf), math.nextafter(-bound, -math.inf), 1.5 * bound, 1e300, math.nan,
+            math.inf, -math.inf]
+
+
+@pytest.mark.parametrize("field, range_words, bound, extra", INPUT_FIELDS, ids=[f[0] for f in INPUT_FIELDS])
+def test_each_refused_input_names_its_field_and_range_in_every_form(sim, field, range_words, bound, extra):
+    before = fingerprint_of(sim)
+    for bad in bad_values(bound):
+        if field.startswith("ship"):
+            forms = []
+            for i in range(3):
+                c = [0.5, -0.5, 0.0]
+                c[i] = bad
+                forms += [tuple(c), c, np.array(c)]
+                with np.errstate(over="ignore"):
+                    single = np.array(c, dtype=np.float32)
+                if not abs(single[i]) <= bound:         # (where float32 keeps it outside: not next to a bound)
+                    forms.append(single)
+        else:
+            forms = [bad, np.float64(bad)]
+        for value in forms:
+            with pytest.raises(cable_core.InputError) as info:
+                sim.set_inputs(**extra, **{field: value})
+            message = str(info.value)
+            assert info.value.field == field and message.startswith(f"{field}: "), (value, message)
+            assert range_words in message and "got " in message and "\n" not in message, (value, message)
+    assert fingerprint_of(sim) == before
+
+
+@pytest.mark.parametrize("field, range_words, bound, extra", INPUT_FIELDS, ids=[f[0] for f in INPUT_FIELDS])
+def test_inputs_at_their_bounds_are_taken_exactly(field, range_words, bound, extra):
+    """The bounds themselves, -0.0 with its sign, float32 values converted exactly; a vector input is
+    copied (changing the caller's array afterwards changes nothing)."""
+    s = cable_core.Simulation(release())
+    for value in (bound, -bound, -0.0, float(np.float32(0.1)), 0.1):
+        if field.startswith("ship"):
+            given = np.array([value, -value, 0.1], dtype=np.float32 if value == float(np.float32(0.1)) else float)
+            for form in (tuple(given.tolist()), given.tolist(), given):
+                s.set_inputs(**extra, **{field: form})
+                top = s.ends.top
+                held = top.commanded if field == "ship_velocity" else top.commanded_slope
+                assert held.dtype == float and held.tolist() == given.tolist()
+                assert [math.copysign(1.0, c) for c in held.tolist()] == [math.copysign(1.0, c) for c in
+                                                                          given.tolist()]
+                if form is given:
+                    given[0] = 7.0
+                    assert held[0] != 7.0
+                    given[0] = value
+        else:
+            s.set_inputs(**extra, **{field: value})
+            held = s._payout_command if field == "payout_rate" else s._payout_slope
+            assert type(held) is float and held == value and math.copysign(1.0, held) == math.copysign(1.0, value)
 
 
 def test_ship_velocity_of_a_fixed_top_is_refused():
@@ -212,3 +280,55 @@ def test_run_refuses_a_progress_that_is_not_callable(sim):
     seen = []
     cable_core.Simulation(release()).run(1.0, progress=seen.append)
     assert seen == [0.5, 1.0]
+
+
+# ------------------------------------------------------------------------- outputs (cached per state)
+
+def test_outputs_follow_the_inputs_and_return_a_new_dict():
+    """outputs() computes the state's part once per state: the inputs set without a step still show, and
+    a caller changing the dict it got (the FMU adds its missing outputs) changes nothing it gets next."""
+    s = cable_core.Simulation(release())
+    s.step(0.5)
+    first = s.outputs()
+    s.set_inputs(ship_velocity=(0.25, 0.5, -0.125), payout_rate=0.75)
+    out = s.outputs()
+    assert (out["ship_vx"], out["ship_vy"], out["ship_vz"], out["payout_rate"]) == (0.25, 0.5, -0.125, 0.75)
+    assert {k: v for k, v in out.items() if k not in ("ship_vx", "ship_vy", "ship_vz", "payout_rate")} == \
+        {k: v for k, v in first.items() if k not in ("ship_vx", "ship_vy", "ship_vz", "payout_rate")}
+    out["tension_top"] = -1.0
+    out["extra"] = 1.0
+    again = s.outputs()
+    assert again is not out and again["tension_top"] == first["tension_top"] and "extra" not in again
+    assert list(again) == ["time"] + [k for k in cable_core.OUTPUT_UNITS if k in again and k != "time"]
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+def test_outputs_after_rollback_and_set_state_are_those_of_the_restored_state(compiled):
+    s = cable_core.Simulation(release(), compiled=compiled)
+    s.step(0.5)
+    saved, blob, expected = s.checkpoint(), s.get_state(), s.outputs()
+    s.set_inputs(ship_velocity=(0.5, 0.0, 0.0), payout_rate=0.5)
+    s.step(0.5)
+    moved = s.outputs()
+    assert moved["tension_top"] != expected["tension_top"] and moved["time"] != expected["time"]
+    s.rollback(saved)
+    assert s.outputs() == expected
+    s.step(0.5)
+    s.set_state(blob)
+    assert s.outputs() == expected
+
+
+def test_tension_range_is_numpys_reductions_to_the_bit():
+    """The list path of outputs.tension_range against np.minimum.reduce / np.maximum.reduce, sign of zero
+    and NaN included (the two pick differently among +0 and -0)."""
+    rng = np.random.default_rng(7)
+    cases = [[0.0, -0.0], [-0.0, 0.0], [1.0, 0.0, -0.0, 2.0], [-1.0, -0.0, 0.0] + [-3.0] * 20, [0.0] * 5,
+             [1.0, math.nan, 2.0], [math.nan, 1.0], [1.0, math.inf], [-math.inf, 1.0], [1e308, 1e308, -5.0],
+             [5.0], *(rng.normal(0.0, 1e3, n) for n in (2, 12, 24, 100))]
+    bits = lambda x: np.float64(x).tobytes()     # noqa: E731
+    for values in cases:
+        tension = np.array(values, dtype=float)
+        least, greatest = tension_range(tension)
+        assert type(least) is float and type(greatest) is float
+        assert bits(least) == bits(np.minimum.reduce(tension)), values
+        assert bits(greatest) == bits(np.maximum.reduce(tension)), values
