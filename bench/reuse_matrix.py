@@ -15,7 +15,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 SCENARIOS = os.path.join(ROOT, "scenarios")
-# name: (scenario file, overrides): the short steps of docs/incoming_reuse.md, and 1 s steps
+# name: (scenario file, overrides): the short steps of docs/performance.md ("The Newton matrix kept across steps"), and 1 s steps
 CASES = {
     "towed": ("paper_release_1p543.toml", {"cable.length": 120.0, "cable.elements": 24, "solver.dt": 0.05}),
     "mooring": ("mooring_oscillating_fairlead.toml", {"cable.elements": 20, "solver.dt": 0.02}),
