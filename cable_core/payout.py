@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .element import ElementQuadrature, element_state
 from .integrators import DynamicState
-from .spline import shape_functions
+from .spline import CurvatureSystem, gather_element_dofs, shape_functions
 
 GROW_LIMIT = 1.5    # insert a node when L_1 > GROW_LIMIT * nominal element length
 MERGE_LIMIT = 0.25  # merge the first two elements when L_1 < MERGE_LIMIT * nominal element length
+SPLIT_ITERATIONS = 8   # at most this many corrections of the inserted node's place (2 reach 1e-15)
 
 
 def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: float) -> np.ndarray:
@@ -25,6 +27,40 @@ def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: flo
     M = model.spline.curvatures(nodal, boundary)
     phi = shape_functions(np.array([xi]), model.L[:1])[0][0, 0]          # (4,)
     return phi[0] * nodal[0] + phi[1] * nodal[1] + phi[2] * M[0] + phi[3] * M[1]
+
+
+def _leading_strains(model, q: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """Strains (-) of the first two elements of the mesh of lengths L (m) through nodes q (N+1, 3), as
+    the model measures them (arc length by its Gauss quadrature over L_i, minus 1)."""
+    spline = CurvatureSystem(L, model.top_clamped, model.bottom_clamped)
+    M = spline.curvatures(q, spline.boundary_rhs(model.top_tangent, model.bottom_tangent))
+    return element_state(ElementQuadrature(L[:2], model.n_gauss), gather_element_dofs(q[:3], M[:3]),
+                         model.props).strain
+
+
+def _split_point(model, q: np.ndarray, nominal: float) -> float:
+    """Local coordinate xi on element 1 (length L_1 > nominal, m) of the node to insert so that the two
+    pieces, of lengths L_1 - nominal and nominal, continue the strain profile: their strains differ by
+    what the line through the strains of elements 1 and 2 (at their midpoints) gives between the
+    pieces' midpoints. The geometric guess 1 - nominal / L_1 is off where |r'| varies along the spline:
+    by 4e-5 in strain (800 N) on the paper's towed cable (EA = 2e7 N), which the next step snapped back
+    as a top-tension blip of 70 N (docs/incoming_insertion.md)."""
+    L = model.L
+    slope = 0.0
+    if L.size > 1:
+        old = _leading_strains(model, q, L)
+        slope = (old[1] - old[0]) / (0.5 * (L[0] + L[1]))
+    target = slope * 0.5 * L[0]                 # strain of piece 2 minus piece 1, midpoints L_1 / 2 apart
+    L_new = np.concatenate([[L[0] - nominal, nominal], L[1:]])
+    per_xi = L[0] * (1.0 / L_new[0] + 1.0 / L_new[1])      # -d(eps_2 - eps_1)/d xi, to O(strain)
+    xi = 1.0 - nominal / L[0]
+    for _ in range(SPLIT_ITERATIONS):
+        eps = _leading_strains(model, np.insert(q, 1, _first_element_value(model, q, model.b, xi), axis=0), L_new)
+        step = (eps[1] - eps[0] - target) / per_xi
+        xi += step
+        if abs(step) < 1e-15:
+            break
+    return xi
 
 
 def change_length(model, state: DynamicState, dl: float, rate: float, nominal: float) -> DynamicState:
@@ -40,7 +76,7 @@ def change_length(model, state: DynamicState, dl: float, rate: float, nominal: f
     L = model.L.copy()
     fields = (state.q, state.v, state.acc, state.a)
     if L[0] + dl > GROW_LIMIT * nominal:
-        xi = 1.0 - nominal / L[0]
+        xi = _split_point(model, state.q, nominal)
         tangent = model.evaluate(state.q, state.v, state.acc, 0.0).tangents[0]
         material_v = state.v.copy()
         material_v[0] += rate * tangent

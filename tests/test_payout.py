@@ -58,6 +58,41 @@ def test_remeshing_makes_no_tension_spike():
     assert np.abs(np.diff(T)).max() < 2.5e-3 * T0
 
 
+def towed_payout(dt, compiled):
+    """A 30 m line (six 5 m elements) with the paper's 1200 N body, towed at 1.543 m/s (in the ship's
+    frame: a current past the fixed tow point, so the run starts in its steady state), paying out from
+    rest to 1 m/s over 0-0.5 s (drive off); the first node is inserted at 2.75 s. Returns the time
+    (s), top tension (N) and node count after every step of dt s up to 3.5 s, on the compiled kernel
+    or the numpy reference (both re-mesh through payout.change_length)."""
+    sc = cable_core.load_scenario("scenarios/paper_release_1p543.toml", overrides={
+        "top.velocity_schedule": [], "environment.current": [-1.543, 0.0, 0.0], "initial.with_current": True,
+        "cable.length": 30.0, "cable.elements": 6, "winch.payout_schedule": [[0.0, 0.0], [0.5, 1.0]],
+        "winch.max_acceleration": 0.0, "solver.dt": dt})
+    sim = cable_core.Simulation(sc, compiled=compiled)
+    rows = []
+    while sim.time < 3.5 - 1e-9:
+        sim.step(dt)
+        o = sim.outputs()
+        rows.append((sim.time, o["tension_top"], o["n_nodes"]))
+    return np.array(rows).T
+
+
+@pytest.mark.parametrize("dt, compiled", [(0.005, True), (0.02, True), (0.02, False)])
+def test_node_insertion_in_a_tow_makes_no_tension_blip(dt, compiled):
+    """Paying out steadily in a steady tow, the top tension varies smoothly (by < 0.05 N per 5 ms step
+    away from the insertion): across the node insertion no step changes it by more than 1.5 % of T
+    (measured 0.65 % at 5 ms, 0.34 % at 20 ms: the spline through the new node is not quite the old
+    one, a force imbalance of ~10 N). The inserted node used to sit at the geometric place
+    1 - nominal / L_1 on the spline, where |r'| is not uniform: the two pieces' strains differed by
+    4e-5 (800 N at EA = 2e7 N) and the next step snapped them back, a blip that grew as the step
+    shrank (98 N at 50 ms, 330 N at 20 ms, 700-1500 N at 5 ms)."""
+    t, T, n = towed_payout(dt, compiled)
+    k = np.flatnonzero(np.diff(n))[0] + 1
+    assert t[k] == pytest.approx(2.75, abs=0.02)
+    near = (t > t[k] - 0.1) & (t < t[k] + 0.5)
+    assert np.abs(np.diff(T[near])).max() < 0.015 * T[k - 1]
+
+
 def test_payout_then_reel_in_round_trip():
     """Pay out 20 m at 1 m/s, hold, reel the same 20 m back in, settle: length and node count return
     exactly, and the top tension returns to its static value within 0.1 %."""
