@@ -18,7 +18,7 @@ from .spline import CurvatureSystem, gather_element_dofs, shape_functions
 
 GROW_LIMIT = 1.5    # insert a node when L_1 > GROW_LIMIT * nominal element length
 MERGE_LIMIT = 0.25  # merge the first two elements when L_1 < MERGE_LIMIT * nominal element length
-SPLIT_ITERATIONS = 8   # at most this many corrections of the inserted node's place (2 reach 1e-15)
+SPLIT_ITERATIONS = 8   # at most this many corrections of the inserted node's place (2-4 reach 1e-15)
 
 
 def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: float) -> np.ndarray:
@@ -40,23 +40,19 @@ def _leading_strains(model, q: np.ndarray, L: np.ndarray) -> np.ndarray:
 
 def _split_point(model, q: np.ndarray, nominal: float) -> float:
     """Local coordinate xi on element 1 (length L_1 > nominal, m) of the node to insert so that the two
-    pieces, of lengths L_1 - nominal and nominal, continue the strain profile: their strains differ by
-    what the line through the strains of elements 1 and 2 (at their midpoints) gives between the
-    pieces' midpoints. The geometric guess 1 - nominal / L_1 is off where |r'| varies along the spline:
-    by 4e-5 in strain (800 N) on the paper's towed cable (EA = 2e7 N), which the next step snapped back
-    as a top-tension blip of 70 N (docs/incoming_insertion.md)."""
+    pieces, of lengths L_1 - nominal and nominal, have equal strains (so each keeps the element's
+    tension). The geometric guess 1 - nominal / L_1 is off where |r'| varies along the spline: by
+    4e-5 in strain (800 N) on the paper's towed cable (EA = 2e7 N), which the next step snapped back as
+    a top-tension blip of 50-100 N, and by 0.02 on the fast payout's slack top (docs/incoming_insertion.md).
+    Continuing the elements' strain gradient into the pieces instead left a larger blip (0.8-2 N
+    against 0.3-0.6 N on the paper's release)."""
     L = model.L
-    slope = 0.0
-    if L.size > 1:
-        old = _leading_strains(model, q, L)
-        slope = (old[1] - old[0]) / (0.5 * (L[0] + L[1]))
-    target = slope * 0.5 * L[0]                 # strain of piece 2 minus piece 1, midpoints L_1 / 2 apart
     L_new = np.concatenate([[L[0] - nominal, nominal], L[1:]])
     per_xi = L[0] * (1.0 / L_new[0] + 1.0 / L_new[1])      # -d(eps_2 - eps_1)/d xi, to O(strain)
     xi = 1.0 - nominal / L[0]
     for _ in range(SPLIT_ITERATIONS):
         eps = _leading_strains(model, np.insert(q, 1, _first_element_value(model, q, model.b, xi), axis=0), L_new)
-        step = (eps[1] - eps[0] - target) / per_xi
+        step = (eps[1] - eps[0]) / per_xi
         xi += step
         if abs(step) < 1e-15:
             break

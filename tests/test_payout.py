@@ -80,17 +80,17 @@ def towed_payout(dt, compiled):
 @pytest.mark.parametrize("dt, compiled", [(0.005, True), (0.02, True), (0.02, False)])
 def test_node_insertion_in_a_tow_makes_no_tension_blip(dt, compiled):
     """Paying out steadily in a steady tow, the top tension varies smoothly (by < 0.05 N per 5 ms step
-    away from the insertion): across the node insertion no step changes it by more than 1.5 % of T
-    (measured 0.65 % at 5 ms, 0.34 % at 20 ms: the spline through the new node is not quite the old
-    one, a force imbalance of ~10 N). The inserted node used to sit at the geometric place
-    1 - nominal / L_1 on the spline, where |r'| is not uniform: the two pieces' strains differed by
-    4e-5 (800 N at EA = 2e7 N) and the next step snapped them back, a blip that grew as the step
-    shrank (98 N at 50 ms, 330 N at 20 ms, 700-1500 N at 5 ms)."""
+    away from the insertion): across the node insertion no step changes it by more than 1 % of T
+    (measured 0.29 % at both steps and on both paths, a step of the tension level as element 1 goes from
+    7.5 m to 2.5 m, not a transient: it does not grow as the step shrinks). The inserted node used to
+    sit at the geometric place 1 - nominal / L_1 on the spline, where |r'| is not uniform: the pieces'
+    strains differed by ~4e-5 (800 N at EA = 2e7 N) and the next step snapped them back, a blip that
+    grew as the step shrank (98 N at 50 ms, 330 N at 20 ms, 700-1500 N at 5 ms, 1800 N at 2.5 ms)."""
     t, T, n = towed_payout(dt, compiled)
     k = np.flatnonzero(np.diff(n))[0] + 1
     assert t[k] == pytest.approx(2.75, abs=0.02)
     near = (t > t[k] - 0.1) & (t < t[k] + 0.5)
-    assert np.abs(np.diff(T[near])).max() < 0.015 * T[k - 1]
+    assert np.abs(np.diff(T[near])).max() < 0.01 * T[k - 1]
 
 
 def test_payout_then_reel_in_round_trip():
