@@ -220,10 +220,12 @@ def test_slack_scenarios_run_through_and_the_cable_never_pushes(path):
 
 def test_allowing_compression_makes_the_fast_payout_push_on_the_ship():
     """The same fast payout with cable.compression = 'elastic' (the old law) pushes on the ship with
-    kilonewtons: the check above would fail if compression came back."""
+    hundreds of newtons (measured 389 N), several times the check above's allowance (58 N): that check
+    would fail if compression came back. (It pushed with 5.5 kN while node insertions split the first
+    element at its geometric place, which compressed one piece: docs/incoming_insertion.md.)"""
     _, worst = run_watching_the_ship(ROOT / "scenarios" / "slack_fast_payout.toml",
                                      ["cable.compression=elastic"], duration=80.0)
-    assert worst < -1000.0
+    assert worst < -200.0
 
 
 # --------------------------------------------------------------------------- outputs
