@@ -18,7 +18,9 @@ from .spline import CurvatureSystem, gather_element_dofs, shape_functions
 
 GROW_LIMIT = 1.5    # insert a node when L_1 > GROW_LIMIT * nominal element length
 MERGE_LIMIT = 0.25  # merge the first two elements when L_1 < MERGE_LIMIT * nominal element length
-SPLIT_ITERATIONS = 8   # at most this many corrections of the inserted node's place (2-4 reach 1e-15)
+SPLIT_ITERATIONS = 8   # at most this many evaluations of the pieces' strains when inserting a node
+SPLIT_TOLERANCE = 1e-12  # ... stopping when they differ by less (2e-5 N at EA = 2e7 N; the rounding
+                         # floor is ~1e-14): 3 evaluations on a taut tow, 6-8 on the fast payout's slack top
 
 
 def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: float) -> np.ndarray:
@@ -52,10 +54,9 @@ def _split_point(model, q: np.ndarray, nominal: float) -> float:
     xi = 1.0 - nominal / L[0]
     for _ in range(SPLIT_ITERATIONS):
         eps = _leading_strains(model, np.insert(q, 1, _first_element_value(model, q, model.b, xi), axis=0), L_new)
-        step = (eps[1] - eps[0]) / per_xi
-        xi += step
-        if abs(step) < 1e-15:
+        if abs(eps[1] - eps[0]) <= SPLIT_TOLERANCE:
             break
+        xi += (eps[1] - eps[0]) / per_xi
     return xi
 
 
