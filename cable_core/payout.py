@@ -2,9 +2,10 @@
 
 The winch is at node 0; nodes 1..N are material points. Paying out a length dl makes the first
 element dl longer (new, unstretched cable enters at s = 0); reeling in makes it shorter. When the first
-element grows past GROW_LIMIT element lengths a node is inserted one nominal element length from
-node 1 (its position, velocity and accelerations interpolated on the element's spline), and when it shrinks below MERGE_LIMIT the first two elements are merged (node 1 is
-removed). The two limits leave a hysteresis band, so a node is never inserted and removed back and
+element grows past GROW_LIMIT element lengths a node is inserted about one nominal element length from
+node 1, where the two pieces' strains are equal (its position, velocity and accelerations interpolated
+on the element's spline), and when it shrinks below MERGE_LIMIT the first two elements are merged
+(node 1 is removed). The two limits leave a hysteresis band, so a node is never inserted and removed back and
 forth. The lumped nodal masses follow the element lengths, so the cable mass is always
 mass_per_length * length, i.e. the initial mass plus the integral of mass_per_length * payout rate.
 """
@@ -20,7 +21,7 @@ GROW_LIMIT = 1.5    # insert a node when L_1 > GROW_LIMIT * nominal element leng
 MERGE_LIMIT = 0.25  # merge the first two elements when L_1 < MERGE_LIMIT * nominal element length
 SPLIT_ITERATIONS = 8   # at most this many evaluations of the pieces' strains when inserting a node
 SPLIT_TOLERANCE = 1e-12  # ... stopping when they differ by less (2e-5 N at EA = 2e7 N; the rounding
-                         # floor is ~1e-14): 3 evaluations on a taut tow, 6-8 on the fast payout's slack top
+                         # floor is ~1e-14): 3 evaluations on a taut tow, 5-7 on the fast payout's slack top
 
 
 def _first_element_value(model, nodal: np.ndarray, boundary: np.ndarray, xi: float) -> np.ndarray:
@@ -65,8 +66,8 @@ def change_length(model, state: DynamicState, dl: float, rate: float, nominal: f
     re-meshing first when the new length would cross a limit. Updates ``model``'s element lengths in
     place and returns the (possibly re-meshed) state.
 
-    Re-meshing uses the current geometry (before dl is added): the new node lies one nominal length
-    above node 1 on the element's spline. Nodes 1..N are material points, node 0 is the winch, where
+    Re-meshing uses the current geometry (before dl is added): the new node lies on the element's
+    spline, splitting it into L_1 - nominal and nominal of equal strain (_split_point). Nodes 1..N are material points, node 0 is the winch, where
     the material leaves with the top velocity plus the payout rate along the tangent: the inserted
     node's velocity is interpolated from that material velocity, not from the winch's.
     """
