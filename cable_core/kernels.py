@@ -1009,6 +1009,27 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
 
 
 @_njit
+def _seabed_force_total(r, v, t, weights, seabed_fields, body_present, r_body, v_body, total):
+    """The seabed's total force (N) on the cable, its Gauss points at r moving at v with tangents t (ne, ng,
+    3) and weights (ne, ng) in m, and, if body_present, on the body at r_body moving at v_body: summed into
+    total (3,) by _contact_load without derivatives (model.seabed_contact's seabed_force_total, compiled)."""
+    seabed = Seabed(*seabed_fields)
+    force, d, work = np.empty(3), np.empty((3, 3)), np.empty((4, 3, 3))
+    total[:] = 0.0
+    for e in range(r.shape[0]):
+        for g in range(r.shape[1]):
+            if _contact_load(r[e, g], v[e, g], t[e, g], seabed.normal, seabed.point, seabed.k, seabed.c,
+                             seabed.mu_axial, seabed.mu_lateral, seabed.v_s, force, d, d, d, work, False, False):
+                for c in range(3):
+                    total[c] += weights[e, g] * force[c]
+    if body_present and _contact_load(r_body, v_body, np.zeros(3), seabed.normal, seabed.point, seabed.body_k,
+                                      seabed.body_c, seabed.mu_axial, seabed.mu_lateral, seabed.v_s, force, d, d,
+                                      d, work, False, False):
+        for c in range(3):
+            total[c] += force[c]
+
+
+@_njit
 def _evaluate(q, v, acc, b, records, point_nodes, point_loads, torque, payout_rate, mode, springs, f, tension,
               strain, p_nodes, H_X, H_V, H_A, end_forces, nodal):
     """_nodal_forces on plain(Records), named here (as _alpha_step does): the dispatcher types plain

@@ -257,10 +257,14 @@ class CableModel:
         vel = evaluate_element(gather_element_dofs(v, self.spline.rates(v)), self.quad.phi)
         p = evaluate_element(X, self.quad.dphi)
         t = p / np.linalg.norm(p, axis=-1, keepdims=True)
-        force = contact_load(r, vel, t, *sb.parameters())[0]
-        total = np.einsum("eg,egc->c", self.quad.weights, force)
-        if self.body is not None:
-            total = total + sb.body_contact(q[-1], v[-1])[0]
+        if self.records is not None:        # compiled: the contact law without its derivatives
+            total = np.empty(3)
+            kernels._seabed_force_total(r, vel, t, self.quad.weights, self.plain_records[3], self.body is not None,
+                                        q[-1], v[-1], total)
+        else:
+            total = np.einsum("eg,egc->c", self.quad.weights, contact_load(r, vel, t, *sb.parameters())[0])
+            if self.body is not None:
+                total = total + sb.body_contact(q[-1], v[-1])[0]
         points = np.concatenate([q[:1], r.reshape(-1, 3)])                         # top, then along s
         heights = sb.height(points) - GROUNDED_BAND * self.props.diameter       # < 0: on the seabed
         touching = np.flatnonzero(heights < 0.0)
