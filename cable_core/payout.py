@@ -46,7 +46,7 @@ def _split_point(model, q: np.ndarray, nominal: float) -> float:
     pieces, of lengths L_1 - nominal and nominal, have equal strains (so each keeps the element's
     tension). The geometric guess 1 - nominal / L_1 is off where |r'| varies along the spline: by
     4e-5 in strain (800 N) on the paper's towed cable (EA = 2e7 N), which the next step snapped back as
-    a top-tension blip of 50-100 N, and by 0.02 on the fast payout's slack top (docs/incoming_insertion.md).
+    a top-tension blip of 50-100 N, and by 0.02 on the fast payout's slack top (docs/performance.md, "The tension blip at a node insertion").
     Continuing the elements' strain gradient into the pieces instead left a larger blip (0.8-2 N
     against 0.3-0.6 N on the paper's release)."""
     L = model.L

@@ -222,7 +222,7 @@ def test_allowing_compression_makes_the_fast_payout_push_on_the_ship():
     """The same fast payout with cable.compression = 'elastic' (the old law) pushes on the ship with
     hundreds of newtons (measured 389 N), several times the check above's allowance (58 N): that check
     would fail if compression came back. (It pushed with 5.5 kN while node insertions split the first
-    element at its geometric place, which compressed one piece: docs/incoming_insertion.md.)"""
+    element at its geometric place, which compressed one piece: docs/performance.md, "The tension blip at a node insertion".)"""
     _, worst = run_watching_the_ship(ROOT / "scenarios" / "slack_fast_payout.toml",
                                      ["cable.compression=elastic"], duration=80.0)
     assert worst < -200.0
