@@ -15,14 +15,14 @@ the manner of MoorDyn's Step(x, xd, t, dt).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
 from . import kernels
 from .ends import EndKinematics
-from .model import BLOCK, DQ, Evaluation
+from .model import Evaluation
 
 # a kept Newton matrix given up (solver.reuse_newton_matrix) is not tried again for 1, then 2, 4 ... up
 # to this many steps after consecutive give-ups
@@ -145,26 +145,29 @@ class KeptMatrix:
     top: np.ndarray
 
 
-def band_factor(model, H: np.ndarray, D: np.ndarray, fixed: list[int]) -> tuple:
-    """LAPACK dgbtrf's factors (ab, ipiv) of model.newton_solve's matrix (D - P^T H P, band storage)."""
-    pattern = model.band_pattern(fixed)
-    ab, ipiv, info = lapack.dgbtrf(pattern.matrix(H, D), pattern.kl, pattern.ku, overwrite_ab=True)
-    if info != 0:
-        raise np.linalg.LinAlgError("singular Newton matrix")
-    return ab, ipiv
+# RK4's stable step (rk4_stable_step): the highest axial mode of a chain of spline elements of length L_e
+# has omega = RK4_AXIAL_KAPPA c / L_e, c = sqrt(EA / m_axial) (the limit of many elements; measured from the
+# eigenvalues of the linearised model: 2.62 at 12 elements, 2.81 at 24, 2.87 at 48 and 96)
+RK4_AXIAL_KAPPA = 2.87
 
 
-def band_solve(model, ab: np.ndarray, ipiv: np.ndarray, rhs: np.ndarray, fixed: list[int]) -> np.ndarray:
-    """model.newton_solve's dq (N+1, 3) on band_factor's factors (LAPACK dgbtrs; dgbsv is dgbtrf then
-    this, so the numbers are newton_solve's)."""
-    pattern = model.band_pattern(fixed)
-    b = np.zeros((model.n_nodes, BLOCK))
-    b[:, DQ:DQ + 3] = rhs
-    b[pattern.fixed_nodes, DQ:DQ + 3] = 0.0
-    x, _ = lapack.dgbtrs(ab, pattern.kl, pattern.ku, b.ravel(), ipiv, overwrite_b=True)
-    dq = x.reshape(model.n_nodes, BLOCK)[:, DQ:DQ + 3]
-    dq[pattern.fixed_nodes] = 0.0
-    return dq
+def rk4_stable_step(model) -> float:
+    """Estimate of the longest stable RK4 step (s) of ``model``'s cable: the highest axial mode of its
+    shortest element, omega = RK4_AXIAL_KAPPA c / L_e with the Kelvin-Voigt damping's share of critical
+    RK4_AXIAL_KAPPA zeta there (zeta = cable.axial_damping_ratio), put into RK4's stability region
+    |1 + z + z^2/2 + z^3/6 + z^4/24| <= 1 (docs/model.md, "Time integration": 0.18 L_e / c with the
+    default damping, 1 L_e / c without). The limit of fine meshes, and so low for coarse ones (0.21
+    L_e / c at 12 elements)."""
+    p = model.props
+    c = math.sqrt(p.EA / (p.mass_per_length + p.ca_t * p.rho_area))
+    zeta = RK4_AXIAL_KAPPA * p.damping_ratio
+    lam = -RK4_AXIAL_KAPPA * c / float(model.L.min()) * (zeta + np.sqrt(complex(zeta * zeta - 1.0)))
+    lo, hi = 0.0, 4.0 / abs(lam)        # (the region reaches 2.83 along the imaginary, 2.79 the real axis)
+    for _ in range(50):
+        h = 0.5 * (lo + hi)
+        z = h * lam
+        lo, hi = (h, hi) if abs(1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0)))) <= 1.0 else (lo, h)
+    return lo
 
 
 class RK4:
@@ -367,7 +370,7 @@ class GeneralizedAlpha:
                 work.newton_iterations += 1
                 work.function_evaluations += 1
                 kink = k > 1 and kernels._taut_set_changed(tension_only, ev.tension, iterate_taut)
-                dq = band_solve(model, kept.ab, kept.ipiv, ev.f, fixed)
+                dq = model.newton_back_solve(kept.ab, kept.ipiv, ev.f, fixed)
                 size = float(np.abs(dq).max())
                 accept, give_up, theta = kernels._reuse_test(k, size, last_size, tol, kink)
                 if accept or give_up:
@@ -399,8 +402,8 @@ class GeneralizedAlpha:
             D = -ev.nodal_dq - (gamma_p / beta_p) * ev.nodal_dv - ev.nodal_da / beta_p
             try:
                 if self.reuse:
-                    factors = band_factor(model, H, D, fixed) + (np.zeros(0, dtype=np.int64),) * 2
-                    dq = band_solve(model, factors[0], factors[1], f, fixed)
+                    factors = model.newton_factors(H, D, fixed) + (np.zeros(0, dtype=np.int64),) * 2
+                    dq = model.newton_back_solve(factors[0], factors[1], f, fixed)
                 else:
                     dq = model.newton_solve(H, D, f, fixed)
             except np.linalg.LinAlgError:

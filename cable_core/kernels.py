@@ -822,6 +822,18 @@ def _newton_rhs(f, fixed, x):
 
 
 @_njit
+def _apply_correction(x, fixed, ratio, beta_p, q, v, acc):
+    """A Newton correction from the solution x of the system: q += dq, v += (gamma'/beta') dq (ratio),
+    acc += dq / beta' at every node (N+1, 3), dq exactly 0 on the fixed rows (as the numpy path's)."""
+    for k in range(q.shape[0]):
+        for c in range(3):
+            dq = 0.0 if fixed[k] else x[9 * k + c]
+            q[k, c] += dq
+            v[k, c] += ratio * dq
+            acc[k, c] += dq / beta_p
+
+
+@_njit
 def _correction_size(x, fixed):
     """The largest |dq| (m) of the solution x of the Newton system on the free nodes, NaN if any is."""
     size = 0.0
@@ -919,13 +931,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
                 break
             if give_up:
                 break
-            for j in range(n):
-                if not fixed[j]:
-                    for c in range(3):
-                        dq = x[9 * j + c]
-                        q[j, c] += dq
-                        v[j, c] += ratio * dq
-                        acc[j, c] += dq / beta_p
+            _apply_correction(x, fixed, ratio, beta_p, q, v, acc)
             last_size = size
         if not converged:               # the step again, from the predictor, on a fresh matrix
             counters[4] += 1
@@ -955,12 +961,7 @@ def _alpha_step(q_n, v_n, acc_n, a_n, h, alpha_m, alpha_f, beta, gamma, tol, max
             return STEP_SINGULAR, _worst_node(f, fixed)
         _newton_rhs(f, fixed, x)
         _band_solve(ab, band.kl, band.ku, ipiv, lower, top, x)
-        for k in range(n):
-            for c in range(3):
-                dq = 0.0 if fixed[k] else x[9 * k + c]     # exactly 0 on the fixed rows
-                q[k, c] += dq
-                v[k, c] += ratio * dq
-                acc[k, c] += dq / beta_p
+        _apply_correction(x, fixed, ratio, beta_p, q, v, acc)
         size = _correction_size(x, fixed)
         small, theta, lag = _newton_test(it, size, last_size, last_theta, tol, kink)
         if exact and small:

@@ -345,24 +345,45 @@ class CableModel:
 
         H: element Jacobian (ne, 4, 4, 3, 3) in (r_a, r_b, M_a, M_b) groups; D: nodal blocks (N+1, 3, 3).
         On the numba path with the compiled band LU (kernels._newton_matrix_solve: the same matrix, no
-        BLAS, so a result does not depend on the host's BLAS kernel), else with LAPACK's dgbsv.
+        BLAS, so a result does not depend on the host's BLAS kernel), else with LAPACK (newton_factors,
+        newton_back_solve: dgbsv's dgbtrf and dgbtrs).
         """
+        if self.evaluation != "numba":
+            return self.newton_back_solve(*self.newton_factors(H, D, fixed), rhs, fixed)
         pattern = self.band_pattern(fixed)
+        x = self._newton_rhs(pattern, rhs)
+        if not kernels._newton_matrix_solve(np.ascontiguousarray(H, dtype=float), np.ascontiguousarray(D, dtype=float),
+                                            x, pattern.plain_band):
+            raise np.linalg.LinAlgError("singular Newton matrix")
+        return self._newton_dq(pattern, x)
+
+    def newton_factors(self, H: np.ndarray, D: np.ndarray, fixed: list[int]) -> tuple:
+        """LAPACK dgbtrf's factors (ab, ipiv) of newton_solve's matrix (band storage; the numpy path's, which
+        a kept Newton matrix holds, solver.reuse_newton_matrix)."""
+        pattern = self.band_pattern(fixed)
+        ab, ipiv, info = lapack.dgbtrf(pattern.matrix(H, D), pattern.kl, pattern.ku, overwrite_ab=True)
+        if info != 0:
+            raise np.linalg.LinAlgError("singular Newton matrix")
+        return ab, ipiv
+
+    def newton_back_solve(self, ab: np.ndarray, ipiv: np.ndarray, rhs: np.ndarray, fixed: list[int]) -> np.ndarray:
+        """newton_solve's dq (N+1, 3) from newton_factors' factors (LAPACK dgbtrs)."""
+        pattern = self.band_pattern(fixed)
+        x, _ = lapack.dgbtrs(ab, pattern.kl, pattern.ku, self._newton_rhs(pattern, rhs), ipiv, overwrite_b=True)
+        return self._newton_dq(pattern, x)
+
+    def _newton_rhs(self, pattern: "BandedPattern", rhs: np.ndarray) -> np.ndarray:
+        """The augmented system's right-hand side (flat): rhs (N+1, 3) on the dq rows, 0 on the fixed ones."""
         b = np.zeros((self.n_nodes, BLOCK))
         b[:, DQ:DQ + 3] = rhs
         b[pattern.fixed_nodes, DQ:DQ + 3] = 0.0
-        if self.evaluation == "numba":
-            x = b.ravel()
-            solved = kernels._newton_matrix_solve(np.ascontiguousarray(H, dtype=float),
-                                                  np.ascontiguousarray(D, dtype=float), x, pattern.plain_band)
-        else:
-            _, _, x, info = lapack.dgbsv(pattern.kl, pattern.ku, pattern.matrix(H, D), b.ravel(),
-                                         overwrite_ab=True, overwrite_b=True)
-            solved = info == 0
-        if not solved:
-            raise np.linalg.LinAlgError("singular Newton matrix")
+        return b.ravel()
+
+    def _newton_dq(self, pattern: "BandedPattern", x: np.ndarray) -> np.ndarray:
+        """dq (N+1, 3) of the augmented system's solution x (flat), exactly 0 at the fixed nodes (pivoting
+        may leave round-off in the rows dq_k = 0)."""
         dq = x.reshape(self.n_nodes, BLOCK)[:, DQ:DQ + 3]
-        dq[pattern.fixed_nodes] = 0.0   # exactly: pivoting may leave round-off in the rows dq_k = 0
+        dq[pattern.fixed_nodes] = 0.0
         return dq
 
 

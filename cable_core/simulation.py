@@ -12,7 +12,8 @@ from . import kernels, validation
 from .drive import follow
 from .ends import EndMotions, Schedule
 from .errors import InputError, ReelInLimitError, SolverDivergence
-from .integrators import MATRIX_KEYS, RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations
+from .integrators import (MATRIX_KEYS, RK4, DynamicState, GeneralizedAlpha, StepFailure, accelerations,
+                          rk4_stable_step)
 from .model import CableModel
 from .monitor import RunMonitor
 from .outputs import monitored_outputs, state_outputs, with_inputs
@@ -36,31 +37,6 @@ BOUNCE_PENETRATIONS = 10.0    # a bounce: leaving the seabed from this many rest
 STEP_SAFETY = 0.9
 STEP_RATIO_MIN, STEP_RATIO_MAX = 0.5, 1.5
 MIN_STEP_FRACTION = 2.0 ** -10
-
-
-# RK4's stable step (rk4_stable_step): the highest axial mode of a chain of spline elements of length L_e
-# has omega = RK4_AXIAL_KAPPA c / L_e, c = sqrt(EA / m_axial) (the limit of many elements; measured from the
-# eigenvalues of the linearised model: 2.62 at 12 elements, 2.81 at 24, 2.87 at 48 and 96)
-RK4_AXIAL_KAPPA = 2.87
-
-
-def rk4_stable_step(model) -> float:
-    """Estimate of the longest stable RK4 step (s) of ``model``'s cable: the highest axial mode of its
-    shortest element, omega = RK4_AXIAL_KAPPA c / L_e with the Kelvin-Voigt damping's share of critical
-    RK4_AXIAL_KAPPA zeta there (zeta = cable.axial_damping_ratio), put into RK4's stability region
-    |1 + z + z^2/2 + z^3/6 + z^4/24| <= 1 (docs/model.md, "Time integration": 0.18 L_e / c with the
-    default damping, 1 L_e / c without). The limit of fine meshes, and so low for coarse ones (0.21
-    L_e / c at 12 elements)."""
-    p = model.props
-    c = math.sqrt(p.EA / (p.mass_per_length + p.ca_t * p.rho_area))
-    zeta = RK4_AXIAL_KAPPA * p.damping_ratio
-    lam = -RK4_AXIAL_KAPPA * c / float(model.L.min()) * (zeta + np.sqrt(complex(zeta * zeta - 1.0)))
-    lo, hi = 0.0, 4.0 / abs(lam)        # (the region reaches 2.83 along the imaginary, 2.79 the real axis)
-    for _ in range(50):
-        h = 0.5 * (lo + hi)
-        z = h * lam
-        lo, hi = (h, hi) if abs(1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0)))) <= 1.0 else (lo, h)
-    return lo
 
 
 class _Rejected(Exception):

@@ -16,7 +16,7 @@ import cable_core
 from cable_core import kernels
 from cable_core.integrators import GeneralizedAlpha, StepFailure, accelerations
 from cable_core.model import CableModel
-from cable_core.simulation import rk4_stable_step
+from cable_core.integrators import rk4_stable_step
 from support import outputs_gap, scenario
 
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba not installed")
@@ -305,7 +305,7 @@ def test_a_failed_newton_names_the_element_where_it_failed(node):
 def _rk4_stable_step_of_the_linearised_model(sim) -> float:
     """The longest step (s) for which RK4 is stable on the model linearised about sim's state: the
     eigenvalues of d(q, v)/dt from central differences of integrators.accelerations (independent of the
-    closed form of simulation.rk4_stable_step), put into |R(h lambda)| <= 1 by bisection."""
+    closed form of integrators.rk4_stable_step), put into |R(h lambda)| <= 1 by bisection."""
     model, s, t = sim.model, sim.state, sim.time
     ends = sim.ends.kinematics(t, model.n_nodes, acceleration=True)
     rows = [(k, c) for k in range(model.n_nodes) if k not in model.prescribed_nodes() for c in range(3)]
@@ -333,7 +333,7 @@ def _rk4_stable_step_of_the_linearised_model(sim) -> float:
 
 @pytest.mark.parametrize("damping", [0.0, 1.0])
 def test_rk4_stable_step_estimate_against_the_linearised_model(damping):
-    """simulation.rk4_stable_step, a closed form for the highest axial mode of the shortest element, against
+    """integrators.rk4_stable_step, a closed form for the highest axial mode of the shortest element, against
     the eigenvalues of the linearised towed case: on 48 elements (the fine-mesh limit the closed form
     takes) within 3 % below them (measured 0.5 % undamped, 1.0 % with the default damping: 0.99 and 0.176
     L_e / c), on 12 elements below them (conservative: measured 0.91 and 0.83 of them)."""

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import cable_core
-from cable_core import integrators
 from support import ROOT
 
 TOWED = ("paper_release_1p543.toml", {"cable.length": 120.0, "cable.elements": 24})
@@ -57,7 +56,7 @@ def test_work_counters_show_the_saving():
     sim = cable_core.Simulation(load(TOWED, reuse_newton_matrix=True), compiled=False)
     calls = {"factor": 0, True: 0, False: 0}
     inside = [False]
-    evaluate, factor, step = sim.model.evaluate, integrators.band_factor, sim.integrator.step
+    evaluate, factor, step = sim.model.evaluate, sim.model.newton_factors, sim.integrator.step
 
     def counted_evaluate(*args, want_jacobian=False, **kwargs):
         if inside[0]:
@@ -74,13 +73,9 @@ def test_work_counters_show_the_saving():
             return step(*args)
         finally:
             inside[0] = False
-    sim.model.evaluate, sim.integrator.step = counted_evaluate, counted_step
-    integrators.band_factor = counted_factor
-    try:
-        start = sim.work
-        sim.step(10.0)
-    finally:
-        integrators.band_factor = factor
+    sim.model.evaluate, sim.model.newton_factors, sim.integrator.step = counted_evaluate, counted_factor, counted_step
+    start = sim.work
+    sim.step(10.0)
     work = {k: v - start[k] for k, v in sim.work.items()}
     assert work["lu_factorizations"] == calls["factor"] < work["steps"] / 2
     assert work["jacobian_evaluations"] == calls[True]
